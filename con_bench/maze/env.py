@@ -1,0 +1,254 @@
+"""ConMaze-v0: Continual Object Navigation in first-person 15x15 grid mazes.
+
+Thin Gymnasium wrappers over ``ConMazeCore``: ``ConMazeEnv`` is one maze, ``ConMazeVectorEnv`` many
+mazes stepped in one numpy call. The contract (spaces, actions, info keys, protocol rules) is
+documented in docs/envs.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector.utils import batch_space
+
+from con_bench.maze.core import ACTION_NAMES, GOAL_TEXT, ConMazeCore
+from con_bench.maze.layout import NUM_LANDMARKS
+
+PUBLIC_INFO_KEYS = (
+    "goal_text",
+    "task_index",
+    "task_step",
+    "task_success",
+    "task_timeout",
+    "shortest_path_length",
+    "stream_step",
+)
+
+
+def _image_shape(image_size: int | tuple[int, int]) -> tuple[int, int]:
+    if isinstance(image_size, (int, np.integer)):
+        return int(image_size), int(image_size)
+    height, width = image_size
+    return int(height), int(width)
+
+
+def _observation_space(height: int, width: int) -> spaces.Dict:
+    return spaces.Dict(
+        {
+            "image": spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8),
+            "goal": spaces.Discrete(NUM_LANDMARKS),
+        }
+    )
+
+
+def invalid_action_error(action: Any, num_actions: int) -> ValueError:
+    names = ", ".join(f"{i}={name}" for i, name in enumerate(ACTION_NAMES[:num_actions]))
+    return ValueError(f"invalid action {action!r} for ConMaze action space Discrete({num_actions}) ({names})")
+
+
+class ConMazeEnv(gym.Env):
+    """One persistent maze per ``reset``; goals follow one another until ``max_steps``.
+
+    Args:
+        render_mode: ``"rgb_array"`` makes ``render()`` return the first-person view.
+        image_size: observation height and width (an int for square images).
+        fov_degrees: horizontal field of view.
+        max_steps: steps per stream before ``truncated``; ``None`` for an unbounded stream.
+        task_max_steps: steps a task may take before it times out and the next goal starts.
+        require_stop: add a ``stop`` action; a task succeeds only when stop is taken at the goal.
+        privileged: put ground truth (pose, map, objects, visibility) under ``info["privileged"]``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        image_size: int | tuple[int, int] = 64,
+        fov_degrees: float = 90.0,
+        max_steps: int | None = 5000,
+        task_max_steps: int = 500,
+        require_stop: bool = False,
+        privileged: bool = False,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.privileged = privileged
+        height, width = _image_shape(image_size)
+        self._core = ConMazeCore(1, (height, width), fov_degrees, task_max_steps, max_steps, require_stop, privileged)
+        self.observation_space = _observation_space(height, width)
+        self.action_space = spaces.Discrete(self._core.num_actions)
+        self._all = np.zeros(1, dtype=np.int64)
+        self._action = np.zeros(1, dtype=np.int64)
+        self._image = None
+
+    @property
+    def core(self) -> ConMazeCore:
+        return self._core
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._core.load(self._all, [self.np_random])
+        info = self._info(np.zeros(1, dtype=bool), np.zeros(1, dtype=bool))
+        return self._observation(), info
+
+    def step(self, action):
+        if self._core.layouts[0] is None:
+            raise RuntimeError("call reset() before step()")
+        try:
+            valid = action == int(action) and 0 <= int(action) < self._core.num_actions
+        except (TypeError, ValueError):
+            valid = False
+        if not valid:
+            raise invalid_action_error(action, self._core.num_actions)
+        self._action[0] = int(action)
+        outcome = self._core.step(self._action, [self.np_random])
+        info = self._info(outcome.task_success, outcome.task_timeout)
+        return self._observation(), float(outcome.task_success[0]), False, bool(outcome.truncated[0]), info
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._core.images(self._all)[0]
+        return None
+
+    def render_top_down(self, cell_pixels: int = 16) -> np.ndarray:
+        """A map of the whole maze with the landmarks, the agent and its current goal (for humans)."""
+        from con_bench.maze.top_down import render_top_down
+
+        core = self._core
+        return render_top_down(core.layouts[0], int(core.pose[0]), int(core.streams.goal[0]), cell_pixels)
+
+    def _observation(self) -> dict:
+        return {"image": self._core.images(self._all)[0], "goal": int(self._core.streams.goal[0])}
+
+    def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict:
+        streams = self._core.streams
+        info = {
+            "goal_text": GOAL_TEXT[streams.goal[0]],
+            "task_index": int(streams.task_index[0]),
+            "task_step": int(streams.task_step[0]),
+            "task_success": bool(success[0]),
+            "task_timeout": bool(timeout[0]),
+            "shortest_path_length": int(streams.shortest_path_length[0]),
+            "stream_step": int(streams.step_count[0]),
+        }
+        if self.privileged:
+            info["privileged"] = self._core.privileged(0)
+        return info
+
+
+class ConMazeVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` independent ConMaze streams stepped together in numpy (next-step autoreset).
+
+    Sub-env i seeded with ``seed + i`` produces exactly the stream of ``ConMazeEnv`` reset with
+    that seed. After a stream truncates, the next ``step`` ignores that env's action and returns
+    the first observation of a fresh maze (reward 0, not truncated).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int,
+        render_mode: str | None = None,
+        image_size: int | tuple[int, int] = 64,
+        fov_degrees: float = 90.0,
+        max_steps: int | None = 5000,
+        task_max_steps: int = 500,
+        require_stop: bool = False,
+        privileged: bool = False,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.num_envs = num_envs
+        self.render_mode = render_mode
+        self.privileged = privileged
+        height, width = _image_shape(image_size)
+        self._core = ConMazeCore(num_envs, (height, width), fov_degrees, task_max_steps, max_steps, require_stop, privileged)
+        self.single_observation_space = _observation_space(height, width)
+        self.single_action_space = spaces.Discrete(self._core.num_actions)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._rngs: list[np.random.Generator] = []
+        self._all = np.arange(num_envs)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._goal_text = np.array(GOAL_TEXT, dtype=object)
+
+    @property
+    def core(self) -> ConMazeCore:
+        return self._core
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        if seed is None:
+            seeds = [None] * self.num_envs if not self._rngs else None
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} envs")
+        if seeds is not None:
+            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        self._core.load(self._all, self._rngs)
+        self._needs_reset[:] = False
+        none = np.zeros(self.num_envs, dtype=bool)
+        return self._observation(), self._info(none, none)
+
+    def step(self, actions):
+        if not self._rngs:
+            raise RuntimeError("call reset() before step()")
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
+            if actions.shape == (self.num_envs,) and np.all(np.mod(actions, 1) == 0):
+                actions = actions.astype(np.int64)
+            else:
+                raise ValueError(f"actions must be {self.num_envs} integers, got {actions!r}")
+        bad = (actions < 0) | (actions >= self._core.num_actions)
+        bad &= ~self._needs_reset
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise invalid_action_error(actions[i], self._core.num_actions)
+
+        resetting = self._needs_reset.copy()
+        if resetting.any():
+            self._core.load(np.flatnonzero(resetting), self._rngs)
+        outcome = self._core.step(actions, self._rngs, active=~resetting)
+        self._needs_reset = outcome.truncated.copy()
+        rewards = outcome.task_success.astype(np.float32)
+        terminations = np.zeros(self.num_envs, dtype=bool)
+        return self._observation(), rewards, terminations, outcome.truncated, self._info(outcome.task_success, outcome.task_timeout)
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._core.images(self._all)
+        return None
+
+    def _observation(self) -> dict:
+        return {"image": self._core.images(self._all), "goal": self._core.streams.goal.copy()}
+
+    def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict:
+        streams = self._core.streams
+        info = {
+            "goal_text": self._goal_text[streams.goal],
+            "task_index": streams.task_index.copy(),
+            "task_step": streams.task_step.copy(),
+            "task_success": success,
+            "task_timeout": timeout,
+            "shortest_path_length": streams.shortest_path_length.copy(),
+            "stream_step": streams.step_count.copy(),
+        }
+        if self.privileged:
+            info["privileged"] = np.empty(self.num_envs, dtype=object)
+            for b in range(self.num_envs):
+                info["privileged"][b] = self._core.privileged(b)
+        present = np.ones(self.num_envs, dtype=bool)
+        for key in list(info):
+            info[f"_{key}"] = present
+        return info

@@ -1,0 +1,254 @@
+"""Batched first-person ray casting for grid mazes.
+
+One call renders N views at once (any mix of mazes and poses): a DDA ray march per image column
+finds the wall hit, walls are textured and shaded by side and distance, and landmarks are drawn as
+billboard sprites clipped against the per-column wall depth, so walls occlude them. Everything is
+numpy over all rays of all views together; the env caches each rendered pose (see core.py), so this
+runs once per newly visited pose, not once per step.
+
+Coordinates are (row, col) in cell units; a cell's centre is (r + 0.5, c + 0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from con_bench.maze.layout import (
+    HEADING_DELTAS,
+    LANDMARK_RGB,
+    LANDMARK_SHAPE,
+    SHAPES,
+    TEXTURE_SIZE,
+)
+
+# World sizes (width, height) of each landmark shape, in cell units; walls are 1 high, eye at 0.5.
+SHAPE_SIZE = np.array([(0.36, 0.95), (0.6, 0.6), (0.52, 0.52), (0.6, 0.8)], dtype=np.float32)
+assert len(SHAPE_SIZE) == len(SHAPES)
+EYE_HEIGHT = 0.5
+SIDE_SHADE = 0.72  # faces crossed while moving along rows are darker, so corners read clearly
+VISIBILITY_RAYS = 64  # fixed, so what an expert "sees" does not depend on the image width
+MIN_SPRITE_DEPTH = 0.25  # a landmark in the agent's own cell is underfoot, not drawn
+
+
+def wall_brightness(depth: np.ndarray) -> np.ndarray:
+    return np.clip(1.0 - depth / 20.0, 0.35, 1.0)
+
+
+def sprite_brightness(depth: np.ndarray) -> np.ndarray:
+    # Landmarks fade less than walls so they stay recognisable down a long corridor.
+    return np.clip(1.0 - depth / 30.0, 0.6, 1.0)
+
+
+@dataclass(frozen=True)
+class RayHits:
+    depth: np.ndarray  # (R,) perpendicular distance to the wall hit
+    side: np.ndarray  # (R,) 0: hit a face crossed moving along columns, 1: along rows
+    frac: np.ndarray  # (R,) position of the hit along the wall face, in [0, 1)
+    seen_rays: np.ndarray | None  # (M,) ray index of every (ray, cell) pair traversed
+    seen_cells: np.ndarray | None  # (M,) flat cell index, wall cells hit included
+
+
+def cast_rays(
+    walls: np.ndarray, scene: np.ndarray, origin: np.ndarray, direction: np.ndarray, record_cells: bool = False
+) -> RayHits:
+    """March R rays through ``walls[scene[i]]`` from ``origin[i]`` along ``direction[i]`` (row, col).
+
+    The maze border must be walls, which bounds every ray.
+    """
+    n_rays = len(scene)
+    size = walls.shape[-1]
+    with np.errstate(divide="ignore"):
+        delta = np.abs(1.0 / direction)  # distance along the ray between row / column boundaries
+    cell = np.floor(origin).astype(np.int64)
+    step = np.where(direction < 0, -1, 1)
+    frac = origin - cell
+    with np.errstate(invalid="ignore"):
+        next_boundary = np.where(direction < 0, frac, 1.0 - frac) * delta
+    next_boundary[np.isinf(delta)] = np.inf
+
+    depth = np.empty(n_rays)
+    side = np.empty(n_rays, dtype=np.int64)
+    seen_rays, seen_cells = [], []
+    active = np.arange(n_rays)
+    if record_cells:
+        seen_rays.append(active)
+        seen_cells.append(cell[:, 0] * size + cell[:, 1])
+    flat_walls = walls.reshape(len(walls), -1)
+    while len(active):
+        along_rows = next_boundary[:, 0] < next_boundary[:, 1]  # the next boundary crossed is a row's
+        axis = np.where(along_rows, 0, 1)
+        ar = np.arange(len(active))
+        cell[ar, axis] += step[ar, axis]
+        next_boundary[ar, axis] += delta[ar, axis]
+        flat_cell = cell[:, 0] * size + cell[:, 1]
+        if record_cells:
+            seen_rays.append(active)
+            seen_cells.append(flat_cell)
+        hit = flat_walls[scene, flat_cell]
+        if hit.any():
+            h = np.flatnonzero(hit)
+            depth[active[h]] = next_boundary[h, axis[h]] - delta[h, axis[h]]
+            side[active[h]] = 1 - axis[h]  # crossing a row boundary = moving along rows = side 1
+            keep = ~hit
+            active, cell, next_boundary, delta, step, scene = (
+                active[keep], cell[keep], next_boundary[keep], delta[keep], step[keep], scene[keep]
+            )
+    # Hit position along the face: the coordinate not crossed at the hit.
+    hit_point = origin + depth[:, None] * direction
+    along = np.where(side == 0, hit_point[:, 0], hit_point[:, 1])
+    return RayHits(
+        depth=np.maximum(depth, 1e-6),
+        side=side,
+        frac=along - np.floor(along),
+        seen_rays=np.concatenate(seen_rays) if record_cells else None,
+        seen_cells=np.concatenate(seen_cells) if record_cells else None,
+    )
+
+
+class MazeRenderer:
+    """Renders first-person views of grid mazes at a fixed resolution and field of view."""
+
+    def __init__(self, width: int = 64, height: int = 64, fov_degrees: float = 90.0):
+        if width < 8 or height < 8:
+            raise ValueError(f"image must be at least 8x8, got {width}x{height}")
+        if not 20.0 <= fov_degrees <= 150.0:
+            raise ValueError(f"fov_degrees must be in [20, 150], got {fov_degrees}")
+        self.width, self.height, self.fov_degrees = width, height, fov_degrees
+        tan_half = np.tan(np.radians(fov_degrees) / 2)
+        self.focal = (width / 2) / tan_half  # square pixels: the same focal length both ways
+        self.column_offset = ((np.arange(width) + 0.5) / width * 2 - 1) * tan_half  # (W,)
+        self.row_centre = np.arange(height, dtype=np.float32) + 0.5  # (H,)
+        ray_offsets = ((np.arange(VISIBILITY_RAYS) + 0.5) / VISIBILITY_RAYS * 2 - 1) * tan_half
+        self._visibility_offset = ray_offsets
+        self._column_base = (np.arange(width, dtype=np.int32) * TEXTURE_SIZE)[None, None, :]
+        self._background_base = (width * TEXTURE_SIZE + np.arange(height, dtype=np.int32))[None, :, None]
+
+    def background(self, floor_rgb: np.ndarray, ceiling_rgb: np.ndarray) -> np.ndarray:
+        """(H, 3) float32 ceiling-then-floor column, dimmed toward the horizon like the walls."""
+        horizon = self.height / 2
+        distance_to_horizon = np.abs(self.row_centre - horizon)
+        depth = EYE_HEIGHT * self.focal / np.maximum(distance_to_horizon, 1e-3)
+        rgb = np.where((self.row_centre < horizon)[:, None], ceiling_rgb, floor_rgb).astype(np.float32)
+        return (rgb * wall_brightness(depth)[:, None]).astype(np.float32)
+
+    def _rays(self, cells: np.ndarray, headings: np.ndarray, offsets: np.ndarray, grid_size: int):
+        origin = np.stack([cells // grid_size, cells % grid_size], axis=-1) + 0.5  # (N, 2)
+        forward = HEADING_DELTAS[headings].astype(np.float64)  # (N, 2)
+        right = np.stack([forward[:, 1], -forward[:, 0]], axis=-1)
+        direction = forward[:, None, :] + right[:, None, :] * offsets[None, :, None]  # (N, K, 2)
+        k = len(offsets)
+        return np.repeat(origin, k, axis=0), direction.reshape(-1, 2), origin, forward, right
+
+    def visible_cells(self, walls: np.ndarray, cells: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        """(N, n_cells) bool: cells a camera ray passes through or stops at, own cell included."""
+        n = len(cells)
+        ray_origin, ray_dir, _, _, _ = self._rays(cells, headings, self._visibility_offset, walls.shape[-1])
+        scene = np.repeat(np.arange(n), VISIBILITY_RAYS)
+        hits = cast_rays(walls, scene, ray_origin, ray_dir, record_cells=True)
+        seen = np.zeros((n, walls.shape[-2] * walls.shape[-1]), dtype=bool)
+        seen[hits.seen_rays // VISIBILITY_RAYS, hits.seen_cells] = True
+        return seen
+
+    def render(
+        self,
+        walls: np.ndarray,  # (N, S, S) bool
+        textures: np.ndarray,  # (N, T, T, 3) uint8
+        backgrounds: np.ndarray,  # (N, H, 3) float32, from background()
+        landmark_ids: np.ndarray,  # (N, L) vocabulary ids, -1 = no landmark in this slot
+        landmark_cells: np.ndarray,  # (N, L) flat cells
+        cells: np.ndarray,  # (N,) flat camera cells
+        headings: np.ndarray,  # (N,)
+    ) -> np.ndarray:
+        n, w, h = len(cells), self.width, self.height
+        grid = walls.shape[-1]
+        ray_origin, ray_dir, origin, forward, right = self._rays(cells, headings, self.column_offset, grid)
+        hits = cast_rays(walls, np.repeat(np.arange(n), w), ray_origin, ray_dir)
+        depth = hits.depth.reshape(n, w)
+
+        # Walls: each column is one textured vertical strip centred on the horizon. Every pixel is
+        # looked up in a per-view palette holding each column's shaded texture strip followed by
+        # the background column, so the whole frame is one integer index pass and one gather.
+        half_height = (0.5 * self.focal / depth).astype(np.float32)  # wall is 1 high, eye at 0.5
+        top = (h / 2 - half_height)[:, None, :]
+        texels_per_pixel = (TEXTURE_SIZE / (2 * half_height))[:, None, :]
+        tex_row = (self.row_centre[None, :, None] - top) * texels_per_pixel  # (N, H, W)
+        inside = (tex_row >= 0) & (tex_row < TEXTURE_SIZE)
+        palette_size = w * TEXTURE_SIZE + h
+        pixel = np.where(
+            inside,
+            self._column_base + tex_row.astype(np.int32),
+            self._background_base,
+        )
+        pixel += (np.arange(n, dtype=np.int32) * palette_size)[:, None, None]
+
+        tex_col = np.minimum((hits.frac * TEXTURE_SIZE).astype(np.int64), TEXTURE_SIZE - 1).reshape(n, w)
+        shade = wall_brightness(depth) * np.where(hits.side.reshape(n, w) == 1, SIDE_SHADE, 1.0)
+        strips = textures[np.arange(n)[:, None], :, tex_col]  # (N, W, T, 3)
+        strips = (strips * shade[:, :, None, None].astype(np.float32)).astype(np.uint8)
+        palette = np.concatenate(
+            [strips.reshape(n, w * TEXTURE_SIZE, 3), backgrounds.astype(np.uint8)], axis=1
+        ).reshape(-1, 3)
+        image = palette[pixel]  # (N, H, W, 3) uint8
+        self._draw_landmarks(image, landmark_ids, landmark_cells, origin, forward, right, depth, grid)
+        return image
+
+    def _draw_landmarks(self, image, landmark_ids, landmark_cells, origin, forward, right, column_depth, grid):
+        n, h, w = image.shape[:3]
+        lm_pos = np.stack([landmark_cells // grid, landmark_cells % grid], axis=-1) + 0.5  # (N, L, 2)
+        rel = lm_pos - origin[:, None, :]
+        depth = np.einsum("nlk,nk->nl", rel, forward)
+        lateral = np.einsum("nlk,nk->nl", rel, right)
+        present = (landmark_ids >= 0) & (depth > MIN_SPRITE_DEPTH)
+        if not present.any():
+            return
+        view, slot = np.nonzero(present)
+        ids = landmark_ids[view, slot]
+        d = depth[view, slot]
+        shape = LANDMARK_SHAPE[ids]
+        size_w = np.maximum(self.focal * SHAPE_SIZE[shape, 0] / d, 1.0)
+        size_h = np.maximum(self.focal * SHAPE_SIZE[shape, 1] / d, 1.0)
+        centre_x = w / 2 + self.focal * lateral[view, slot] / d
+        bottom = h / 2 + self.focal * EYE_HEIGHT / d
+        first = np.clip(np.ceil(centre_x - size_w / 2 - 0.5), 0, w).astype(np.int64)
+        last = np.clip(np.ceil(centre_x + size_w / 2 - 0.5), 0, w).astype(np.int64)  # exclusive
+        count = last - first
+        # Depth rank within each view (0 = farthest), so nearer landmarks are painted over farther.
+        order = np.lexsort((-d, view))
+        rank = np.empty_like(order)
+        starts = np.searchsorted(view[order], view[order])
+        rank[order] = np.arange(len(order)) - starts
+
+        sprite = np.repeat(np.arange(len(view)), count)  # one entry per covered image column
+        if not len(sprite):
+            return
+        column = first[sprite] + (np.arange(len(sprite)) - np.repeat(np.cumsum(count) - count, count))
+        unoccluded = d[sprite] < column_depth[view[sprite], column]
+        sprite, column = sprite[unoccluded], column[unoccluded]
+        u = (column + 0.5 - centre_x[sprite]) / size_w[sprite]  # across, in [-0.5, 0.5]
+        v = (bottom[sprite, None] - self.row_centre[None, :]) / size_h[sprite, None]  # up, (C, H)
+        covered, light = _shape_mask(shape[sprite], u[:, None], v)
+        colour = LANDMARK_RGB[ids[sprite]] * sprite_brightness(d[sprite])[:, None]  # (C, 3)
+        for r in range(int(rank.max()) + 1):
+            sel = np.flatnonzero(rank[sprite] == r)
+            ci, row = np.nonzero(covered[sel])
+            s = sel[ci]
+            image[view[sprite[s]], row, column[s]] = (colour[s] * light[s, row][:, None]).astype(np.uint8)
+
+
+def _shape_mask(shape: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coverage and shading of each shape at sprite coordinates u (across) and v (up, 0..1)."""
+    inside_box = (v >= 0) & (v < 1) & (np.abs(u) <= 0.5)
+    radial = (2 * u) ** 2 + (2 * v - 1) ** 2
+    pillar, ball, cube, cone = (shape[:, None] == SHAPES.index(s) for s in SHAPES)
+    covered = inside_box & np.where(
+        ball, radial <= 1.0, np.where(cone, np.abs(2 * u) <= 1.0 - v, True)
+    )
+    round_shade = np.sqrt(np.clip(1.0 - (2 * u) ** 2, 0.0, 1.0))
+    light = np.select(
+        [pillar, ball, cube],
+        [0.6 + 0.4 * round_shade, 0.5 + 0.5 * np.sqrt(np.clip(1.0 - radial, 0.0, 1.0)), np.where(v > 0.82, 1.0, 0.8)],
+        default=0.65 + 0.35 * (1.0 - np.abs(2 * u)),
+    )
+    return covered & (pillar | ball | cube | cone), light.astype(np.float32)

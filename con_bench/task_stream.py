@@ -1,0 +1,82 @@
+"""The Continual Object Navigation task stream, shared by every con-bench env.
+
+A stream lives in one persistent scene and issues object goals one after another. This module owns
+the protocol rules and the step accounting, for B streams at once (the single envs use B = 1):
+
+- a task ends on success or after ``task_max_steps`` steps (timeout); the next goal is then drawn
+  uniformly from the scene's objects, never the goal just ended and never one already satisfied at
+  the agent's current pose; goals may repeat later;
+- the stream truncates after ``max_steps`` steps (``None``: never) and never terminates.
+
+Envs decide what counts as reaching a goal; the stream only counts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StreamStep:
+    """What one step did to each stream, (B,) arrays."""
+
+    task_success: np.ndarray  # the task ended this step by reaching its goal
+    task_timeout: np.ndarray  # the task ended this step at its step cap
+    truncated: np.ndarray  # the stream reached max_steps
+
+    @property
+    def task_ended(self) -> np.ndarray:
+        return self.task_success | self.task_timeout
+
+
+class TaskStreams:
+    def __init__(self, num_streams: int, task_max_steps: int, max_steps: int | None):
+        if task_max_steps < 1:
+            raise ValueError(f"task_max_steps must be >= 1, got {task_max_steps}")
+        if max_steps is not None and max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1 or None, got {max_steps}")
+        self.task_max_steps = task_max_steps
+        self.max_steps = max_steps
+        self.goal = np.full(num_streams, -1, dtype=np.int64)
+        self.task_index = np.zeros(num_streams, dtype=np.int64)
+        self.task_step = np.zeros(num_streams, dtype=np.int64)
+        self.step_count = np.zeros(num_streams, dtype=np.int64)
+        self.shortest_path_length = np.zeros(num_streams, dtype=np.int64)
+
+    def restart(self, b: int) -> None:
+        """Start stream b afresh (a new scene); the caller then draws its first goal."""
+        self.goal[b] = -1
+        self.task_index[b] = -1  # begin_task makes the first task index 0
+        self.step_count[b] = 0
+
+    def begin_task(
+        self, b: int, rng: np.random.Generator, scene_goals: np.ndarray, satisfied: np.ndarray | None = None
+    ) -> int:
+        """Draw stream b's next goal from ``scene_goals``, skipping the current goal and any goal for
+        which ``satisfied`` (a bool mask over ``scene_goals``) is already true at the agent's pose."""
+        allowed = scene_goals != self.goal[b]
+        if satisfied is not None:
+            allowed &= ~satisfied
+        choices = scene_goals[allowed]
+        if len(choices) == 0:
+            raise RuntimeError(f"no goal can follow goal {self.goal[b]} among scene goals {scene_goals.tolist()}")
+        self.goal[b] = choices[rng.integers(len(choices))]
+        self.task_index[b] += 1
+        self.task_step[b] = 0
+        return int(self.goal[b])
+
+    def step(self, reached: np.ndarray, index: np.ndarray | None = None) -> StreamStep:
+        """Count one step of the streams in ``index`` (all when None); ``reached`` (B,) says whose
+        agents reached their goal. The caller must call begin_task for every stream whose task ended."""
+        stepped = np.ones(len(self.goal), dtype=bool) if index is None else np.isin(np.arange(len(self.goal)), index)
+        self.step_count += stepped
+        self.task_step += stepped
+        success = stepped & reached
+        timeout = stepped & ~success & (self.task_step >= self.task_max_steps)
+        if self.max_steps is None:
+            truncated = np.zeros_like(success)
+        else:
+            truncated = stepped & (self.step_count >= self.max_steps)
+        return StreamStep(task_success=success, task_timeout=timeout, truncated=truncated)
