@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from con_bench.planning import NavGraph, distances_to, greedy_action
+from con_bench.planning import NavGraph, PrivilegedScene, distances_to, greedy_action
 
 UNKNOWN, FREE, WALL = 0, 1, 2
 
@@ -29,9 +29,9 @@ class OracleExpert:
 
     def act(self, observation: dict, info: dict) -> int:
         priv = info["privileged"]
-        nav: NavGraph = priv["nav_graph"]
+        nav: NavGraph = priv["scene"].nav_graph
         state = priv["pose"]
-        distance = priv["goal_distance"][observation["goal"]]
+        distance = priv["scene"].goal_distance[observation["goal"]]
         if nav.stop_action is not None and distance[state] == 1:
             return nav.stop_action  # standing at the goal: one action (stop) left
         action = greedy_action(nav.next_state, distance, state, nav.move_actions)
@@ -101,7 +101,7 @@ class ExploringExpert:
 
     def act(self, observation: dict, info: dict) -> int:
         priv = info["privileged"]
-        nav: NavGraph = priv["nav_graph"]
+        nav: NavGraph = priv["scene"].nav_graph
         belief, objects = self.observe(priv)
         action = self.plan(int(observation["goal"]), priv["pose"], nav, belief, objects)
         if self.rng.random() < self.noise():
@@ -111,16 +111,18 @@ class ExploringExpert:
 
     def observe(self, priv: dict) -> tuple[np.ndarray, np.ndarray]:
         """Fold the current view into memory; return the belief (memory plus what is in view)."""
-        nav: NavGraph = priv["nav_graph"]
+        scene: PrivilegedScene = priv["scene"]
+        nav = scene.nav_graph
         if self.memory is None:
             self.memory = np.full(nav.num_cells + 1, UNKNOWN, dtype=np.int8)
             self.memory[-1] = WALL
             self.memory_object = np.full(nav.num_cells, -1, dtype=np.int64)
+            self._cell_object = np.full(nav.num_cells, -1, dtype=np.int64)  # read only where visible
+            for goal, cells in scene.object_cells.items():
+                self._cell_object[list(cells)] = goal
         visible = priv["visible_cells"]
-        seen = np.where(np.asarray(priv["walls"]).ravel()[visible], WALL, FREE).astype(np.int8)
-        seen_object = np.full(len(visible), -1, dtype=np.int64)
-        for goal, cell in priv["object_cells"].items():
-            seen_object[visible == cell] = goal
+        seen = np.where(scene.blocked_cells[visible], WALL, FREE).astype(np.int8)
+        seen_object = self._cell_object[visible]
         keep = visible if self.keep_ratio >= 1.0 else visible[self.rng.random(len(visible)) < self.keep_ratio]
         kept = np.isin(visible, keep)
         self.memory[visible[kept]] = seen[kept]

@@ -10,6 +10,7 @@ exploring expert replans whenever its map changes, which is most steps while exp
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -32,6 +33,18 @@ class NavGraph:
     @property
     def num_states(self) -> int:
         return len(self.state_cell)
+
+
+@dataclass(frozen=True)
+class PrivilegedScene:
+    """The static ground truth of one scene, shared by reference with privileged agents every step
+    (under ``info["privileged"]["scene"]``); its arrays are read-only."""
+
+    nav_graph: NavGraph
+    goal_distance: np.ndarray  # (num_goal_classes, S) actions to success from each state; int32 max = unreachable
+    blocked_cells: np.ndarray  # (n_cells,) bool, cells an agent cannot enter
+    object_cells: dict[int, tuple[int, ...]]  # goal id -> the cells holding an instance of it
+    layout: Any  # the env's own scene description (a MazeLayout for ConMaze)
 
 
 def distances_to(next_state: np.ndarray, targets: np.ndarray, step_cost: np.ndarray | None = None) -> np.ndarray:

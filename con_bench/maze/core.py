@@ -26,7 +26,7 @@ from con_bench.maze.layout import (
     generate_layout,
 )
 from con_bench.maze.raycaster import MazeRenderer
-from con_bench.planning import NavGraph, distances_to
+from con_bench.planning import NavGraph, PrivilegedScene, distances_to
 from con_bench.task_stream import StreamStep, TaskStreams
 
 ACTION_NAMES = ("move_forward", "turn_left", "turn_right", "stop")
@@ -78,6 +78,7 @@ class ConMazeCore:
 
         b = num_mazes
         self.layouts: list[MazeLayout | None] = [None] * b
+        self.scenes: list[PrivilegedScene | None] = [None] * b
         self.walls = np.ones((b, GRID_SIZE, GRID_SIZE), dtype=bool)
         self.textures = np.zeros((b, TEXTURE_SIZE, TEXTURE_SIZE, 3), dtype=np.uint8)
         self.backgrounds = np.zeros((b, height, 3), dtype=np.float32)
@@ -102,6 +103,7 @@ class ConMazeCore:
         for b in indices:
             b = int(b)
             layout = self.layouts[b]
+            self.scenes[b] = self._privileged_scene(b)
             self.pose[b] = layout.start_cell * NUM_HEADINGS + layout.start_heading
             self.streams.restart(b)
             self.begin_task(b, rngs[b])
@@ -137,7 +139,7 @@ class ConMazeCore:
         maze, pose = np.nonzero(free)
         maze = indices[maze]
         height, width = self.renderer.height, self.renderer.width
-        chunk = max(16, 4_000_000 // (height * width))
+        chunk = max(16, 1_000_000 // (height * width))
         for start in range(0, len(pose), chunk):
             b, p = maze[start : start + chunk], pose[start : start + chunk]
             cells, headings = p // NUM_HEADINGS, p % NUM_HEADINGS
@@ -148,10 +150,23 @@ class ConMazeCore:
             if self.track_visibility:
                 self.visible[b, p] = self.renderer.visible_cells(self.walls[b], cells, headings)
 
-    def nav_graph(self, b: int) -> NavGraph:
-        moves = (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)
-        stop = STOP if self.require_stop else None
-        return NavGraph(self.state_cell, self.next_pose[b], self.free_next_pose, self.entered_cell, moves, stop)
+    def _privileged_scene(self, b: int) -> PrivilegedScene:
+        layout = self.layouts[b]
+        nav = NavGraph(
+            state_cell=_read_only(self.state_cell),
+            next_state=_read_only(self.next_pose[b]),
+            free_next_state=_read_only(self.free_next_pose),
+            entered_cell=_read_only(self.entered_cell),
+            move_actions=(MOVE_FORWARD, TURN_LEFT, TURN_RIGHT),
+            stop_action=STOP if self.require_stop else None,
+        )
+        return PrivilegedScene(
+            nav_graph=nav,
+            goal_distance=_read_only(self.goal_distance[b]),
+            blocked_cells=_read_only(layout.walls.ravel()),
+            object_cells={int(g): (int(c),) for g, c in zip(layout.landmark_ids, layout.landmark_cells)},
+            layout=layout,
+        )
 
     # -- the task protocol ----------------------------------------------------------------------
     def begin_task(self, b: int, rng: np.random.Generator) -> None:
@@ -191,16 +206,18 @@ class ConMazeCore:
 
     def privileged(self, b: int) -> dict:
         """Ground truth for privileged agents (experts); never part of the public observation."""
-        layout = self.layouts[b]
         p = int(self.pose[b])
         cell = p // NUM_HEADINGS
         return {
             "pose": p,
             "cell": (cell // GRID_SIZE, cell % GRID_SIZE),
             "heading": p % NUM_HEADINGS,
-            "walls": layout.walls,
-            "object_cells": dict(zip(layout.landmark_ids.tolist(), layout.landmark_cells.tolist())),
             "visible_cells": self.visible_cells(b),
-            "goal_distance": self.goal_distance[b],
-            "nav_graph": self.nav_graph(b),
+            "scene": self.scenes[b],
         }
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    view = array.view()
+    view.flags.writeable = False
+    return view

@@ -100,11 +100,7 @@ class ConMazeEnv(gym.Env):
     def step(self, action):
         if self._core.layouts[0] is None:
             raise RuntimeError("call reset() before step()")
-        try:
-            valid = action == int(action) and 0 <= int(action) < self._core.num_actions
-        except (TypeError, ValueError):
-            valid = False
-        if not valid:
+        if not self.action_space.contains(action):
             raise invalid_action_error(action, self._core.num_actions)
         self._action[0] = int(action)
         outcome = self._core.step(self._action, [self.np_random])

@@ -91,9 +91,9 @@ def cast_rays(
             h = np.flatnonzero(hit)
             depth[active[h]] = next_boundary[h, axis[h]] - delta[h, axis[h]]
             side[active[h]] = 1 - axis[h]  # crossing a row boundary = moving along rows = side 1
-            keep = ~hit
+            keep = np.flatnonzero(~hit)  # take() with indices is several times faster than a mask
             active, cell, next_boundary, delta, step, scene = (
-                active[keep], cell[keep], next_boundary[keep], delta[keep], step[keep], scene[keep]
+                a.take(keep, axis=0) for a in (active, cell, next_boundary, delta, step, scene)
             )
     # Hit position along the face: the coordinate not crossed at the hit.
     hit_point = origin + depth[:, None] * direction
@@ -185,12 +185,12 @@ class MazeRenderer:
 
         tex_col = np.minimum((hits.frac * TEXTURE_SIZE).astype(np.int64), TEXTURE_SIZE - 1).reshape(n, w)
         shade = wall_brightness(depth) * np.where(hits.side.reshape(n, w) == 1, SIDE_SHADE, 1.0)
-        strips = textures[np.arange(n)[:, None], :, tex_col]  # (N, W, T, 3)
+        strips = textures[np.arange(n)[:, None], :, tex_col]  # (N, W, T, 3), small: W * T per view
         strips = (strips * shade[:, :, None, None].astype(np.float32)).astype(np.uint8)
-        palette = np.concatenate(
-            [strips.reshape(n, w * TEXTURE_SIZE, 3), backgrounds.astype(np.uint8)], axis=1
-        ).reshape(-1, 3)
-        image = palette[pixel]  # (N, H, W, 3) uint8
+        palette = np.concatenate([strips.reshape(n, w * TEXTURE_SIZE, 3), backgrounds.astype(np.uint8)], axis=1)
+        # Gathering 3-byte items as one opaque dtype is ~7x faster than fancy-indexing (M, 3) rows.
+        rgb_items = palette.reshape(-1, 3).view(np.dtype((np.void, 3))).ravel()
+        image = np.take(rgb_items, pixel).view(np.uint8).reshape(n, h, w, 3)
         self._draw_landmarks(image, landmark_ids, landmark_cells, origin, forward, right, depth, grid)
         return image
 
