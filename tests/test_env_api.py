@@ -11,8 +11,8 @@ from con_bench.maze import PUBLIC_INFO_KEYS, ConMazeEnv, ConMazeVectorEnv
 
 
 def test_gymnasium_check_env():
-    check_env(ConMazeEnv(render_mode="rgb_array"), skip_render_check=False)
-    check_env(ConMazeEnv(require_stop=True, image_size=(48, 80)))
+    check_env(gym.make("ConMaze-v0", render_mode="rgb_array").unwrapped, skip_render_check=False)
+    check_env(gym.make("ConMaze-v0", require_stop=True, image_size=(48, 80)).unwrapped)
 
 
 def test_stable_baselines3_check_env():

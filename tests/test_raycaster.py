@@ -3,7 +3,7 @@
 import numpy as np
 
 from con_bench.maze.layout import GRID_SIZE, LANDMARKS
-from con_bench.maze.raycaster import MazeRenderer
+from con_bench.maze.raycaster import SIDE_SHADE, MazeRenderer, cast_rays
 
 EAST, WEST = 1, 3
 RED_PILLAR = 0
@@ -67,9 +67,21 @@ def test_adjacent_wall_fills_the_view_and_far_walls_are_darker():
 def test_sides_are_shaded_differently():
     renderer = MazeRenderer(64, 64)
     walls = _corridor()
-    view = _render(renderer, walls, [], 7 * GRID_SIZE + 5, EAST)
-    side_wall = view[32, 2].astype(int).sum()  # a corridor wall at the left edge, also near
-    assert side_wall != view[32, 32].astype(int).sum()
+    start = 7 * GRID_SIZE + 1
+    # Both walls are half a cell away and share the texture; only the face orientation differs.
+    column_face = _render(renderer, walls, [], start, WEST)[32, 32].astype(float)
+    row_face = _render(renderer, walls, [], start, 0)[32, 32].astype(float)  # facing north
+    np.testing.assert_allclose(row_face / column_face, SIDE_SHADE, atol=0.02)
+
+
+def test_ray_geometry():
+    walls = _corridor()[None]
+    origin = np.array([[7.5, 1.5], [7.5, 1.5], [7.5, 3.5]])
+    direction = np.array([[0.0, 1.0], [-1.0, 0.0], [-1.0, 1.0]])
+    hits = cast_rays(walls, np.zeros(3, dtype=int), origin, direction)
+    np.testing.assert_allclose(hits.depth, [12.5, 0.5, 0.5])
+    assert hits.side.tolist() == [0, 1, 1]
+    np.testing.assert_allclose(hits.frac, [0.5, 0.5, 0.0], atol=1e-9)
 
 
 def test_visible_cells_follow_line_of_sight():
