@@ -21,16 +21,20 @@ import numpy as np
 import con_bench  # noqa: F401  (registers ConMaze-v0)
 
 
-def conmaze_single(steps: int, image_size: int, rng: np.random.Generator) -> float:
-    env = gym.make("ConMaze-v0", image_size=image_size)
-    actions = rng.integers(env.action_space.n, size=steps)
+def random_steps_per_second(env: gym.Env, actions: np.ndarray, seed: int) -> float:
+    """Step ``env`` through ``actions``, resetting whenever an episode ends; reset time counts."""
     start = time.perf_counter()
-    env.reset(seed=int(rng.integers(1 << 30)))
+    env.reset(seed=seed)
     for a in actions:
         _, _, terminated, truncated, _ = env.step(int(a))
         if terminated or truncated:
             env.reset()
-    return steps / (time.perf_counter() - start)
+    return len(actions) / (time.perf_counter() - start)
+
+
+def conmaze_single(steps: int, image_size: int, rng: np.random.Generator) -> float:
+    env = gym.make("ConMaze-v0", image_size=image_size)
+    return random_steps_per_second(env, rng.integers(3, size=steps), int(rng.integers(1 << 30)))
 
 
 def conmaze_vector(num_envs: int, stream_steps: int, image_size: int, rng: np.random.Generator) -> float:
@@ -68,14 +72,8 @@ def minigrid_rgb(steps: int, rng: np.random.Generator) -> float:
     from minigrid.wrappers import RGBImgPartialObsWrapper
 
     env = RGBImgPartialObsWrapper(gym.make("MiniGrid-FourRooms-v0"))
-    actions = rng.integers(3, size=steps)  # left, right, forward, as ConMaze
-    start = time.perf_counter()
-    env.reset(seed=int(rng.integers(1 << 30)))
-    for a in actions:
-        _, _, terminated, truncated, _ = env.step(int(a))
-        if terminated or truncated:
-            env.reset()
-    return steps / (time.perf_counter() - start)
+    # Actions 0-2 are left, right, forward: the same three moves as ConMaze.
+    return random_steps_per_second(env, rng.integers(3, size=steps), int(rng.integers(1 << 30)))
 
 
 def main() -> None:

@@ -45,6 +45,23 @@ def _observation_space(height: int, width: int) -> spaces.Dict:
     )
 
 
+def _build_core(
+    num_mazes: int,
+    render_mode: str | None,
+    image_size: int | tuple[int, int] = 64,
+    fov_degrees: float = 90.0,
+    max_steps: int | None = 5000,
+    task_max_steps: int = 500,
+    require_stop: bool = False,
+    privileged: bool = False,
+) -> ConMazeCore:
+    if render_mode is not None and render_mode != "rgb_array":
+        raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+    return ConMazeCore(
+        num_mazes, _image_shape(image_size), fov_degrees, task_max_steps, max_steps, require_stop, privileged
+    )
+
+
 def invalid_action_error(action: Any, num_actions: int) -> ValueError:
     names = ", ".join(f"{i}={name}" for i, name in enumerate(ACTION_NAMES[:num_actions]))
     return ValueError(f"invalid action {action!r} for ConMaze action space Discrete({num_actions}) ({names})")
@@ -75,13 +92,12 @@ class ConMazeEnv(gym.Env):
         require_stop: bool = False,
         privileged: bool = False,
     ):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self._core = _build_core(
+            1, render_mode, image_size, fov_degrees, max_steps, task_max_steps, require_stop, privileged
+        )
         self.render_mode = render_mode
         self.privileged = privileged
-        height, width = _image_shape(image_size)
-        self._core = ConMazeCore(1, (height, width), fov_degrees, task_max_steps, max_steps, require_stop, privileged)
-        self.observation_space = _observation_space(height, width)
+        self.observation_space = _observation_space(self._core.renderer.height, self._core.renderer.width)
         self.action_space = spaces.Discrete(self._core.num_actions)
         self._all = np.zeros(1, dtype=np.int64)
         self._action = np.zeros(1, dtype=np.int64)
@@ -148,27 +164,15 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self,
-        num_envs: int,
-        render_mode: str | None = None,
-        image_size: int | tuple[int, int] = 64,
-        fov_degrees: float = 90.0,
-        max_steps: int | None = 5000,
-        task_max_steps: int = 500,
-        require_stop: bool = False,
-        privileged: bool = False,
-    ):
+    def __init__(self, num_envs: int, render_mode: str | None = None, **settings):
+        """``settings`` are ConMazeEnv's keyword arguments, with the same defaults."""
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self._core = _build_core(num_envs, render_mode, **settings)
         self.num_envs = num_envs
         self.render_mode = render_mode
-        self.privileged = privileged
-        height, width = _image_shape(image_size)
-        self._core = ConMazeCore(num_envs, (height, width), fov_degrees, task_max_steps, max_steps, require_stop, privileged)
-        self.single_observation_space = _observation_space(height, width)
+        self.privileged = self._core.track_visibility
+        self.single_observation_space = _observation_space(self._core.renderer.height, self._core.renderer.width)
         self.single_action_space = spaces.Discrete(self._core.num_actions)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -202,10 +206,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
             raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            if actions.shape == (self.num_envs,) and np.all(np.mod(actions, 1) == 0):
-                actions = actions.astype(np.int64)
-            else:
-                raise ValueError(f"actions must be {self.num_envs} integers, got {actions!r}")
+            raise ValueError(f"actions must be {self.num_envs} integers, got {actions!r}")
         bad = (actions < 0) | (actions >= self._core.num_actions)
         bad &= ~self._needs_reset
         if bad.any():
