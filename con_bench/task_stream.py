@@ -67,10 +67,12 @@ class TaskStreams:
         self.task_step[b] = 0
         return int(self.goal[b])
 
-    def step(self, reached: np.ndarray, index: np.ndarray | None = None) -> StreamStep:
-        """Count one step of the streams in ``index`` (all when None); ``reached`` (B,) says whose
-        agents reached their goal. The caller must call begin_task for every stream whose task ended."""
-        stepped = np.ones(len(self.goal), dtype=bool) if index is None else np.isin(np.arange(len(self.goal)), index)
+    def step(self, reached: np.ndarray, stepped: np.ndarray | None = None) -> StreamStep:
+        """Count one step of the streams selected by the bool mask ``stepped`` (all when None);
+        ``reached`` (B,) says whose agents reached their goal. The caller must call begin_task for
+        every stream whose task ended."""
+        if stepped is None:
+            stepped = np.ones(len(self.goal), dtype=bool)
         self.step_count += stepped
         self.task_step += stepped
         success = stepped & reached

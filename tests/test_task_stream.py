@@ -49,7 +49,7 @@ def test_step_counts_timeouts_and_truncation():
 
 def test_step_of_a_subset_leaves_the_others_alone():
     streams = TaskStreams(3, task_max_steps=100, max_steps=100)
-    outcome = streams.step(np.array([True, True, True]), index=np.array([1]))
+    outcome = streams.step(np.array([True, True, True]), stepped=np.array([False, True, False]))
     assert outcome.task_success.tolist() == [False, True, False]
     assert streams.step_count.tolist() == [0, 1, 0]
 

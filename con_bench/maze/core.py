@@ -185,7 +185,7 @@ class ConMazeCore:
             at_goal &= act == STOP
         reached = np.zeros(self.num_mazes, dtype=bool)
         reached[index] = at_goal
-        outcome = self.streams.step(reached, None if active is None else index)
+        outcome = self.streams.step(reached, active)
         for b in np.flatnonzero(outcome.task_ended):
             self.begin_task(int(b), rngs[b])
         return outcome
@@ -200,9 +200,6 @@ class ConMazeCore:
         if not self.track_visibility:
             raise RuntimeError("visibility is tracked only for privileged envs")
         return np.flatnonzero(self.visible[b, self.pose[b]])
-
-    def goal_text(self, b: int) -> str:
-        return GOAL_TEXT[self.streams.goal[b]]
 
     def privileged(self, b: int) -> dict:
         """Ground truth for privileged agents (experts); never part of the public observation."""

@@ -101,7 +101,6 @@ class ConMazeEnv(gym.Env):
         self.action_space = spaces.Discrete(self._core.num_actions)
         self._all = np.zeros(1, dtype=np.int64)
         self._action = np.zeros(1, dtype=np.int64)
-        self._image = None
 
     @property
     def core(self) -> ConMazeCore:
@@ -130,7 +129,7 @@ class ConMazeEnv(gym.Env):
 
     def render_top_down(self, cell_pixels: int = 16) -> np.ndarray:
         """A map of the whole maze with the landmarks, the agent and its current goal (for humans)."""
-        from con_bench.maze.top_down import render_top_down
+        from con_bench.maze.top_down import render_top_down  # cv2 is slow to import; only maps need it
 
         core = self._core
         return render_top_down(core.layouts[0], int(core.pose[0]), int(core.streams.goal[0]), cell_pixels)
