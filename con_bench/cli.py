@@ -4,16 +4,22 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
 import con_bench
+from con_bench.agent_api import AgentError
 from con_bench.experts import ExploringExpert, OracleExpert
+from con_bench.results import ResultsError, load_results
 from con_bench.rollout import TaskRecord, run_stream
+from con_bench.scoring import DEFAULT_CONTEXT_BIN, METRICS
+from con_bench.splits import OFFICIAL, SPLITS, Protocol
 
 EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
+METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 
 
 def _rollout(args: argparse.Namespace) -> int:
@@ -23,7 +29,7 @@ def _rollout(args: argparse.Namespace) -> int:
         records = run_stream(env, agent, args.seed, on_step=lambda: bar.update(1))
     env.close()
     print(_task_table(records))
-    print(_summary(records))
+    print(_rollout_summary(records))
     return 0
 
 
@@ -35,7 +41,7 @@ def _task_table(records: list[TaskRecord]) -> str:
     return "\n".join(lines)
 
 
-def _summary(records: list[TaskRecord]) -> str:
+def _rollout_summary(records: list[TaskRecord]) -> str:
     done = [r for r in records if not r.cut_off]
     if not done:
         return "no task finished"
@@ -49,10 +55,116 @@ def _summary(records: list[TaskRecord]) -> str:
     )
 
 
+def _figure(entry: dict, digits: int) -> str:
+    if entry["value"] is None:
+        return "—"
+    low, high = entry["ci"]
+    return f"{entry['value']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def results_table(runs: list[dict]) -> str:
+    """One row per run: the summary metrics with their 95% CIs."""
+    rows = [["agent", "env", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "tasks", "notes"]]
+    for r in runs:
+        s = r["summary"]
+        notes = []
+        if r["agent"]["privileged"]:
+            notes.append("privileged")
+        if not r["complete"]:
+            notes.append(f"incomplete ({len(r['finished_seeds'])}/{len(r['seeds'])} envs)")
+        if not r["official_protocol"]:
+            notes.append("unofficial protocol")
+        rows.append([
+            r["agent"]["name"], r["env"]["id"], _figure(s["success_rate"], 3), _figure(s["steps_to_goal"], 1),
+            _figure(s["spl"], 3), f"{s['tasks']} (+{s['cut_off_tasks']} cut off)", ", ".join(notes),
+        ])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def context_table(results: dict) -> str:
+    lines = [f"by context length ({results['curves']['context_bin']}-step bins of task start):"]
+    for b in results["curves"]["by_context"]:
+        cells = "  ".join(f"{METRIC_LABELS[m]} {_figure(b[m], 3 if m != 'steps_to_goal' else 1)}" for m in METRICS)
+        lines.append(f"  {b['start']:>5}-{b['end']:<5} {b['tasks']:>5} tasks  {cells}")
+    return "\n".join(lines)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from con_bench.evaluate import EvalSettings, EvaluationError, evaluate
+
+    official = OFFICIAL.get(args.env)
+    if official is None:
+        print(f"con-bench: no protocol for env {args.env!r}; known: {', '.join(sorted(OFFICIAL))}", file=sys.stderr)
+        return 2
+    protocol = Protocol(
+        env_id=args.env,
+        split=args.split,
+        n_envs=official.n_envs if args.n_envs is None else args.n_envs,
+        steps=official.steps if args.steps is None else args.steps,
+        task_max_steps=official.task_max_steps if args.task_max_steps is None else args.task_max_steps,
+        seed_offset=args.seed_offset,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.agent).stem}-{args.env}"
+    settings = EvalSettings(
+        agent_path=Path(args.agent), protocol=protocol, out_dir=out, workers=args.workers,
+        step_time_limit=args.step_time_limit or None, context_bin=args.context_bin,
+    )
+    try:
+        protocol.seeds()
+        results = evaluate(settings)
+    except (AgentError, ResultsError, ValueError) as error:
+        print(f"con-bench evaluate: {error}", file=sys.stderr)
+        return 2
+    except EvaluationError as error:
+        print(f"con-bench evaluate: {error}", file=sys.stderr)
+        return 1
+    print(results_table([results]))
+    print(context_table(results))
+    print(f"results: {out / 'results.json'}  plots: {out}/*.png")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from con_bench.plots import plot_runs
+
+    try:
+        runs = [load_results(path) for path in args.results]
+    except ResultsError as error:
+        print(f"con-bench compare: {error}", file=sys.stderr)
+        return 2
+    print(results_table(runs))
+    written = plot_runs(runs, args.out)
+    print("plots: " + ", ".join(str(p) for p in written))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
+
+    evaluate = commands.add_parser("evaluate", help="run an agent file through the CON protocol and score it")
+    evaluate.add_argument("agent", help="agent file defining make_agent(spec) (see docs/agents.md)")
+    evaluate.add_argument("--env", default="ConMaze-v0")
+    evaluate.add_argument("--split", choices=sorted(SPLITS), default="test")
+    evaluate.add_argument("--n-envs", type=int, help="environments (default: the official protocol's)")
+    evaluate.add_argument("--steps", type=int, help="steps per environment stream (default: official)")
+    evaluate.add_argument("--task-max-steps", type=int, help="step cap per task (default: official)")
+    evaluate.add_argument("--seed-offset", type=int, default=0, help="skip this many seeds of the split")
+    evaluate.add_argument("--workers", type=int, default=1, help="processes running streams in parallel")
+    evaluate.add_argument("--out", help="output folder (default runs/AGENT-ENV); re-running resumes")
+    evaluate.add_argument("--step-time-limit", type=float, default=10.0, help="seconds per agent call (0: none)")
+    evaluate.add_argument("--context-bin", type=int, default=DEFAULT_CONTEXT_BIN, help="steps per context-length bin")
+    evaluate.set_defaults(run=_evaluate)
+
+    compare = commands.add_parser("compare", help="tabulate and plot several results.json files together")
+    compare.add_argument("results", nargs="+")
+    compare.add_argument("--out", required=True, help="folder for the PNG plots")
+    compare.set_defaults(run=_compare)
+
     rollout = commands.add_parser("rollout", help="run an expert through one CON stream and print every task")
     rollout.add_argument("--env", default="ConMaze-v0")
     rollout.add_argument("--agent", choices=sorted(EXPERTS), default="exploring")
@@ -65,9 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "steps", 1) < 1:
-        print("con-bench: --steps must be >= 1", file=sys.stderr)
-        return 2
+    for name in ("steps", "n_envs", "task_max_steps", "workers"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            print(f"con-bench: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
+            return 2
     return args.run(args)
 
 

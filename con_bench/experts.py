@@ -24,8 +24,8 @@ UNKNOWN, FREE, WALL = 0, 1, 2
 class OracleExpert:
     privileged = True
 
-    def reset(self) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:
+        pass  # stateless
 
     def act(self, observation: dict, info: dict) -> int:
         priv = info["privileged"]
@@ -88,7 +88,10 @@ class ExploringExpert:
             seed=int(rng.integers(2**63)),
         )
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the scene; with ``seed``, also restart the expert's random draws from it."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
         self.memory: np.ndarray | None = None  # (n_cells + 1,) UNKNOWN / FREE / WALL; last = off-grid
         self.memory_object: np.ndarray | None = None  # (n_cells,) object id remembered in each cell
         self.steps = 0

@@ -18,6 +18,18 @@ from dataclasses import dataclass
 import numpy as np
 
 
+# The info keys every env returns on every reset and step (docs/envs.md); agents see only these.
+PUBLIC_INFO_KEYS = (
+    "goal_text",
+    "task_index",
+    "task_step",
+    "task_success",
+    "task_timeout",
+    "shortest_path_length",
+    "stream_step",
+)
+
+
 @dataclass(frozen=True)
 class StreamStep:
     """What one step did to each stream, (B,) arrays."""

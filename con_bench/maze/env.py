@@ -17,16 +17,8 @@ from gymnasium.vector.utils import batch_space
 
 from con_bench.maze.core import ACTION_NAMES, GOAL_TEXT, ConMazeCore
 from con_bench.maze.layout import NUM_LANDMARKS
+from con_bench.task_stream import PUBLIC_INFO_KEYS  # noqa: F401  (re-exported)
 
-PUBLIC_INFO_KEYS = (
-    "goal_text",
-    "task_index",
-    "task_step",
-    "task_success",
-    "task_timeout",
-    "shortest_path_length",
-    "stream_step",
-)
 
 
 def _image_shape(image_size: int | tuple[int, int]) -> tuple[int, int]:
@@ -99,6 +91,7 @@ class ConMazeEnv(gym.Env):
         self.privileged = privileged
         self.observation_space = _observation_space(self._core.renderer.height, self._core.renderer.width)
         self.action_space = spaces.Discrete(self._core.num_actions)
+        self.action_names = ACTION_NAMES[: self._core.num_actions]
         self._all = np.zeros(1, dtype=np.int64)
         self._action = np.zeros(1, dtype=np.int64)
 
@@ -173,6 +166,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         self.privileged = self._core.track_visibility
         self.single_observation_space = _observation_space(self._core.renderer.height, self._core.renderer.width)
         self.single_action_space = spaces.Discrete(self._core.num_actions)
+        self.action_names = ACTION_NAMES[: self._core.num_actions]
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._rngs: list[np.random.Generator] = []

@@ -1,0 +1,109 @@
+"""The agent interface of ``con-bench evaluate``: loading and checking an agent file.
+
+An agent file is a Python file defining ``make_agent(spec)``. It returns an object with
+
+- ``reset()`` — called once at the start of each environment stream (not at each task: memory
+  across tasks is the point). If it accepts a ``seed`` keyword, the evaluator passes the stream's
+  env seed, so a stochastic agent can be reproducible however streams are spread over workers;
+- ``act(observation, info) -> action`` — every step;
+- optionally ``act_batch(observations, infos) -> actions`` — steps B streams at once: ``observations``
+  is a dict of batched arrays (as a Gymnasium vector env returns them), ``infos`` a list of B info
+  dicts. ``reset()`` then starts all B streams, which run in lockstep to the end;
+- optionally ``name`` (shown in results; default: the file's name) and ``privileged = True`` to
+  receive ``info["privileged"]`` (ground truth; such results are reference bounds, not rankable).
+
+Agents see the observation and the public info keys only. See docs/agents.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import inspect
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from con_bench.splits import Protocol
+from con_bench.task_stream import PUBLIC_INFO_KEYS
+
+
+class AgentError(RuntimeError):
+    """An agent file or agent misbehaved; the message names the file and what went wrong."""
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """What ``make_agent`` is told about the task."""
+
+    env_id: str
+    observation_space: gym.Space
+    action_space: gym.Space
+    action_names: tuple[str, ...]
+    protocol: Protocol
+    public_info_keys: tuple[str, ...] = PUBLIC_INFO_KEYS
+
+
+@dataclass
+class LoadedAgent:
+    agent: Any
+    path: Path
+    name: str
+    sha256: str
+    privileged: bool
+    batched: bool
+    reset_takes_seed: bool
+
+    def reset(self, seed: int) -> None:
+        if self.reset_takes_seed:
+            self.agent.reset(seed=seed)
+        else:
+            self.agent.reset()
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
+    path = Path(path).resolve()
+    if not path.is_file():
+        raise AgentError(f"agent file {path} does not exist")
+    if path.suffix != ".py":
+        raise AgentError(f"agent file {path} is not a Python file (.py)")
+    digest = file_sha256(path)
+    module_name = f"con_bench_agent_{digest[:16]}"
+    try:
+        module_spec = importlib.util.spec_from_file_location(module_name, path)
+        module = importlib.util.module_from_spec(module_spec)
+        sys.modules[module_name] = module  # dataclasses and pickling look modules up by name
+        module_spec.loader.exec_module(module)
+    except Exception as error:  # noqa: BLE001 - any import failure is the agent file's
+        sys.modules.pop(module_name, None)
+        raise AgentError(f"agent file {path} failed to import: {type(error).__name__}: {error}") from error
+    make_agent = getattr(module, "make_agent", None)
+    if not callable(make_agent):
+        raise AgentError(f"agent file {path} defines no make_agent(spec) function")
+    try:
+        agent = make_agent(spec)
+    except Exception as error:  # noqa: BLE001
+        raise AgentError(f"agent file {path}: make_agent(spec) raised {type(error).__name__}: {error}") from error
+    for method in ("reset", "act"):
+        if not callable(getattr(agent, method, None)):
+            raise AgentError(f"agent file {path}: the object make_agent returned has no {method}() method")
+    try:
+        reset_takes_seed = "seed" in inspect.signature(agent.reset).parameters
+    except (TypeError, ValueError):
+        reset_takes_seed = False
+    return LoadedAgent(
+        agent=agent,
+        path=path,
+        name=str(getattr(agent, "name", path.stem)),
+        sha256=digest,
+        privileged=bool(getattr(agent, "privileged", False)),
+        batched=callable(getattr(agent, "act_batch", None)),
+        reset_takes_seed=reset_takes_seed,
+    )

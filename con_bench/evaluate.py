@@ -1,0 +1,378 @@
+"""``con-bench evaluate``: run an agent file through the CON protocol and score it.
+
+Streams (one per env seed) run in this process or in ``workers`` spawned processes; each finished
+stream is appended to the run's journal at once, so a killed run resumes where it stopped and a
+failing agent keeps what it finished. Results do not depend on the number of workers: every
+stream starts from its own seed and is reported in seed order.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import threading
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+
+import con_bench
+from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, file_sha256, load_agent
+from con_bench.results import RESULTS_FORMAT, RESULTS_FORMAT_VERSION, Journal, ResultsError, write_json_atomic
+from con_bench.rollout import TaskRecorder
+from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
+from con_bench.splits import OFFICIAL, Protocol
+from con_bench.task_stream import PUBLIC_INFO_KEYS
+
+DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
+PROGRESS_EVERY = 50  # steps between progress reports from worker processes
+
+
+class EvaluationError(RuntimeError):
+    """The run could not finish; results so far are in the output folder."""
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    agent_path: Path
+    protocol: Protocol
+    out_dir: Path
+    workers: int = 1
+    step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
+    context_bin: int = DEFAULT_CONTEXT_BIN
+
+
+class _StreamFailure(Exception):
+    pass
+
+
+class _AgentTimeout(Exception):
+    pass
+
+
+@contextmanager
+def _time_limit(seconds: float | None):
+    """Raise _AgentTimeout in the block after ``seconds`` (SIGALRM: main thread only, and only
+    where the agent returns to Python; a hang inside one C call is caught when it returns)."""
+    if not seconds or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum, frame):
+        raise _AgentTimeout
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def make_eval_env(env_id: str, protocol: Protocol, privileged: bool, num_envs: int | None = None):
+    settings = dict(max_steps=protocol.steps, task_max_steps=protocol.task_max_steps, privileged=privileged)
+    if num_envs is None:
+        return gym.make(env_id, **settings)
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **settings)
+
+
+def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:
+    env = make_eval_env(env_id, protocol, privileged=False)
+    spec = AgentSpec(
+        env_id=env_id,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+        action_names=tuple(env.unwrapped.action_names),
+        protocol=protocol,
+    )
+    env.close()
+    return spec
+
+
+def _public(info: dict, privileged: bool) -> dict:
+    out = {key: info[key] for key in PUBLIC_INFO_KEYS}
+    if privileged:
+        out["privileged"] = info["privileged"]
+    return out
+
+
+def _failure(loaded: LoadedAgent, seed: int, step: int, what: str) -> _StreamFailure:
+    return _StreamFailure(f"agent {loaded.path} failed on env seed {seed} at stream step {step}: {what}")
+
+
+def _describe(error: BaseException, loaded: LoadedAgent) -> str:
+    if isinstance(error, _AgentTimeout):
+        return "exceeded the per-step time limit"
+    frames = [f for f in traceback.extract_tb(error.__traceback__) if Path(f.filename).resolve() == loaded.path]
+    where = f" ({loaded.path.name}:{frames[-1].lineno} in {frames[-1].name})" if frames else ""
+    return f"{type(error).__name__}: {error}{where}"
+
+
+def _call_agent(loaded: LoadedAgent, seed: int, step: int, limit: float | None, call: Callable):
+    try:
+        with _time_limit(limit):
+            return call()
+    except _AgentTimeout as error:
+        raise _failure(loaded, seed, step, f"exceeded the per-step time limit of {limit:g} s") from error
+    except Exception as error:  # noqa: BLE001 - every agent failure is reported the same way
+        raise _failure(loaded, seed, step, _describe(error, loaded)) from error
+
+
+def run_stream_guarded(
+    loaded: LoadedAgent, env: gym.Env, protocol: Protocol, seed: int, limit: float | None, progress: Callable[[int], None]
+) -> list[dict]:
+    """One stream: the agent sees public info only, and a bad action, a raise or a hang stops it."""
+    observation, info = env.reset(seed=seed)
+    _call_agent(loaded, seed, 0, limit, lambda: loaded.reset(seed))
+    recorder = TaskRecorder(observation, info)
+    action_space = env.action_space
+    for step in range(protocol.steps):
+        public = _public(info, loaded.privileged)
+        action = _call_agent(loaded, seed, step, limit, lambda: loaded.agent.act(observation, public))
+        if not action_space.contains(action):
+            raise _failure(loaded, seed, step, f"returned invalid action {action!r} (action space {action_space})")
+        observation, _, terminated, truncated, info = env.step(action)
+        recorder.update(observation, info, terminated or truncated)
+        progress(1)
+        if terminated or truncated:
+            break
+    return [{"env_seed": seed, **r.to_dict()} for r in recorder.records]
+
+
+def run_streams_batched(
+    loaded: LoadedAgent, env_id: str, protocol: Protocol, seeds: list[int], limit: float | None, progress: Callable[[int], None]
+) -> dict[int, list[dict]]:
+    """B streams in lockstep through the env's vector form and the agent's act_batch."""
+    envs = make_eval_env(env_id, protocol, loaded.privileged, num_envs=len(seeds))
+    observations, infos = envs.reset(seed=seeds)
+    _call_agent(loaded, seeds[0], 0, limit, lambda: loaded.reset(seeds[0]))
+    split = lambda obs, i: {k: v[i] for k, v in obs.items()}  # noqa: E731
+    per_env_infos = lambda infos: [  # noqa: E731
+        {k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i]) for k in infos if not k.startswith("_")}
+        for i in range(len(seeds))
+    ]
+    current = per_env_infos(infos)
+    recorders = [TaskRecorder(split(observations, i), current[i]) for i in range(len(seeds))]
+    action_space = envs.single_action_space
+    for step in range(protocol.steps):
+        public = [_public(info, loaded.privileged) for info in current]
+        actions = _call_agent(loaded, seeds[0], step, limit, lambda: loaded.agent.act_batch(observations, public))
+        actions = np.asarray(actions)
+        if actions.shape != (len(seeds),) or not all(action_space.contains(a) for a in actions):
+            raise _failure(loaded, seeds[0], step, f"act_batch returned invalid actions {actions!r} (each in {action_space})")
+        observations, _, terminations, truncations, infos = envs.step(actions)
+        current = per_env_infos(infos)
+        over = bool(terminations.any() or truncations.any())
+        for i, recorder in enumerate(recorders):
+            recorder.update(split(observations, i), current[i], over)
+        progress(len(seeds))
+        if over:
+            break
+    envs.close()
+    return {seed: [{"env_seed": seed, **r.to_dict()} for r in recorders[i].records] for i, seed in enumerate(seeds)}
+
+
+class _Runner:
+    """Runs groups of streams for one loaded agent (in this process or in a worker)."""
+
+    def __init__(self, agent_path: Path, env_id: str, protocol: Protocol, limit: float | None):
+        self.spec = agent_spec(env_id, protocol)
+        self.loaded = load_agent(agent_path, self.spec)
+        self.env_id, self.protocol, self.limit = env_id, protocol, limit
+        self._env = None
+
+    def run(self, seeds: list[int], progress: Callable[[int], None]) -> dict[int, list[dict]]:
+        if self.loaded.batched:
+            return run_streams_batched(self.loaded, self.env_id, self.protocol, seeds, self.limit, progress)
+        if self._env is None:
+            self._env = make_eval_env(self.env_id, self.protocol, self.loaded.privileged)
+        return {s: run_stream_guarded(self.loaded, self._env, self.protocol, s, self.limit, progress) for s in seeds}
+
+
+_worker: dict = {}
+
+
+def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, counter) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    _worker["counter"] = counter
+    try:
+        _worker["runner"] = _Runner(agent_path, env_id, protocol, limit)
+    except AgentError as error:
+        _worker["error"] = str(error)
+
+
+def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]:
+    if "error" in _worker:
+        return {}, _worker["error"]
+    counter, pending = _worker["counter"], [0]
+
+    def progress(n: int) -> None:
+        pending[0] += n
+        if pending[0] >= PROGRESS_EVERY:
+            with counter.get_lock():
+                counter.value += pending[0]
+            pending[0] = 0
+
+    done: dict[int, list[dict]] = {}
+    try:
+        for group in _groups(seeds, _worker["runner"].loaded.batched):
+            done.update(_worker["runner"].run(group, progress))
+    except _StreamFailure as failure:
+        return done, str(failure)
+    return done, None
+
+
+def _groups(seeds: list[int], batched: bool) -> list[list[int]]:
+    return [seeds] if batched else [[s] for s in seeds]
+
+
+def _header(loaded: LoadedAgent, env_id: str, protocol: Protocol) -> dict:
+    return {
+        "format_version": RESULTS_FORMAT_VERSION,
+        "agent_sha256": loaded.sha256,
+        "agent_name": loaded.name,
+        "privileged": loaded.privileged,
+        "env_id": env_id,
+        "protocol": protocol.to_dict(),
+    }
+
+
+def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
+    """Run (or resume) an evaluation; write journal.jsonl, results.json and plots under out_dir and
+    return the results. Raises EvaluationError, after writing partial results, if the agent fails."""
+    from tqdm import tqdm
+
+    from con_bench.plots import plot_runs
+
+    protocol, out_dir = settings.protocol, Path(settings.out_dir)
+    env_id = protocol.env_id
+    if settings.workers < 1:
+        raise ValueError(f"workers must be >= 1, got {settings.workers}")
+    seeds = protocol.seeds()
+    local = _Runner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit)
+    loaded = local.loaded
+
+    journal = Journal(out_dir / "journal.jsonl")
+    header, finished = journal.read()
+    wanted = _header(loaded, env_id, protocol)
+    if header is None:
+        journal.start(wanted)
+    else:
+        for key, value in wanted.items():
+            if key != "agent_name" and header.get(key) != value:
+                raise ResultsError(
+                    f"{journal.path} belongs to another run ({key}: {header.get(key)!r}, this run: {value!r}); "
+                    "use a different --out or delete it"
+                )
+    finished = {s: t for s, t in finished.items() if s in seeds}
+    todo = [s for s in seeds if s not in finished]
+    error: str | None = None
+    started = time.perf_counter()
+
+    bar = tqdm(
+        total=len(seeds) * protocol.steps, initial=len(finished) * protocol.steps, unit="step",
+        desc=f"{loaded.name} on {env_id}", disable=not show_progress, smoothing=0.05,
+    )
+    bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
+
+    def record(done: dict[int, list[dict]]) -> None:
+        for seed, tasks in done.items():
+            journal.add_stream(seed, tasks)
+            finished[seed] = tasks
+        bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
+
+    try:
+        if todo and (settings.workers == 1 or loaded.batched and len(todo) == 1):
+            for group in _groups(todo, loaded.batched):
+                try:
+                    record(local.run(group, bar.update))
+                except _StreamFailure as failure:
+                    error = str(failure)
+                    break
+        elif todo:
+            error = _run_pool(settings, protocol, todo, loaded.batched, bar, record)
+    finally:
+        bar.n = len(finished) * protocol.steps
+        bar.close()
+
+    results = build_results(loaded, env_id, protocol, seeds, finished, error, settings.context_bin)
+    results["run"] = {
+        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "wall_seconds": round(time.perf_counter() - started, 3),
+        "workers": settings.workers,
+    }
+    write_json_atomic(out_dir / "results.json", results)
+    plot_runs([results], out_dir)
+    if error is not None:
+        raise EvaluationError(f"{error}\n{len(finished)} of {len(seeds)} streams finished; they are kept in {out_dir}")
+    return results
+
+
+def _run_pool(settings, protocol, todo, batched, bar, record) -> str | None:
+    context = multiprocessing.get_context("spawn")  # no forked copies of an agent's threads
+    counter = context.Value("q", 0)
+    workers = min(settings.workers, len(todo))
+    jobs = [todo[i::workers] for i in range(workers)] if batched else [[s] for s in todo]
+    error = None
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_init_worker,
+        initargs=(Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, counter),
+    ) as pool:
+        pending = {pool.submit(_run_in_worker, job) for job in jobs}
+        reported = bar.n
+        while pending:
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            for future in done:
+                streams, failure = future.result()
+                record(streams)
+                if failure and error is None:
+                    error = failure
+                    for other in pending:
+                        other.cancel()
+            with counter.get_lock():
+                total = reported + counter.value
+            bar.update(max(0, total - bar.n))
+            pending = {f for f in pending if not f.cancelled()}
+    return error
+
+
+def build_results(
+    loaded: LoadedAgent, env_id: str, protocol: Protocol, seeds: list[int], finished: dict[int, list[dict]],
+    error: str | None, context_bin: int,
+) -> dict:
+    scored_seeds = [s for s in seeds if s in finished]
+    tasks = [task for s in scored_seeds for task in finished[s]]
+    scores = score(tasks, scored_seeds, protocol.steps, context_bin)
+    return {
+        "format": RESULTS_FORMAT,
+        "format_version": RESULTS_FORMAT_VERSION,
+        "con_bench_version": con_bench.__version__,
+        "agent": {
+            "name": loaded.name,
+            "file": loaded.path.name,
+            "sha256": loaded.sha256,
+            "privileged": loaded.privileged,
+            "batched": loaded.batched,
+        },
+        "env": {"id": env_id, "version": gym.spec(env_id).version},
+        "protocol": protocol.to_dict(),
+        "official_protocol": OFFICIAL.get(env_id) == protocol,
+        "seeds": seeds,
+        "finished_seeds": scored_seeds,
+        "complete": error is None and len(scored_seeds) == len(seeds),
+        "error": error,
+        "summary": scores["summary"],
+        "curves": scores["curves"],
+        "tasks": tasks,
+    }
+
+
+__all__ = ["EvalSettings", "EvaluationError", "evaluate", "build_results", "file_sha256"]

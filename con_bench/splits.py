@@ -1,0 +1,65 @@
+"""Seed splits and the official evaluation protocol of every con-bench env.
+
+Seeds index scenes (a seed builds one maze or house). The splits are disjoint ranges, the same for
+every env so a seed never moves between splits:
+
+| split | seeds |
+|---|---|
+| train | 0 .. 999,999 (dataset generation draws only from here) |
+| val   | 1,000,000 .. 1,000,999 |
+| test  | 2,000,000 .. 2,000,999 |
+
+The official protocol evaluates the first ``n_envs`` test seeds for ``steps`` steps each, with the
+env's own task cap, as in the paper (16 environments, 5000 steps, 500 steps per maze task).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+SPLITS: dict[str, range] = {
+    "train": range(0, 1_000_000),
+    "val": range(1_000_000, 1_001_000),
+    "test": range(2_000_000, 2_001_000),
+}
+
+
+@dataclass(frozen=True)
+class Protocol:
+    env_id: str
+    split: str = "test"
+    n_envs: int = 16
+    steps: int = 5000
+    task_max_steps: int = 500
+    seed_offset: int = 0
+
+    def seeds(self) -> list[int]:
+        return split_seeds(self.split, self.n_envs, self.seed_offset)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# The official protocol of each env: what the leaderboard accepts.
+OFFICIAL: dict[str, Protocol] = {
+    "ConMaze-v0": Protocol("ConMaze-v0", task_max_steps=500),
+}
+
+
+def split_seeds(split: str, n: int, offset: int = 0) -> list[int]:
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {sorted(SPLITS)}")
+    seeds = SPLITS[split]
+    if n < 1 or offset < 0 or offset + n > len(seeds):
+        raise ValueError(f"split {split!r} has {len(seeds)} seeds; cannot take {n} from offset {offset}")
+    return list(seeds[offset : offset + n])
+
+
+def split_of(seed: int) -> str | None:
+    return next((name for name, seeds in SPLITS.items() if seed in seeds), None)
+
+
+def official_protocol(env_id: str) -> Protocol:
+    if env_id not in OFFICIAL:
+        raise ValueError(f"no official protocol for env {env_id!r}; known: {sorted(OFFICIAL)}")
+    return OFFICIAL[env_id]
