@@ -119,7 +119,8 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(tmp_path):
     assert without_run(resumed) == without_run(clean)
 
 
-def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_results(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_results(tmp_path, workers):
     agent = agent_file(tmp_path, "crashes", """
         class Crashes:
             def reset(self, seed=None):
@@ -133,12 +134,13 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
     """)
     out = tmp_path / "crash"
     with pytest.raises(EvaluationError) as caught:
-        run(agent, out)
+        run(agent, out, workers=workers)
     message = str(caught.value)
     assert str(agent) in message and "env seed 2000001" in message and "step 57" in message
     assert "ZeroDivisionError" in message and "crashes.py:7 in act" in message
     partial = load_results(out / "results.json")
-    assert not partial["complete"] and partial["finished_seeds"] == [2000000]
+    assert not partial["complete"] and 2000000 in partial["finished_seeds"]
+    assert 2000001 not in partial["finished_seeds"]
     assert partial["error"] and partial["summary"]["tasks"] > 0
 
 
