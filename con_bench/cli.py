@@ -141,6 +141,80 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _submit(args: argparse.Namespace) -> int:
+    from con_bench.leaderboard import Leaderboard, LeaderboardError
+
+    board = Leaderboard(args.leaderboard)
+    try:
+        entry = board.submit(args.results, args.name, args.authors, args.url)
+    except (LeaderboardError, ResultsError) as error:
+        print(f"con-bench submit: {error}", file=sys.stderr)
+        return 2
+    print(f"added {entry['name']!r} to {board.path} (results stored as {board.directory / entry['results_file']})")
+    print(leaderboard_table(board.load(), entry["env_id"]))
+    return 0
+
+
+def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
+    from con_bench.leaderboard import rank
+    from con_bench.splits import OFFICIAL
+
+    blocks = []
+    for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):
+        mine = [e for e in entries if e["env_id"] == env]
+        protocol = OFFICIAL.get(env)
+        title = env if protocol is None else (
+            f"{env}: {protocol.n_envs} test envs x {protocol.steps} steps, tasks capped at {protocol.task_max_steps}"
+        )
+        lines = [title]
+        for heading, group in (("ranked", [e for e in mine if not e["privileged"]]),
+                               ("reference bounds (privileged, not ranked)", [e for e in mine if e["privileged"]])):
+            if not group:
+                continue
+            rows = [["#", "agent", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]]
+            for i, e in enumerate(rank(group), start=1):
+                s = e["summary"]
+                rows.append([str(i) if not e["privileged"] else "-", e["name"], _figure(s["success_rate"], 3),
+                             _figure(s["steps_to_goal"], 1), _figure(s["spl"], 3), e["date"], ", ".join(e["authors"])])
+            widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
+            lines.append(f"  {heading}:")
+            lines.extend("    " + "  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows)
+        if len(lines) == 1:
+            lines.append("  no entries")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) if blocks else "the leaderboard is empty"
+
+
+def _leaderboard(args: argparse.Namespace) -> int:
+    from con_bench.leaderboard import Leaderboard, LeaderboardError
+
+    board = Leaderboard(args.leaderboard)
+    try:
+        entries = board.check() if args.check else board.load()
+    except (LeaderboardError, ResultsError) as error:
+        print(f"con-bench leaderboard: {error}", file=sys.stderr)
+        return 2
+    print(leaderboard_table(entries, args.env))
+    if args.check:
+        print(f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry")
+    if args.serve:
+        _serve(board.directory, args.port)
+    return 0
+
+
+def _serve(directory: Path, port: int) -> None:
+    import functools
+    import http.server
+
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(directory))
+    with http.server.ThreadingHTTPServer(("127.0.0.1", port), handler) as server:
+        print(f"serving {directory} at http://127.0.0.1:{server.server_address[1]}/ (Ctrl-C to stop)", flush=True)
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
@@ -164,6 +238,22 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("results", nargs="+")
     compare.add_argument("--out", required=True, help="folder for the PNG plots")
     compare.set_defaults(run=_compare)
+
+    submit = commands.add_parser("submit", help="check a results.json and add it to the leaderboard")
+    submit.add_argument("results")
+    submit.add_argument("--name", required=True, help="the entry's name, unique per env")
+    submit.add_argument("--authors", nargs="*", default=[])
+    submit.add_argument("--url", default="", help="paper or code (http:// or https://)")
+    submit.add_argument("--leaderboard", default="leaderboard", help="leaderboard folder (default ./leaderboard)")
+    submit.set_defaults(run=_submit)
+
+    board = commands.add_parser("leaderboard", help="print the ranked leaderboard (or check it, or serve its page)")
+    board.add_argument("--env", help="only this env")
+    board.add_argument("--leaderboard", default="leaderboard", help="leaderboard folder (default ./leaderboard)")
+    board.add_argument("--check", action="store_true", help="re-verify every entry against its stored results file")
+    board.add_argument("--serve", action="store_true", help="serve leaderboard/index.html on localhost")
+    board.add_argument("--port", type=int, default=8000)
+    board.set_defaults(run=_leaderboard)
 
     rollout = commands.add_parser("rollout", help="run an expert through one CON stream and print every task")
     rollout.add_argument("--env", default="ConMaze-v0")

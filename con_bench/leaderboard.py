@@ -1,0 +1,208 @@
+"""The leaderboard: ``leaderboard/leaderboard.json``, checked against ``leaderboard/schema.json``.
+
+``submit`` accepts a results file only if it is a complete run of the official protocol on the
+``test`` seeds and every figure in it is what the scorer recomputes from its own task records. The
+full results file is stored as ``leaderboard/results/<sha256>.json`` beside the entry, so anyone can
+re-score an entry (``con-bench leaderboard --check``). Both files are replaced atomically, results
+file first, so the JSON never names a file that is not there.
+
+Ranking: success rate, then SPL, then fewer steps to goal. Privileged entries (they read ground
+truth) are listed apart as reference bounds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+
+import jsonschema
+
+from con_bench.results import ResultsError, load_results, write_bytes_atomic, write_json_atomic
+from con_bench.scoring import score
+from con_bench.splits import official_protocol
+
+SCHEMA_VERSION = 1
+DEFAULT_DIR = Path("leaderboard")
+
+
+class LeaderboardError(ValueError):
+    """A leaderboard file or a submission is not acceptable; the message says which part and why."""
+
+
+def results_sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def check_results(results: dict, origin: str) -> None:
+    """Refuse anything but a complete official run whose figures match its own task records."""
+    env_id = results["env"]["id"]
+    try:
+        official = official_protocol(env_id)
+    except ValueError as error:
+        raise LeaderboardError(f"{origin}: {error}") from None
+    if results["protocol"] != official.to_dict():
+        raise LeaderboardError(
+            f"{origin}: protocol {results['protocol']} is not the official one for {env_id} ({official.to_dict()})"
+        )
+    if results["seeds"] != official.seeds() or results.get("finished_seeds") != official.seeds():
+        raise LeaderboardError(f"{origin}: seeds are not the official test seeds of {env_id}")
+    if not results["complete"] or results.get("error"):
+        raise LeaderboardError(f"{origin}: the run is incomplete ({results.get('error') or 'streams missing'})")
+    _check_streams(results, origin, official.steps, official.task_max_steps)
+    rescored = score(results["tasks"], results["seeds"], official.steps, results["curves"].get("context_bin", 500))
+    for part in ("summary", "curves"):
+        if rescored[part] != results[part]:
+            field = _first_difference(rescored[part], results[part], part)
+            raise LeaderboardError(f"{origin}: '{field}' does not match what its task records score to")
+
+
+def _check_streams(results: dict, origin: str, steps: int, cap: int) -> None:
+    """Task records must tile each stream: consecutive, capped, only the last one cut off."""
+    by_seed: dict[int, list[dict]] = {}
+    for task in results["tasks"]:
+        by_seed.setdefault(task["env_seed"], []).append(task)
+    for seed in results["seeds"]:
+        tasks = by_seed.get(seed, [])
+        step = 0
+        for k, task in enumerate(tasks):
+            where = f"{origin}: env seed {seed} task {k}"
+            if task["task_index"] != k or task["start_step"] != step:
+                raise LeaderboardError(f"{where}: tasks do not follow one another")
+            if not 1 <= task["steps"] <= cap or (task["timeout"] and task["steps"] != cap):
+                raise LeaderboardError(f"{where}: {task['steps']} steps is impossible with a cap of {cap}")
+            if task["success"] + task["timeout"] + task["cut_off"] != 1 or (task["cut_off"] and k != len(tasks) - 1):
+                raise LeaderboardError(f"{where}: a task ends in exactly one of success, timeout or cut off (last only)")
+            step += task["steps"]
+        if step > steps or (tasks and tasks[-1]["cut_off"] and step != steps):
+            raise LeaderboardError(f"{origin}: env seed {seed}: tasks cover {step} steps of a {steps}-step stream")
+
+
+def _first_difference(a, b, path: str) -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            if a.get(key) != b.get(key):
+                return _first_difference(a.get(key), b.get(key), f"{path}.{key}")
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            if x != y:
+                return _first_difference(x, y, f"{path}[{i}]")
+    return path
+
+
+def make_entry(results: dict, sha256: str, name: str, authors: list[str], url: str, date: str | None = None) -> dict:
+    curve = [
+        {k: b[k] for k in ("start", "end", "tasks", "success_rate", "steps_to_goal", "spl")}
+        for b in results["curves"]["by_context"]
+    ]
+    return {
+        "name": name,
+        "authors": list(authors),
+        "url": url,
+        "env_id": results["env"]["id"],
+        "env_version": results["env"]["version"],
+        "protocol": results["protocol"],
+        "con_bench_version": results["con_bench_version"],
+        "date": date or datetime.now(timezone.utc).date().isoformat(),
+        "privileged": results["agent"]["privileged"],
+        "agent_sha256": results["agent"]["sha256"],
+        "summary": results["summary"],
+        "curve": curve,
+        "results_sha256": sha256,
+        "results_file": f"results/{sha256}.json",
+    }
+
+
+def rank(entries: list[dict]) -> list[dict]:
+    def key(e: dict):
+        s = e["summary"]
+        value = lambda m, default: default if s[m]["value"] is None else s[m]["value"]  # noqa: E731
+        return (-value("success_rate", -1.0), -value("spl", -1.0), value("steps_to_goal", float("inf")), e["name"])
+
+    return sorted(entries, key=key)
+
+
+class Leaderboard:
+    def __init__(self, directory: str | Path = DEFAULT_DIR):
+        self.directory = Path(directory)
+        self.path = self.directory / "leaderboard.json"
+        self.schema_path = self.directory / "schema.json"
+
+    def _validator(self) -> jsonschema.Draft202012Validator:
+        try:
+            schema = json.loads(self.schema_path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise LeaderboardError(f"cannot read the leaderboard schema {self.schema_path}: {error}") from None
+        return jsonschema.Draft202012Validator(schema)
+
+    def load(self) -> list[dict]:
+        """The entries, each checked against the schema; a clear error names the entry and field."""
+        if not self.path.exists():
+            return []
+        try:
+            data = json.loads(self.path.read_text())
+        except json.JSONDecodeError as error:
+            raise LeaderboardError(f"{self.path} is not valid JSON: {error.msg} at line {error.lineno}") from None
+        errors = sorted(self._validator().iter_errors(data), key=lambda e: list(e.absolute_path))
+        if errors:
+            raise LeaderboardError(_describe_schema_error(self.path, data, errors[0]))
+        return data["entries"]
+
+    def check(self) -> list[dict]:
+        """Load, then verify every entry's stored results file: present, same SHA-256, and scoring to
+        the entry's figures."""
+        entries = self.load()
+        for i, entry in enumerate(entries):
+            where = f"{self.path}: entry {i} ({entry['name']!r})"
+            path = self.directory / entry["results_file"]
+            if not path.exists():
+                raise LeaderboardError(f"{where}: results file {path} is missing")
+            if results_sha256(path.read_bytes()) != entry["results_sha256"]:
+                raise LeaderboardError(f"{where}: results file {path} does not match results_sha256")
+            results = load_results(path)
+            check_results(results, str(path))
+            expected = make_entry(results, entry["results_sha256"], entry["name"], entry["authors"], entry["url"], entry["date"])
+            if expected != entry:
+                raise LeaderboardError(f"{where}: field '{_first_difference(expected, entry, 'entry')}' differs from its results file")
+        return entries
+
+    def submit(self, results_path: str | Path, name: str, authors: list[str], url: str = "", date: str | None = None) -> dict:
+        results_path = Path(results_path)
+        try:
+            raw = results_path.read_bytes()
+        except OSError as error:
+            raise LeaderboardError(f"cannot read results file {results_path}: {error}") from None
+        results = load_results(results_path)
+        check_results(results, str(results_path))
+        entries = self.load()
+        sha = results_sha256(raw)
+        entry = make_entry(results, sha, name, authors, url, date)
+        for other in entries:
+            if other["results_sha256"] == sha:
+                raise LeaderboardError(f"{results_path} is already on the leaderboard as {other['name']!r}")
+            if other["name"] == name and other["env_id"] == entry["env_id"]:
+                raise LeaderboardError(f"an entry named {name!r} for {entry['env_id']} already exists")
+        new = {"schema_version": SCHEMA_VERSION, "entries": entries + [entry]}
+        errors = list(self._validator().iter_errors(new))
+        if errors:
+            raise LeaderboardError(_describe_schema_error(self.path, new, errors[0]))
+        stored = self.directory / entry["results_file"]
+        stored.parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(stored, raw)
+        write_json_atomic(self.path, new)
+        return entry
+
+
+def _describe_schema_error(path: Path, data: dict, error: jsonschema.ValidationError) -> str:
+    location = list(error.absolute_path)
+    if len(location) >= 2 and location[0] == "entries" and isinstance(location[1], int):
+        entry = data["entries"][location[1]]
+        name = entry.get("name") if isinstance(entry, dict) else None
+        field = ".".join(str(p) for p in location[2:]) or "(the entry itself)"
+        return f"{path}: entry {location[1]} ({name!r}): field '{field}': {error.message}"
+    field = ".".join(str(p) for p in location) or "(top level)"
+    return f"{path}: field '{field}': {error.message}"
+
+
+__all__ = ["Leaderboard", "LeaderboardError", "ResultsError", "check_results", "make_entry", "rank"]

@@ -1,0 +1,195 @@
+"""The leaderboard: schema, submission checks, atomic writes, and the committed leaderboard itself."""
+
+import copy
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from con_bench.cli import main
+from con_bench.evaluate import EvalSettings, evaluate
+from con_bench.leaderboard import Leaderboard, LeaderboardError, rank
+from con_bench.splits import Protocol
+
+REPO_BOARD = Path(__file__).resolve().parent.parent / "leaderboard"
+AGENTS = Path(__file__).resolve().parent.parent / "agents"
+
+
+def committed_results(name: str) -> Path:
+    entry = next(e for e in json.loads((REPO_BOARD / "leaderboard.json").read_text())["entries"] if e["name"] == name)
+    return REPO_BOARD / entry["results_file"]
+
+
+@pytest.fixture
+def board(tmp_path):
+    directory = tmp_path / "board"
+    directory.mkdir()
+    shutil.copy(REPO_BOARD / "schema.json", directory / "schema.json")
+    return Leaderboard(directory)
+
+
+@pytest.fixture
+def random_results(tmp_path):
+    path = tmp_path / "random.json"
+    shutil.copy(committed_results("random"), path)
+    return path
+
+
+def test_the_committed_leaderboard_checks_out(capsys):
+    assert main(["leaderboard", "--check", "--leaderboard", str(REPO_BOARD)]) == 0
+    out = capsys.readouterr().out
+    assert "checked 3 entries" in out
+    ranked, bounds = out.split("reference bounds")
+    assert "random" in ranked and "oracle" in bounds and "exploring expert" in bounds
+
+
+def test_submit_then_list(board, random_results, capsys):
+    entry = board.submit(random_results, "random baseline", ["Ada"], "https://example.org/x", date="2026-01-02")
+    assert entry["date"] == "2026-01-02" and not entry["privileged"]
+    assert (board.directory / entry["results_file"]).read_bytes() == random_results.read_bytes()
+    assert board.check()[0]["name"] == "random baseline"
+    assert main(["leaderboard", "--leaderboard", str(board.directory)]) == 0
+    assert "random baseline" in capsys.readouterr().out
+
+
+def test_duplicates_are_refused(board, random_results, tmp_path):
+    board.submit(random_results, "first", [])
+    with pytest.raises(LeaderboardError, match="already on the leaderboard as 'first'"):
+        board.submit(random_results, "second", [])
+    other = tmp_path / "other.json"
+    shutil.copy(committed_results("oracle"), other)
+    with pytest.raises(LeaderboardError, match="an entry named 'first' for ConMaze-v0 already exists"):
+        board.submit(other, "first", [])
+
+
+def _tampered(path: Path, edit) -> Path:
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_a_tampered_summary_is_rejected(board, random_results):
+    def inflate(d):
+        d["summary"]["success_rate"]["value"] = 0.9
+
+    with pytest.raises(LeaderboardError, match="'summary.success_rate.value' does not match"):
+        board.submit(_tampered(random_results, inflate), "cheater", [])
+    assert not board.path.exists()
+
+
+def test_tampered_task_records_are_rejected(board, random_results):
+    def flip(d):
+        first_timeout = next(t for t in d["tasks"] if t["timeout"])
+        first_timeout["timeout"], first_timeout["success"] = False, True
+
+    with pytest.raises(LeaderboardError, match="does not match what its task records score to"):
+        board.submit(_tampered(random_results, flip), "cheater", [])
+
+
+def test_tasks_must_tile_each_stream(board, random_results):
+    def shift(d):
+        d["tasks"][1]["start_step"] += 1
+
+    with pytest.raises(LeaderboardError, match="task 1: tasks do not follow one another"):
+        board.submit(_tampered(random_results, shift), "cheater", [])
+
+    def shorten_a_timeout(d):
+        next(t for t in d["tasks"] if t["timeout"])["steps"] -= 1
+
+    with pytest.raises(LeaderboardError, match="steps is impossible with a cap of 500"):
+        board.submit(_tampered(random_results, shorten_a_timeout), "cheater", [])
+
+
+def test_unofficial_protocol_and_seeds_are_rejected(board, tmp_path, random_results):
+    small = Protocol("ConMaze-v0", n_envs=2, steps=200, task_max_steps=50)
+    evaluate(EvalSettings(AGENTS / "random_agent.py", small, tmp_path / "small"), show_progress=False)
+    with pytest.raises(LeaderboardError, match="is not the official one"):
+        board.submit(tmp_path / "small" / "results.json", "short", [])
+
+    def val_seeds(d):
+        d["seeds"] = d["finished_seeds"] = [s - 1_000_000 for s in d["seeds"]]
+
+    with pytest.raises(LeaderboardError, match="not the official test seeds"):
+        board.submit(_tampered(random_results, val_seeds), "val", [])
+
+
+def test_bad_entries_fail_the_schema_with_entry_and_field(board, random_results):
+    board.submit(random_results, "good", [])
+    good = json.loads(board.path.read_text())
+    cases = [
+        (lambda e: e["summary"]["success_rate"].update(value=1.5), "field 'summary.success_rate.value'"),
+        (lambda e: e.update(url="javascript:alert(1)"), "field 'url'"),
+        (lambda e: e.pop("results_sha256"), "'results_sha256' is a required property"),
+        (lambda e: e.update(results_sha256="abc"), "field 'results_sha256'"),
+        (lambda e: e["protocol"].update(split="val"), "field 'protocol.split'"),
+        (lambda e: e.update(extra=1), "Additional properties"),
+    ]
+    for edit, message in cases:
+        data = copy.deepcopy(good)
+        edit(data["entries"][0])
+        board.path.write_text(json.dumps(data))
+        with pytest.raises(LeaderboardError) as caught:
+            board.load()
+        assert "entry 0 ('good')" in str(caught.value) or "entry 0" in str(caught.value)
+        assert message in str(caught.value)
+    board.path.write_text("{ not json")
+    with pytest.raises(LeaderboardError, match="is not valid JSON"):
+        board.load()
+
+
+def test_check_catches_a_hand_edited_entry_or_results_file(board, random_results):
+    board.submit(random_results, "good", [])
+    data = json.loads(board.path.read_text())
+    data["entries"][0]["summary"]["spl"]["value"] = 0.5
+    board.path.write_text(json.dumps(data))
+    with pytest.raises(LeaderboardError, match="'entry.summary.spl.value' differs from its results file"):
+        board.check()
+    data["entries"][0]["summary"]["spl"]["value"] = json.loads(random_results.read_text())["summary"]["spl"]["value"]
+    board.path.write_text(json.dumps(data))
+    board.check()
+    stored = board.directory / data["entries"][0]["results_file"]
+    stored.write_text(stored.read_text().replace('"success": false', '"success": true', 1))
+    with pytest.raises(LeaderboardError, match="does not match results_sha256"):
+        board.check()
+
+
+def test_a_failed_write_leaves_the_old_file_intact(board, random_results, monkeypatch, tmp_path):
+    board.submit(random_results, "first", [])
+    before = board.path.read_bytes()
+    other = tmp_path / "oracle.json"
+    shutil.copy(committed_results("oracle"), other)
+
+    real_fsync = os.fsync
+    calls = []
+
+    def fsync_fails_on_the_leaderboard(fd):
+        calls.append(fd)
+        if len(calls) == 2:  # the results file goes first, then the leaderboard itself
+            raise OSError("disk full")
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync_fails_on_the_leaderboard)
+    with pytest.raises(OSError, match="disk full"):
+        board.submit(other, "second", [])
+    assert board.path.read_bytes() == before
+    assert not [p for p in board.directory.iterdir() if p.name.endswith(".tmp")]
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    assert [e["name"] for e in board.check()] == ["first"]
+
+
+def test_rank_orders_by_success_then_spl_then_steps():
+    def entry(name, sr, spl, steps):
+        m = lambda v: {"value": v, "ci": None}  # noqa: E731
+        return {"name": name, "summary": {"success_rate": m(sr), "spl": m(spl), "steps_to_goal": m(steps)}}
+
+    entries = [entry("c", 0.5, 0.4, 100), entry("a", 0.7, 0.1, 300), entry("b", 0.5, 0.4, 90), entry("d", None, None, None)]
+    assert [e["name"] for e in rank(entries)] == ["a", "b", "c", "d"]
+
+
+def test_cli_submit_reports_problems(board, tmp_path, capsys):
+    missing = tmp_path / "missing.json"
+    assert main(["submit", str(missing), "--name", "x", "--leaderboard", str(board.directory)]) == 2
+    assert "cannot read results file" in capsys.readouterr().err
