@@ -215,6 +215,59 @@ def _serve(directory: Path, port: int) -> None:
             pass
 
 
+def _generate(args: argparse.Namespace) -> int:
+    from con_bench.datasets import GenerateSettings, generate
+
+    settings = GenerateSettings(
+        env_id=args.env, out_dir=Path(args.out), n_envs=args.n_envs, traj_len=args.traj_len,
+        label_policy=args.label_policy, seed_offset=args.seed_offset, workers=args.workers, image_size=args.image_size,
+    )
+    try:
+        manifest = generate(settings)
+    except (ResultsError, ValueError) as error:
+        print(f"con-bench generate: {error}", file=sys.stderr)
+        return 2
+    records = manifest["trajectories"]
+    frames = sum(r["length"] for r in records)
+    tasks = sum(r["tasks"] for r in records)
+    size = sum((Path(args.out) / r["file"]).stat().st_size for r in records)
+    print(
+        f"{len(records)} trajectories, {frames} frames, {tasks} tasks ({sum(r['successes'] for r in records)} reached), "
+        f"label policy {manifest['label_policy']}, {size / 2**20:.1f} MiB in {args.out}"
+    )
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.train import TrainConfig, train
+    except ModuleNotFoundError as error:
+        print(f"con-bench train needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
+        return 2
+
+    flags = {k: getattr(args, k) for k in ("data", "out", "model", "protocol", "preset", "segment_len", "batch_size", "lr",
+                                           "epochs", "max_frames", "seed", "checkpoint_every", "device")}
+    try:
+        config = TrainConfig.from_file(args.config, **flags) if args.config else TrainConfig(
+            **{k: v for k, v in flags.items() if v is not None}
+        )
+        if config.model == "spoc" and args.protocol is None:
+            config.protocol = "stateless"
+        if not config.data or not config.out:
+            raise ValueError("--data and --out are required (flags or config file)")
+        summary = train(config, resume=args.resume)
+    except (ResultsError, ValueError, FileNotFoundError) as error:
+        print(f"con-bench train: {error}", file=sys.stderr)
+        return 2
+    if summary.get("in_sync") is False:
+        print("con-bench train: the processes ended with different weights", file=sys.stderr)
+        return 1
+    out = Path(config.out)
+    print(f"trained {summary['steps']} steps on {summary['frames']} frames; policy: {out / 'model.pt'}; agent: {out / 'agent.py'}")
+    print(f"metrics: {out / 'metrics.csv'}; curve: {out / 'training_curve.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
@@ -255,6 +308,35 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--port", type=int, default=8000)
     board.set_defaults(run=_leaderboard)
 
+    gen = commands.add_parser("generate", help="write an imitation dataset of cross-episode trajectories (train split)")
+    gen.add_argument("--env", default="ConMaze-v0")
+    gen.add_argument("--n-envs", type=int, required=True, help="trajectories, one per train scene")
+    gen.add_argument("--traj-len", type=int, default=2000)
+    gen.add_argument("--out", required=True)
+    gen.add_argument("--label-policy", choices=("explorer", "oracle"), default="explorer")
+    gen.add_argument("--workers", type=int, default=1)
+    gen.add_argument("--seed-offset", type=int, default=0, help="skip this many train scenes")
+    gen.add_argument("--image-size", type=int, default=64)
+    gen.set_defaults(run=_generate)
+
+    tr = commands.add_parser("train", help="train StateLinFormer (stateful/stateless) or SPOC on a dataset")
+    tr.add_argument("--config", help="JSON file of TrainConfig fields; flags override it")
+    tr.add_argument("--data")
+    tr.add_argument("--out")
+    tr.add_argument("--model", choices=("statelinformer", "spoc"))
+    tr.add_argument("--protocol", choices=("stateful", "stateless"))
+    tr.add_argument("--preset", choices=("small", "paper"))
+    tr.add_argument("--segment-len", type=int, help="steps per training segment (SPOC: window length, at most 100)")
+    tr.add_argument("--batch-size", type=int)
+    tr.add_argument("--lr", type=float)
+    tr.add_argument("--epochs", type=int)
+    tr.add_argument("--max-frames", type=int, help="frames budget")
+    tr.add_argument("--seed", type=int)
+    tr.add_argument("--checkpoint-every", type=int)
+    tr.add_argument("--device", help="cpu, cuda or auto")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT/latest.pt")
+    tr.set_defaults(run=_train)
+
     rollout = commands.add_parser("rollout", help="run an expert through one CON stream and print every task")
     rollout.add_argument("--env", default="ConMaze-v0")
     rollout.add_argument("--agent", choices=sorted(EXPERTS), default="exploring")
@@ -267,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for name in ("steps", "n_envs", "task_max_steps", "workers"):
+    for name in ("steps", "n_envs", "task_max_steps", "workers", "traj_len", "segment_len", "batch_size", "epochs"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             print(f"con-bench: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)

@@ -1,0 +1,133 @@
+"""Acting latency against context length, and training throughput, of the reference models.
+
+    pip install -e ".[models]" && python benchmarks/agent_speed.py
+
+Per-step acting latency (one stream, batch 1, CPU, small presets, median over a window of steps):
+
+- StateLinFormer is stepped for real through a 5000-step stream; its cost per step is the RWKV-7
+  recurrence, so it should not depend on how much it has seen. (It does, by ~1.3-1.5x, unless
+  denormal floats are flushed: its decaying memory fills with them. ``--keep-denormals`` shows that.)
+- SPOC keeps at most 100 steps of context, so its latency stops growing at 100.
+- "Transformer, unbounded window" is the same SPOC network allowed to attend to the whole stream
+  (recomputed every step, no KV cache): what a fixed-window model avoids and a memory model does not need.
+
+Training throughput: labelled frames per second of forward + backward + AdamW on the small presets,
+StateLinFormer on 4 x 64-step segments (stateful), SPOC on 4 x 100-step windows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from con_bench.models import spoc, statelinformer
+from con_bench.models.encoders import EncoderConfig
+from con_bench.models.policy import flush_denormals
+
+CONTEXTS = (100, 1000, 5000)
+
+
+def _inputs(batch: int, t_len: int = 1):
+    images = torch.randint(0, 256, (batch, t_len, 64, 64, 3), dtype=torch.uint8)
+    goals = torch.randint(0, 15, (batch, t_len))
+    previous = torch.randint(0, 3, (batch, t_len))
+    return images, goals, previous
+
+
+@torch.no_grad()
+def statelinformer_latency(window: int) -> dict[int, float]:
+    model = statelinformer.StateLinFormer(statelinformer.preset("small")).eval()
+    images, goals, previous = _inputs(1, 1)
+    context = model.initial_context(1)
+    for _ in range(30):  # warm up on a throwaway stream
+        _, context = model.act_step(context, images[:, 0], goals[:, 0], previous[:, 0], torch.zeros(1))
+    context = model.initial_context(1)
+    times, out = [], {}
+    for step in range(1, max(CONTEXTS) + 1):
+        start = time.perf_counter()
+        _, context = model.act_step(context, images[:, 0], goals[:, 0], previous[:, 0], torch.zeros(1))
+        times.append(time.perf_counter() - start)
+        if step in CONTEXTS:
+            out[step] = statistics.median(times[-window:])
+    return out
+
+
+@torch.no_grad()
+def spoc_latency(window_steps: int, context_window: int) -> dict[int, float]:
+    config = spoc.preset("small", window=context_window, max_task_steps=max(CONTEXTS))
+    model = spoc.SpocPolicy(config).eval()
+    images, goals, previous = _inputs(1, 1)
+    out = {}
+    for length in CONTEXTS:
+        context = model.initial_context(1)
+        held = min(length, context_window) - 1  # the window as it stands after `length` steps of one task
+        context.tokens[:, :held] = torch.randn(1, held, config.d_model)
+        context.length[:] = held
+        times = []
+        for _ in range(window_steps):
+            start = time.perf_counter()
+            model.act_step(context, images[:, 0], goals[:, 0], previous[:, 0], torch.tensor([length - 1]))
+            times.append(time.perf_counter() - start)
+        out[length] = statistics.median(times)
+    return out
+
+
+def training_frames_per_second(kind: str, steps: int) -> float:
+    if kind == "statelinformer":
+        model, t_len = statelinformer.StateLinFormer(statelinformer.preset("small")), 64
+    else:
+        model, t_len = spoc.SpocPolicy(spoc.preset("small")), 100
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    images, goals, previous = _inputs(4, t_len)
+    labels = torch.randint(0, 3, (4, t_len))
+    state = model.initial_state(4) if kind == "statelinformer" else None
+    times = []
+    for _ in range(steps + 1):
+        start = time.perf_counter()
+        if kind == "statelinformer":
+            logits, state = model(images, goals, previous, state)
+            state = state.detach()
+        else:
+            logits = model(images, goals, previous, torch.arange(t_len).repeat(4, 1))
+        loss = torch.nn.functional.cross_entropy(logits.reshape(-1, 3), labels.reshape(-1))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        times.append(time.perf_counter() - start)
+    return 4 * t_len / statistics.median(times[1:])  # the first step warms up
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--window", type=int, default=100, help="steps per latency median")
+    parser.add_argument("--train-steps", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--keep-denormals", action="store_true", help="measure without flushing denormal floats")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if not args.keep_denormals:
+        flush_denormals()  # as PolicyAgent and the trainer do
+    assert EncoderConfig().num_actions == 3
+    rows = {
+        "StateLinFormer (RWKV-7), memory across the stream": statelinformer_latency(args.window),
+        "SPOC-style Transformer, 100-step window": spoc_latency(args.window, 100),
+        "Transformer, unbounded window (no cache)": spoc_latency(max(5, args.window // 10), max(CONTEXTS)),
+    }
+    width = max(map(len, rows))
+    print(f"per-step acting latency, ms (batch 1, CPU, {torch.get_num_threads()} threads, small presets)")
+    print(f"{'model':<{width}}  " + "  ".join(f"{'ctx ' + str(c):>9}" for c in CONTEXTS) + f"  {'5000/100':>8}")
+    for name, latency in rows.items():
+        cells = "  ".join(f"{latency[c] * 1e3:>9.2f}" for c in CONTEXTS)
+        print(f"{name:<{width}}  {cells}  {latency[5000] / latency[100]:>8.2f}")
+    print()
+    print("training throughput, labelled frames/s (forward + backward + AdamW, batch 4, CPU)")
+    for kind, label in (("statelinformer", "StateLinFormer small, 64-step segments"), ("spoc", "SPOC small, 100-step windows")):
+        print(f"  {label:<40} {training_frames_per_second(kind, args.train_steps):>8,.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,215 @@
+"""Imitation datasets: cross-episode CON trajectories, as in the paper's data protocol.
+
+One trajectory is one long CON stream on a ``train``-split scene, stepped by the behaviour policy
+(the exploring expert with a per-trajectory memory keep ratio and decaying random-action noise) and
+labelled at every step by a label policy looking at the same state:
+
+- ``explorer``: the exploring expert with perfect recall of everything seen along this stream and no
+  noise — the best a memory agent can learn from the same history;
+- ``oracle``: the privileged full-map planner, as in the paper authors' maze data.
+
+On disk (format version 1): ``manifest.json`` plus one shard per trajectory,
+``traj_<index>.npz`` (numpy's zip of arrays, deflate-compressed: lossless), holding
+
+| array | shape, dtype | meaning |
+|---|---|---|
+| ``images`` | (T, H, W, 3) uint8 | observation at step t, before acting |
+| ``goals`` | (T,) int16 | goal id at step t |
+| ``behaviour_actions`` | (T,) int8 | action the env was stepped with at step t |
+| ``label_actions`` | (T,) int8 | the label policy's action at step t (the training target) |
+| ``task_index`` | (T,) int32 | index of the task in progress at step t (boundaries where it changes) |
+| ``task_success`` | (T,) bool | the task succeeded on step t's action |
+| ``task_timeout`` | (T,) bool | the task timed out on step t's action |
+
+The manifest records the env and its settings, the label policy, each shard's seed, length, the
+behaviour knobs drawn for it and the shard's SHA-256. Generation is resumable (finished shards are
+kept) and parallel over trajectories.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import con_bench  # noqa: F401  (registers the envs)
+from con_bench.experts import ExploringExpert, OracleExpert
+from con_bench.results import ResultsError, write_bytes_atomic, write_json_atomic
+from con_bench.splits import split_seeds
+
+DATASET_FORMAT = "con-bench-dataset"
+DATASET_FORMAT_VERSION = 1
+LABEL_POLICIES = ("explorer", "oracle")
+ARRAYS = ("images", "goals", "behaviour_actions", "label_actions", "task_index", "task_success", "task_timeout")
+
+
+@dataclass(frozen=True)
+class GenerateSettings:
+    env_id: str
+    out_dir: Path
+    n_envs: int
+    traj_len: int = 2000
+    label_policy: str = "explorer"
+    seed_offset: int = 0
+    workers: int = 1
+    image_size: int = 64
+    task_max_steps: int | None = None  # the env's default when None
+
+
+def _env_kwargs(settings: GenerateSettings) -> dict:
+    kwargs = {"max_steps": None, "privileged": True, "image_size": settings.image_size}
+    if settings.task_max_steps is not None:
+        kwargs["task_max_steps"] = settings.task_max_steps
+    return kwargs
+
+
+def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tuple[bytes, dict]:
+    """One trajectory as compressed .npz bytes, and its manifest record."""
+    env = gym.make(settings.env_id, **_env_kwargs(settings))
+    rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
+    behaviour = ExploringExpert.behaviour(rng)
+    label = ExploringExpert(keep_ratio=1.0) if settings.label_policy == "explorer" else OracleExpert()
+    observation, info = env.reset(seed=seed)
+    behaviour.reset(seed=seed)
+    label.reset(seed=seed)
+    t_len = settings.traj_len
+    h, w = observation["image"].shape[:2]
+    arrays = {
+        "images": np.empty((t_len, h, w, 3), dtype=np.uint8),
+        "goals": np.empty(t_len, dtype=np.int16),
+        "behaviour_actions": np.empty(t_len, dtype=np.int8),
+        "label_actions": np.empty(t_len, dtype=np.int8),
+        "task_index": np.empty(t_len, dtype=np.int32),
+        "task_success": np.empty(t_len, dtype=bool),
+        "task_timeout": np.empty(t_len, dtype=bool),
+    }
+    for t in range(t_len):
+        arrays["images"][t] = observation["image"]
+        arrays["goals"][t] = observation["goal"]
+        arrays["task_index"][t] = info["task_index"]
+        arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
+        action = behaviour.act(observation, info)
+        arrays["behaviour_actions"][t] = action
+        observation, _, _, _, info = env.step(action)
+        arrays["task_success"][t] = info["task_success"]
+        arrays["task_timeout"][t] = info["task_timeout"]
+    env.close()
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    data = buffer.getvalue()
+    record = {
+        "index": index,
+        "file": f"traj_{index:06d}.npz",
+        "seed": seed,
+        "length": t_len,
+        "tasks": int(arrays["task_index"][-1]) + 1,
+        "successes": int(arrays["task_success"].sum()),
+        "behaviour": {
+            "keep_ratio": behaviour.keep_ratio,
+            "noise_start": behaviour.noise_start,
+            "noise_end": behaviour.noise_end,
+            "noise_decay_steps": behaviour.noise_decay_steps,
+        },
+        "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
+        "sha256": hashlib.sha256(data).hexdigest(),
+    }
+    return data, record
+
+
+def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
+    return generate_trajectory(*args)
+
+
+def _header(settings: GenerateSettings) -> dict:
+    return {
+        "format": DATASET_FORMAT,
+        "format_version": DATASET_FORMAT_VERSION,
+        "con_bench_version": con_bench.__version__,
+        "env_id": settings.env_id,
+        "env_kwargs": {k: v for k, v in _env_kwargs(settings).items() if k != "privileged"},
+        "split": "train",
+        "label_policy": settings.label_policy,
+        "traj_len": settings.traj_len,
+        "arrays": list(ARRAYS),
+    }
+
+
+def read_manifest(directory: str | Path) -> dict:
+    path = Path(directory) / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ResultsError(f"no dataset manifest at {path}") from None
+    except json.JSONDecodeError as error:
+        raise ResultsError(f"{path} is not valid JSON: {error.msg}") from None
+    if manifest.get("format") != DATASET_FORMAT or manifest.get("format_version") != DATASET_FORMAT_VERSION:
+        raise ResultsError(f"{path} is not a con-bench dataset manifest (format version {DATASET_FORMAT_VERSION})")
+    return manifest
+
+
+def manifest_sha256(directory: str | Path) -> str:
+    return hashlib.sha256((Path(directory) / "manifest.json").read_bytes()).hexdigest()
+
+
+def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
+    """Write (or complete) a dataset; returns the manifest."""
+    from tqdm import tqdm
+
+    if settings.label_policy not in LABEL_POLICIES:
+        raise ValueError(f"label policy must be one of {LABEL_POLICIES}, got {settings.label_policy!r}")
+    if settings.traj_len < 1 or settings.workers < 1:
+        raise ValueError("traj_len and workers must be >= 1")
+    seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
+    out = Path(settings.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    header = _header(settings)
+    manifest = {**header, "trajectories": []}
+    if (out / "manifest.json").exists():
+        existing = read_manifest(out)
+        for key, value in header.items():
+            if key != "con_bench_version" and existing.get(key) != value:
+                raise ResultsError(f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out")
+        # Keep the shards that are listed and intact; regenerate anything else.
+        manifest["trajectories"] = [
+            r for r in existing["trajectories"]
+            if r["seed"] in seeds and (out / r["file"]).exists()
+            and hashlib.sha256((out / r["file"]).read_bytes()).hexdigest() == r["sha256"]
+        ]
+    done = {r["seed"] for r in manifest["trajectories"]}
+    todo = [(settings, i + settings.seed_offset, s) for i, s in enumerate(seeds) if s not in done]
+
+    def add(data: bytes, record: dict) -> None:
+        write_bytes_atomic(out / record["file"], data)
+        manifest["trajectories"] = sorted(manifest["trajectories"] + [record], key=lambda r: r["index"])
+        write_json_atomic(out / "manifest.json", manifest)
+
+    bar = tqdm(total=len(seeds), initial=len(done), unit="traj", desc=f"generating {settings.env_id}", disable=not show_progress)
+    if settings.workers == 1 or len(todo) <= 1:
+        for job in todo:
+            add(*_worker(job))
+            bar.update(1)
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(settings.workers, mp_context=context) as pool:
+            for data, record in pool.map(_worker, todo):
+                add(data, record)
+                bar.update(1)
+    bar.close()
+    write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
+def load_trajectory(directory: str | Path, record: dict) -> dict[str, np.ndarray]:
+    path = Path(directory) / record["file"]
+    try:
+        with np.load(path) as data:
+            return {name: data[name] for name in ARRAYS}
+    except (OSError, ValueError, KeyError) as error:
+        raise ResultsError(f"dataset shard {path} is unreadable: {error}") from None

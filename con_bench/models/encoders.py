@@ -1,0 +1,80 @@
+"""Observation encoders shared by StateLinFormer and the SPOC-style baseline.
+
+Images: a small strided CNN trained from scratch. The paper uses a frozen pretrained image encoder;
+no such weights can be fetched offline, so frames are encoded by this CNN instead (for large frames
+such as ConRoom's 394x224, after downscaling to ``input_size``). Goals and previous actions are
+learned embeddings; the previous-action vocabulary has one extra id for "no previous action".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    num_goals: int = 15
+    num_actions: int = 3
+    channels: tuple[int, ...] = (16, 32, 64, 64)
+    input_size: tuple[int, int] | None = None  # resize frames to (H, W) first; None keeps them
+    goal_dim: int = 32
+    action_dim: int = 32
+
+
+MAX_ENCODER_SIDE = 128  # larger frames (ConRoom's 394x224) are downscaled to this longest side
+
+
+def encoder_for(image_shape: tuple[int, ...], num_goals: int, num_actions: int) -> EncoderConfig:
+    """The encoder settings an env's observations call for."""
+    height, width = image_shape[:2]
+    scale = MAX_ENCODER_SIDE / max(height, width)
+    size = None if scale >= 1 else (max(8, round(height * scale)), max(8, round(width * scale)))
+    return EncoderConfig(num_goals=int(num_goals), num_actions=int(num_actions), input_size=size)
+
+
+class ImageEncoder(nn.Module):
+    def __init__(self, config: EncoderConfig, out_dim: int):
+        super().__init__()
+        layers, previous = [], 3
+        for i, width in enumerate(config.channels):
+            layers += [nn.Conv2d(previous, width, 5 if i == 0 else 3, stride=2, padding=2 if i == 0 else 1), nn.GELU()]
+            previous = width
+        self.conv = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(4))
+        self.proj = nn.Linear(previous * 16, out_dim)
+        self.input_size = config.input_size
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 (..., H, W, 3) -> (..., out_dim)."""
+        lead = images.shape[:-3]
+        x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).to(self.proj.weight.dtype) / 255.0
+        if self.input_size is not None and tuple(x.shape[-2:]) != tuple(self.input_size):
+            x = F.interpolate(x, size=self.input_size, mode="area")
+        return self.proj(self.conv(x).flatten(1)).reshape(*lead, -1)
+
+
+class StepEncoder(nn.Module):
+    """o_t = fuse(image_t, goal_t); the decoder input is x_t = in(o_t, a_{t-1})."""
+
+    def __init__(self, config: EncoderConfig, d_model: int):
+        super().__init__()
+        self.config = config
+        self.image = ImageEncoder(config, d_model)
+        self.goal = nn.Embedding(config.num_goals, config.goal_dim)
+        self.action = nn.Embedding(config.num_actions + 1, config.action_dim)  # last id: no previous action
+        self.fuse_observation = nn.Linear(d_model + config.goal_dim, d_model)
+        self.fuse_action = nn.Linear(d_model + config.action_dim, d_model)
+
+    @property
+    def no_action(self) -> int:
+        return self.config.num_actions
+
+    def observation(self, images: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        return self.fuse_observation(torch.cat([self.image(images), self.goal(goals.long())], dim=-1))
+
+    def forward(self, images: torch.Tensor, goals: torch.Tensor, previous_actions: torch.Tensor) -> torch.Tensor:
+        o = F.gelu(self.observation(images, goals))
+        return self.fuse_action(torch.cat([o, self.action(previous_actions.long())], dim=-1))

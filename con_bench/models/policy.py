@@ -1,0 +1,118 @@
+"""Checkpoints and the one agent wrapper every trained model uses.
+
+A checkpoint is a ``torch.save`` dict: ``kind`` ("statelinformer" or "spoc"), ``config`` (the model
+config as a dict), ``state_dict``, and training metadata (protocol, steps, frames, the data manifest's
+SHA-256). ``PolicyAgent`` turns any such model into a con-bench agent: it keeps one context per
+stream (StateLinFormer's RWKV state across the whole stream; SPOC's window, cleared at each task),
+feeds back its previous action, and steps all streams of a worker at once through ``act_batch``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from con_bench.models import spoc, statelinformer
+from con_bench.models.encoders import EncoderConfig
+
+MODELS = {
+    "statelinformer": (statelinformer.StateLinFormer, statelinformer.StateLinFormerConfig, statelinformer.preset),
+    "spoc": (spoc.SpocPolicy, spoc.SpocConfig, spoc.preset),
+}
+
+
+def build_model(kind: str, preset_name: str, encoder: EncoderConfig, **overrides) -> torch.nn.Module:
+    if kind not in MODELS:
+        raise ValueError(f"unknown model {kind!r}; choose from {sorted(MODELS)}")
+    model_class, _, make_preset = MODELS[kind]
+    return model_class(make_preset(preset_name, encoder=encoder, **overrides))
+
+
+def checkpoint_payload(model: torch.nn.Module, **metadata) -> dict:
+    return {"kind": model.kind, "config": model.config.to_dict(), "state_dict": model.state_dict(), **metadata}
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        payload = torch.load(path, map_location=device, weights_only=True)
+        model_class, config_class, _ = MODELS[payload["kind"]]
+        model = model_class(config_class.from_dict(payload["config"]))
+        model.load_state_dict(payload["state_dict"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as error:
+        raise ValueError(f"checkpoint {path} is not a con-bench model checkpoint: {error}") from error
+    return model.to(device).eval(), payload
+
+
+def flush_denormals() -> None:
+    """Process-wide: a decaying recurrent memory drifts into denormal floats, which CPUs process many
+    times slower; without this, StateLinFormer's step time grows along a stream (see
+    benchmarks/agent_speed.py). Values below ~1e-38 become zero; nothing else changes."""
+    torch.set_flush_denormal(True)
+
+
+class PolicyAgent:
+    """A trained model as a con-bench agent (greedy actions unless ``sample``)."""
+
+    privileged = False
+
+    def __init__(self, model: torch.nn.Module, name: str, device: str | torch.device = "cpu", sample: bool = False):
+        self.model, self.name, self.device, self.sample = model, name, torch.device(device), sample
+        flush_denormals()
+        self.rng = torch.Generator(device="cpu")
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.context = None
+        self.previous_actions = None
+        if seed is not None:
+            self.rng.manual_seed(seed)
+
+    def act(self, observation, info) -> int:
+        batched = {k: np.asarray(v)[None] for k, v in observation.items()}
+        return int(self.act_batch(batched, [info])[0])
+
+    def act_batch(self, observations, infos) -> np.ndarray:
+        batch = len(infos)
+        if self.context is None:
+            self.context = self.model.initial_context(batch, self.device)
+            self.previous_actions = torch.full((batch,), self.model.encoder.no_action, dtype=torch.long)
+        images = torch.as_tensor(np.asarray(observations["image"]), device=self.device)
+        goals = torch.as_tensor(np.asarray(observations["goal"]), device=self.device)
+        task_steps = torch.as_tensor([int(i["task_step"]) for i in infos], device=self.device)
+        logits, self.context = self.model.act_step(
+            self.context, images, goals, self.previous_actions.to(self.device), task_steps
+        )
+        if self.sample:
+            actions = torch.multinomial(torch.softmax(logits.float().cpu(), -1), 1, generator=self.rng)[:, 0]
+        else:
+            actions = logits.argmax(-1).cpu()
+        self.previous_actions = actions
+        return actions.numpy()
+
+
+def make_agent_from_checkpoint(
+    path: str | Path, spec=None, device: str | None = None, name: str | None = None, sha256: str | None = None
+) -> PolicyAgent:
+    """Load ``path`` (checking its SHA-256 when given) and check it fits the env of ``spec`` (an
+    AgentSpec) before any step runs."""
+    import hashlib
+
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if sha256 is not None and Path(path).is_file():
+        actual = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        if actual != sha256:
+            raise ValueError(f"checkpoint {path} has SHA-256 {actual[:12]}…, the agent file expects {sha256[:12]}…")
+    model, payload = load_model(path, device)
+    if spec is not None:
+        encoder = model.config.encoder
+        if spec.action_space.n != encoder.num_actions:
+            raise ValueError(f"checkpoint {path} acts with {encoder.num_actions} actions; {spec.env_id} has {spec.action_space.n}")
+        if spec.observation_space["goal"].n != encoder.num_goals:
+            raise ValueError(f"checkpoint {path} knows {encoder.num_goals} goals; {spec.env_id} has {spec.observation_space['goal'].n}")
+    label = name or f"{payload['kind']}-{payload.get('protocol', 'unknown')}"
+    return PolicyAgent(model, label, device)

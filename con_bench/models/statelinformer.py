@@ -1,0 +1,91 @@
+"""StateLinFormer: a linear-attention (RWKV-7) navigator whose memory persists across tasks.
+
+Per step, x_t = o_t ⊕ a_{t-1} (the fused image and goal observation with the previous action) goes
+through an RWKV-7 decoder and an MLP head to action logits. The decoder's state is the agent's
+memory: the trainer carries it across training segments (stateful) or zeroes it (stateless), and at
+evaluation it is carried through the whole stream, across tasks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+from con_bench.models.encoders import EncoderConfig, StepEncoder
+from con_bench.models.rwkv7 import RWKV7, RWKV7Config, RWKV7State
+
+
+@dataclass(frozen=True)
+class StateLinFormerConfig:
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    d_model: int = 192
+    n_layer: int = 4
+    head_size: int = 32
+    chunk_len: int = 16
+
+    @property
+    def rwkv(self) -> RWKV7Config:
+        return RWKV7Config(self.d_model, self.n_layer, self.head_size, self.chunk_len)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "StateLinFormerConfig":
+        encoder = dict(data["encoder"])
+        encoder["channels"] = tuple(encoder["channels"])
+        if encoder.get("input_size") is not None:
+            encoder["input_size"] = tuple(encoder["input_size"])
+        return cls(**{**data, "encoder": EncoderConfig(**encoder)})
+
+
+PRESETS = {
+    # About 2.3M parameters: trains on a laptop CPU.
+    "small": dict(d_model=192, n_layer=4, head_size=32),
+    # The paper's decoder: 18 layers, hidden 512, 32 heads (head size 16).
+    "paper": dict(d_model=512, n_layer=18, head_size=16, encoder=EncoderConfig(channels=(32, 64, 128, 256))),
+}
+
+
+def preset(name: str, encoder: EncoderConfig | None = None, **overrides) -> StateLinFormerConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown StateLinFormer preset {name!r}; choose from {sorted(PRESETS)}")
+    settings = {**PRESETS[name], **overrides}
+    if encoder is not None:  # the env decides goals, actions and frame size; the preset keeps its widths
+        base = settings.get("encoder", EncoderConfig())
+        settings["encoder"] = EncoderConfig(**{**asdict(base), **{k: v for k, v in asdict(encoder).items() if k != "channels"}})
+    return StateLinFormerConfig(**settings)
+
+
+class StateLinFormer(nn.Module):
+    kind = "statelinformer"
+    resets_context_per_task = False  # memory spans the whole stream
+
+    def __init__(self, config: StateLinFormerConfig):
+        super().__init__()
+        self.config = config
+        self.encoder = StepEncoder(config.encoder, config.d_model)
+        self.decoder = RWKV7(config.rwkv)
+        self.head = nn.Sequential(
+            nn.Linear(config.d_model, config.d_model), nn.GELU(), nn.Linear(config.d_model, config.encoder.num_actions)
+        )
+
+    def initial_state(self, batch: int, device=None) -> RWKV7State:
+        return self.decoder.initial_state(batch, device)
+
+    def forward(self, images, goals, previous_actions, state: RWKV7State | None = None, mode: str = "auto"):
+        """images (B, T, H, W, 3) uint8, goals and previous actions (B, T) -> logits (B, T, A), state."""
+        x = self.encoder(images, goals, previous_actions)
+        y, state = self.decoder(x, state, mode)
+        return self.head(y), state
+
+    @torch.no_grad()
+    def act_step(self, context: RWKV7State, images, goals, previous_actions, task_steps):
+        """One step of B streams: (B, H, W, 3), (B,), (B,), (B,) -> logits (B, A), new context."""
+        logits, state = self(images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto")
+        return logits[:, 0], state
+
+    def initial_context(self, batch: int, device=None) -> RWKV7State:
+        return self.initial_state(batch, device)

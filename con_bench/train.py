@@ -1,0 +1,435 @@
+"""``con-bench train``: imitation training of StateLinFormer (stateful or stateless) and SPOC.
+
+StateLinFormer trains on segments of long cross-episode trajectories. Each of the ``batch_size`` rows
+of a batch works through its own queue of trajectories, one ``segment_len`` segment per optimizer
+step. The two protocols differ only in the memory a segment starts from:
+
+- ``stateful``: the detached final state of a row's segment b is the initial state of its segment
+  b+1 (the paper's M_T^(b) -> M_0^(b+1)), across optimizer steps; a row's state is re-initialised
+  only when the row moves on to a new trajectory;
+- ``stateless``: every segment starts from the zero state.
+
+The SPOC baseline trains on windows of at most ``window`` (100) steps inside single tasks.
+
+Loss: cross-entropy of the label action given the behaviour history (behaviour previous actions).
+AdamW, linear learning-rate decay to zero, gradient clipping. Under ``torchrun`` each process takes
+its share of the trajectories and DistributedDataParallel keeps the weights in sync.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from con_bench.datasets import load_trajectory, manifest_sha256, read_manifest
+from con_bench.models.encoders import encoder_for
+from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
+from con_bench.models.rwkv7 import RWKV7State
+
+PROTOCOLS = {"statelinformer": ("stateful", "stateless"), "spoc": ("stateless",)}
+
+
+@dataclass
+class TrainConfig:
+    data: str = ""
+    out: str = ""
+    model: str = "statelinformer"
+    protocol: str = "stateful"
+    preset: str = "small"
+    segment_len: int = 64
+    batch_size: int = 4
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    epochs: int = 10
+    max_frames: int | None = None  # stop after this many labelled frames (all processes together)
+    grad_clip: float = 1.0
+    seed: int = 0
+    checkpoint_every: int = 200  # optimizer steps
+    log_every: int = 10
+    device: str = "auto"
+
+    def check(self) -> None:
+        if self.model not in PROTOCOLS:
+            raise ValueError(f"unknown model {self.model!r}; choose from {sorted(PROTOCOLS)}")
+        if self.protocol not in PROTOCOLS[self.model]:
+            why = " (SPOC has no recurrent memory: it trains on windows inside single tasks)" if self.model == "spoc" else ""
+            raise ValueError(f"protocol {self.protocol!r} is not available for {self.model}{why}; use {PROTOCOLS[self.model]}")
+        for name in ("segment_len", "batch_size", "epochs", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+
+    @classmethod
+    def from_file(cls, path: str | Path, **overrides) -> "TrainConfig":
+        data = json.loads(Path(path).read_text())
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"config file {path}: unknown keys {sorted(unknown)}")
+        return cls(**{**data, **{k: v for k, v in overrides.items() if v is not None}})
+
+
+# -- what each row trains on ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Segment:
+    trajectory: int  # index into the manifest's trajectory list
+    start: int
+    end: int
+    new_trajectory: bool  # the first segment of its trajectory in this row: start from zero memory
+    task_start: int = 0  # SPOC windows: the step at which the window's task began
+
+
+def segment_plan(lengths: list[int], batch_size: int, segment_len: int, epoch: int, seed: int,
+                 rank: int = 0, world: int = 1) -> list[list[Segment]]:
+    """Per batch row, the segments it trains on this epoch, in order. Trajectories are shuffled per
+    epoch, split across processes, and dealt to the least-loaded row; a row reads each trajectory
+    start to end in consecutive segments."""
+    order = np.random.default_rng([seed, epoch]).permutation(len(lengths))[rank::world]
+    rows: list[list[Segment]] = [[] for _ in range(batch_size)]
+    for trajectory in order:
+        row = min(range(batch_size), key=lambda r: len(rows[r]))
+        length = lengths[trajectory]
+        rows[row] += [
+            Segment(int(trajectory), start, min(start + segment_len, length), start == 0)
+            for start in range(0, length, segment_len)
+        ]
+    return rows
+
+
+def window_plan(task_index_per_trajectory: list[np.ndarray], batch_size: int, window: int, epoch: int, seed: int,
+                rank: int = 0, world: int = 1) -> list[list[Segment]]:
+    """SPOC: windows of at most ``window`` steps inside single tasks, shuffled, dealt round-robin."""
+    windows = []
+    for trajectory, task_index in enumerate(task_index_per_trajectory):
+        boundaries = np.flatnonzero(np.diff(task_index)) + 1
+        starts, ends = np.r_[0, boundaries], np.r_[boundaries, len(task_index)]
+        for task_start, task_end in zip(starts, ends):
+            for start in range(task_start, task_end, window):
+                windows.append(Segment(trajectory, int(start), int(min(start + window, task_end)), True, int(task_start)))
+    order = np.random.default_rng([seed, epoch]).permutation(len(windows))[rank::world]
+    rows: list[list[Segment]] = [[] for _ in range(batch_size)]
+    for i, w in enumerate(order):
+        rows[i % batch_size].append(windows[w])
+    return rows
+
+
+def plan_steps(config: TrainConfig, lengths, task_indices, epoch: int, world: int) -> int:
+    """Optimizer steps in an epoch: the longest row of any process (they must step together)."""
+    return max(len(row) for rank in range(world) for row in _plan(config, lengths, task_indices, epoch, rank, world))
+
+
+def _plan(config: TrainConfig, lengths, task_indices, epoch: int, rank: int, world: int) -> list[list[Segment]]:
+    if config.model == "spoc":
+        return window_plan(task_indices, config.batch_size, config.segment_len, epoch, config.seed, rank, world)
+    return segment_plan(lengths, config.batch_size, config.segment_len, epoch, config.seed, rank, world)
+
+
+def carry_state(previous: RWKV7State, segments: list[Segment | None], protocol: str) -> RWKV7State:
+    """The memory each row's next segment starts from (see the module docstring)."""
+    if protocol == "stateless":
+        return previous.reset_rows(torch.ones(len(segments), dtype=torch.bool))
+    fresh = torch.tensor([s is None or s.new_trajectory for s in segments])
+    return previous.reset_rows(fresh)
+
+
+# -- data -------------------------------------------------------------------------------------------
+class TrajectoryStore:
+    """Loads trajectories on demand and keeps the few that batch rows are reading."""
+
+    def __init__(self, directory: Path, records: list[dict], capacity: int):
+        self.directory, self.records, self.capacity = directory, records, capacity
+        self._cache: dict[int, dict] = {}
+
+    def get(self, index: int) -> dict:
+        if index not in self._cache:
+            if len(self._cache) >= self.capacity:
+                self._cache.pop(next(iter(self._cache)))
+            data = load_trajectory(self.directory, self.records[index])
+            previous = np.empty(len(data["behaviour_actions"]), dtype=np.int64)
+            previous[1:] = data["behaviour_actions"][:-1]
+            previous[0] = -1  # replaced by the model's "no previous action" id
+            data["previous_actions"] = previous
+            self._cache[index] = data
+        return self._cache[index]
+
+
+def collate(store: TrajectoryStore, segments: list[Segment | None], length: int, no_action: int, per_task: bool) -> dict:
+    """Batch tensors (B, length, ...) and a mask of real (not padding) steps."""
+    first = next(s for s in segments if s is not None)
+    sample = store.get(first.trajectory)["images"]
+    batch = len(segments)
+    images = np.zeros((batch, length, *sample.shape[1:]), dtype=np.uint8)
+    goals = np.zeros((batch, length), dtype=np.int64)
+    previous = np.full((batch, length), no_action, dtype=np.int64)
+    labels = np.zeros((batch, length), dtype=np.int64)
+    task_steps = np.zeros((batch, length), dtype=np.int64)
+    mask = np.zeros((batch, length), dtype=bool)
+    for row, seg in enumerate(segments):
+        if seg is None:
+            continue
+        data, n = store.get(seg.trajectory), seg.end - seg.start
+        images[row, :n] = data["images"][seg.start : seg.end]
+        goals[row, :n] = data["goals"][seg.start : seg.end]
+        previous[row, :n] = data["previous_actions"][seg.start : seg.end]
+        labels[row, :n] = data["label_actions"][seg.start : seg.end]
+        task_steps[row, :n] = np.arange(seg.start, seg.end) - seg.task_start
+        mask[row, :n] = True
+        if per_task and seg.start == seg.task_start:
+            previous[row, 0] = no_action  # each task is its own episode for SPOC
+    previous[previous < 0] = no_action
+    return {k: torch.from_numpy(v) for k, v in dict(
+        images=images, goals=goals, previous=previous, labels=labels, task_steps=task_steps, mask=mask
+    ).items()}
+
+
+# -- the loop ---------------------------------------------------------------------------------------
+def _save_atomic(payload: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (torch.distributed.get_rank(), world) if world > 1 else (0, 1)
+
+
+def train(config: TrainConfig, resume: bool = False, show_progress: bool = True) -> dict:
+    """Train; returns a summary. Writes metrics.csv, training_curve.png, latest.pt (resumable
+    training state) and model.pt (the policy checkpoint agents load) under ``config.out``."""
+    from tqdm import tqdm
+
+    config.check()
+    flush_denormals()
+    rank, world = _distributed()
+    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if config.device == "auto" else config.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", rank % torch.cuda.device_count())
+    torch.manual_seed(config.seed)
+    out = Path(config.out)
+    data_dir = Path(config.data)
+    manifest = read_manifest(data_dir)
+    records = manifest["trajectories"]
+    if not records:
+        raise ValueError(f"dataset {data_dir} holds no trajectories")
+    data_hash = manifest_sha256(data_dir)
+    store = TrajectoryStore(data_dir, records, capacity=2 * config.batch_size + 2)
+    first = store.get(0)
+    lengths = [r["length"] for r in records]
+    task_indices = [store.get(i)["task_index"] for i in range(len(records))] if config.model == "spoc" else None
+
+    import gymnasium as gym
+
+    import con_bench  # noqa: F401
+
+    env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
+    encoder = encoder_for(first["images"].shape[1:], env.observation_space["goal"].n, env.action_space.n)
+    env.close()
+    model = build_model(config.model, config.preset, encoder).to(device)
+    no_action = model.encoder.no_action
+    core = model
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    steps_per_epoch = [plan_steps(config, lengths, task_indices, e, world) for e in range(config.epochs)]
+    tokens_per_step = config.batch_size * config.segment_len * world
+    total_steps = sum(steps_per_epoch)
+    if config.max_frames is not None:
+        total_steps = min(total_steps, math.ceil(config.max_frames / tokens_per_step))
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
+
+    step, epoch, position, frames, elapsed = 0, 0, 0, 0, 0.0
+    state = core.initial_state(config.batch_size, device) if config.model == "statelinformer" else None
+    latest = out / "latest.pt"
+    if resume and latest.exists():
+        saved = torch.load(latest, map_location=device, weights_only=False)
+        if saved["config"] != asdict(config) or saved["data_manifest_sha256"] != data_hash:
+            raise ValueError(f"{latest} was written with another config or dataset; start a new --out")
+        core.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        schedule.load_state_dict(saved["schedule"])
+        step, epoch, position, frames, elapsed = (saved[k] for k in ("step", "epoch", "position", "frames", "elapsed"))
+        if state is not None:
+            state = RWKV7State(*(t.to(device) for t in saved["memory"]))
+
+    writer = None
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(asdict(config), indent=1))
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(out / "tensorboard")
+        except Exception:  # noqa: BLE001 - TensorBoard is optional
+            writer = None
+    metrics_path = out / "metrics.csv"
+    columns = ["step", "epoch", "frames", "loss", "accuracy", "lr", "frames_per_second", "elapsed_seconds"]
+    if rank == 0 and (not resume or not metrics_path.exists()):
+        with open(metrics_path, "w", newline="") as f:
+            csv.writer(f).writerow(columns)
+
+    def save() -> None:
+        if rank != 0:
+            return
+        meta = dict(protocol=config.protocol, steps=step, frames=frames, data_manifest_sha256=data_hash,
+                    env_id=manifest["env_id"], train_config=asdict(config))
+        _save_atomic(checkpoint_payload(core, **meta), out / "model.pt")
+        write_agent_file(out, f"{config.model}-{config.protocol}")
+        _save_atomic({
+            "config": asdict(config), "data_manifest_sha256": data_hash, "model": core.state_dict(),
+            "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(), "step": step, "epoch": epoch,
+            "position": position, "frames": frames, "elapsed": elapsed,
+            "memory": None if state is None else (state.time_shift.cpu(), state.wkv.cpu(), state.channel_shift.cpu()),
+        }, latest)
+
+    bar = tqdm(total=total_steps, initial=step, unit="step", desc=f"{config.model} {config.protocol}",
+               disable=not show_progress or rank != 0)
+    window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
+    model.train()
+    while step < total_steps and epoch < config.epochs:
+        plan = _plan(config, lengths, task_indices, epoch, rank, world)
+        while position < steps_per_epoch[epoch] and step < total_steps:
+            segments = [row[position] if position < len(row) else None for row in plan]
+            position += 1
+            if all(s is None for s in segments):  # this process has run out; keep DDP in step
+                segments = [next(s for row in plan for s in row)] + [None] * (config.batch_size - 1)
+                idle = True
+            else:
+                idle = False
+            batch = {k: v.to(device) for k, v in collate(store, segments, config.segment_len, no_action,
+                                                          per_task=config.model == "spoc").items()}
+            if config.model == "statelinformer":
+                logits, final = model(batch["images"], batch["goals"], batch["previous"], carry_state(state, segments, config.protocol))
+                state = final.detach()
+            else:
+                logits = model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
+            mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
+            token_loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none")
+            loss = (token_loss * mask.reshape(-1)).sum() / mask.sum().clamp(min=1)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            schedule.step()
+            step += 1
+            n_tokens = int(mask.sum())
+            counts = torch.tensor([n_tokens], device=device)
+            if world > 1:
+                torch.distributed.all_reduce(counts)
+            frames += int(counts)
+            window_loss += float(loss.detach()) * n_tokens
+            window_correct += int(((logits.argmax(-1) == batch["labels"]) & mask).sum())
+            window_tokens += n_tokens
+            if step % config.log_every == 0 or step == total_steps:
+                seconds = time.perf_counter() - window_start
+                elapsed += seconds
+                row = [step, epoch, frames, window_loss / max(1, window_tokens), window_correct / max(1, window_tokens),
+                       schedule.get_last_lr()[0], window_tokens * world / max(seconds, 1e-9), round(elapsed, 3)]
+                if rank == 0:
+                    with open(metrics_path, "a", newline="") as f:
+                        csv.writer(f).writerow(row)
+                    if writer is not None:
+                        for name, value in zip(columns[3:7], row[3:7]):
+                            writer.add_scalar(name, value, frames)
+                bar.set_postfix(loss=f"{row[3]:.3f}", fps=f"{row[6]:.0f}")
+                window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
+            bar.update(1)
+            if step % config.checkpoint_every == 0:
+                save()
+        if position >= steps_per_epoch[epoch]:
+            epoch, position = epoch + 1, 0
+            if state is not None:  # a new epoch deals new trajectories to every row
+                state = core.initial_state(config.batch_size, device)
+    bar.close()
+    save()
+    summary = {"steps": step, "frames": frames, "out": str(out)}
+    if world > 1:
+        summary["in_sync"] = _check_in_sync(core, out, rank, world)
+    if rank == 0:
+        plot_training_curve(metrics_path, out / "training_curve.png", f"{config.model} ({config.protocol})")
+        if writer is not None:
+            writer.close()
+    return summary
+
+
+AGENT_FILE = '''"""{name}, trained by con-bench train; loads model.pt beside this file.
+
+con-bench evaluate {directory}/agent.py --env {env_id}
+"""
+
+from pathlib import Path
+
+from con_bench.models.policy import make_agent_from_checkpoint
+
+CHECKPOINT = Path(__file__).with_name("model.pt")
+CHECKPOINT_SHA256 = "{sha256}"  # pins the weights: results name this file's hash
+
+
+def make_agent(spec):
+    return make_agent_from_checkpoint(CHECKPOINT, spec, name="{name}", sha256=CHECKPOINT_SHA256)
+'''
+
+
+def write_agent_file(directory: Path, name: str) -> Path:
+    import hashlib
+
+    from con_bench.results import write_bytes_atomic
+
+    checkpoint = directory / "model.pt"
+    payload = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    text = AGENT_FILE.format(
+        name=name, directory=directory, env_id=payload.get("env_id", "ConMaze-v0"),
+        sha256=hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
+    )
+    write_bytes_atomic(directory / "agent.py", text.encode())
+    return directory / "agent.py"
+
+
+def _check_in_sync(model: torch.nn.Module, out: Path, rank: int, world: int) -> bool:
+    """All processes must end with identical weights; rank 0 records every rank's checksum."""
+    flat = torch.cat([p.detach().double().flatten().cpu() for p in model.parameters()])
+    checksum = torch.tensor([flat.sum().item(), (flat * torch.arange(len(flat), dtype=torch.float64)).sum().item()])
+    gathered = [torch.zeros(2, dtype=torch.float64) for _ in range(world)]
+    torch.distributed.all_gather(gathered, checksum.to(torch.float64))
+    in_sync = all(torch.equal(g, gathered[0]) for g in gathered)
+    if rank == 0:
+        (out / "ddp_sync.json").write_text(json.dumps({"world": world, "checksums": [g.tolist() for g in gathered], "in_sync": in_sync}))
+    return in_sync
+
+
+def plot_training_curve(metrics_csv: Path, png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(metrics_csv) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    frames = [int(r["frames"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    ax.plot(frames, [float(r["loss"]) for r in rows], label="loss")
+    ax2 = ax.twinx()
+    ax2.plot(frames, [float(r["accuracy"]) for r in rows], color="tab:orange", label="label accuracy")
+    ax.set_xlabel("training frames")
+    ax.set_ylabel("cross-entropy")
+    ax2.set_ylabel("accuracy")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)

@@ -1,0 +1,193 @@
+"""The trainer: segment schedule, state carrying, learning, checkpoints, resume and DDP."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from con_bench.datasets import GenerateSettings, generate
+from con_bench.evaluate import EvalSettings, evaluate
+from con_bench.models.policy import load_model
+from con_bench.models.rwkv7 import RWKV7Config, RWKV7State
+from con_bench.splits import Protocol
+from con_bench.train import Segment, TrainConfig, carry_state, segment_plan, train, window_plan
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "maze"
+    generate(GenerateSettings("ConMaze-v0", out, n_envs=4, traj_len=160), show_progress=False)
+    return out
+
+
+def test_segment_plan_reads_every_trajectory_once_in_order():
+    lengths = [130, 64, 200, 10, 90]
+    rows = segment_plan(lengths, batch_size=2, segment_len=64, epoch=0, seed=0)
+    seen = {}
+    for row in rows:
+        previous = None
+        for seg in row:
+            if seg.new_trajectory:
+                assert seg.start == 0
+            else:  # continues the row's previous segment of the same trajectory
+                assert previous.trajectory == seg.trajectory and previous.end == seg.start
+            seen.setdefault(seg.trajectory, []).append((seg.start, seg.end))
+            previous = seg
+    for t, length in enumerate(lengths):
+        spans = sorted(seen[t])
+        assert spans[0][0] == 0 and spans[-1][1] == length
+        assert all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
+    assert segment_plan(lengths, 2, 64, 1, 0) != rows  # reshuffled each epoch
+    ranks = [segment_plan(lengths, 2, 64, 0, 0, rank=r, world=2) for r in range(2)]
+    mine = [{s.trajectory for row in plan for s in row} for plan in ranks]
+    assert not mine[0] & mine[1] and mine[0] | mine[1] == set(range(5))
+
+
+def test_window_plan_stays_inside_tasks():
+    task_index = [torch.tensor([0] * 150 + [1] * 30 + [2] * 20).numpy()]
+    windows = [s for row in window_plan(task_index, 3, 100, 0, 0) for s in row]
+    assert sorted((w.start, w.end) for w in windows) == [(0, 100), (100, 150), (150, 180), (180, 200)]
+    assert all(w.end - w.start <= 100 for w in windows)
+    assert {w.task_start for w in windows if w.start in (0, 100)} == {0}
+
+
+def _state(batch=3):
+    config = RWKV7Config(d_model=32, n_layer=2, head_size=16)
+    state = RWKV7State.zeros(config, batch)
+    for row in range(batch):  # a distinct value per row, so a leak between rows would show
+        state.wkv[:, row] = row + 1
+        state.time_shift[:, row] = row + 1
+        state.channel_shift[:, row] = row + 1
+    return state
+
+
+def test_stateful_carries_each_rows_state_and_resets_only_new_trajectories():
+    state = _state()
+    segments = [Segment(0, 64, 128, False), Segment(3, 0, 64, True), None]
+    out = carry_state(state, segments, "stateful")
+    torch.testing.assert_close(out.wkv[:, 0], state.wkv[:, 0])  # continues: same memory, same row
+    assert out.wkv[:, 1].abs().sum() == 0 and out.time_shift[:, 1].abs().sum() == 0  # new trajectory
+    assert out.wkv[:, 2].abs().sum() == 0  # idle row
+    stateless = carry_state(state, segments, "stateless")
+    assert stateless.wkv.abs().sum() == 0 and stateless.channel_shift.abs().sum() == 0
+
+
+def test_the_training_loop_hands_each_row_its_own_previous_state(dataset, tmp_path, monkeypatch):
+    from con_bench.models.statelinformer import StateLinFormer
+
+    for protocol in ("stateful", "stateless"):
+        calls = []
+        original = StateLinFormer.forward
+
+        def spy(self, images, goals, previous, state=None, mode="auto"):
+            logits, final = original(self, images, goals, previous, state, mode)
+            calls.append((state.wkv.detach().clone(), final.wkv.detach().clone()))
+            return logits, final
+
+        monkeypatch.setattr(StateLinFormer, "forward", spy)
+        config = TrainConfig(data=str(dataset), out=str(tmp_path / protocol), protocol=protocol, epochs=2,
+                             segment_len=40, batch_size=2, lr=1e-3)
+        train(config, show_progress=False)
+        monkeypatch.setattr(StateLinFormer, "forward", original)
+        lengths = [160] * 4
+        plans = [segment_plan(lengths, 2, 40, e, 0) for e in range(2)]
+        steps = [[[row[i] if i < len(row) else None for row in plan] for i in range(max(map(len, plan)))] for plan in plans]
+        flat = [s for epoch in steps for s in epoch]
+        assert len(calls) == len(flat)
+        for i, segments in enumerate(flat):
+            state_in = calls[i][0]
+            for row, seg in enumerate(segments):
+                continuing = seg is not None and not seg.new_trajectory and i > 0 and protocol == "stateful"
+                if continuing:
+                    torch.testing.assert_close(state_in[:, row], calls[i - 1][1][:, row])
+                    assert state_in[:, row].abs().sum() > 0
+                else:
+                    assert state_in[:, row].abs().sum() == 0
+
+
+def test_loss_drops_on_a_tiny_dataset(dataset, tmp_path):
+    config = TrainConfig(data=str(dataset), out=str(tmp_path / "fit"), epochs=20, segment_len=40, batch_size=2, lr=3e-3, log_every=8)
+    train(config, show_progress=False)
+    lines = (tmp_path / "fit" / "metrics.csv").read_text().splitlines()[1:]
+    losses = [float(line.split(",")[3]) for line in lines]
+    assert losses[-1] < 0.8 * losses[0], losses
+    assert (tmp_path / "fit" / "training_curve.png").stat().st_size > 1000
+
+
+def test_checkpoint_round_trips_to_an_agent_that_evaluate_runs(dataset, tmp_path):
+    for model, protocol in (("statelinformer", "stateful"), ("spoc", "stateless")):
+        out = tmp_path / model
+        train(TrainConfig(data=str(dataset), out=str(out), model=model, protocol=protocol, epochs=1, segment_len=40,
+                          batch_size=2), show_progress=False)
+        loaded, payload = load_model(out / "model.pt")
+        assert payload["kind"] == model and payload["protocol"] == protocol and len(payload["data_manifest_sha256"]) == 64
+        results = evaluate(EvalSettings(out / "agent.py", Protocol("ConMaze-v0", n_envs=2, steps=120, task_max_steps=40),
+                                        tmp_path / f"eval-{model}"), show_progress=False)
+        assert results["complete"] and results["agent"]["batched"] and results["agent"]["name"] == f"{model}-{protocol}"
+        assert results["summary"]["tasks"] > 0
+
+
+def test_a_changed_checkpoint_is_refused_by_its_agent_file(dataset, tmp_path):
+    out = tmp_path / "run"
+    train(TrainConfig(data=str(dataset), out=str(out), epochs=1, segment_len=40, batch_size=2), show_progress=False)
+    shutil.copy(out / "model.pt", tmp_path / "backup.pt")
+    payload = torch.load(out / "model.pt", weights_only=True)
+    payload["steps"] = -1
+    torch.save(payload, out / "model.pt")
+    from con_bench.agent_api import AgentError
+
+    with pytest.raises(AgentError, match="SHA-256"):
+        evaluate(EvalSettings(out / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=10, task_max_steps=5), tmp_path / "e"),
+                 show_progress=False)
+
+
+def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch):
+    base = dict(data=str(dataset), epochs=2, segment_len=40, batch_size=2, lr=1e-3, checkpoint_every=5)
+    train(TrainConfig(out=str(tmp_path / "straight"), **base), show_progress=False)
+
+    real_step, calls = torch.optim.AdamW.step, [0]
+
+    def crashing_step(self, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 13:  # after the step-10 checkpoint, mid-epoch, with memory being carried
+            raise KeyboardInterrupt
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", crashing_step)
+    crashed = TrainConfig(out=str(tmp_path / "resumed"), **base)
+    with pytest.raises(KeyboardInterrupt):
+        train(crashed, show_progress=False)
+    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+    assert torch.load(tmp_path / "resumed" / "latest.pt", weights_only=False)["step"] == 10
+    train(crashed, resume=True, show_progress=False)
+    a, _ = load_model(tmp_path / "straight" / "model.pt")
+    b, _ = load_model(tmp_path / "resumed" / "model.pt")
+    for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_bad_configs_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="not available for spoc"):
+        TrainConfig(data="x", out="y", model="spoc", protocol="stateful").check()
+    (tmp_path / "c.json").write_text(json.dumps({"segment_len": 8, "typo": 1}))
+    with pytest.raises(ValueError, match="unknown keys"):
+        TrainConfig.from_file(tmp_path / "c.json")
+
+
+@pytest.mark.slow
+def test_two_process_gloo_training_keeps_the_weights_in_sync(dataset, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+               "-m", "con_bench.cli", "train", "--data", str(dataset), "--out", str(out),
+               "--epochs", "1", "--segment-len", "40", "--batch-size", "1", "--device", "cpu"]
+    done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    sync = json.loads((out / "ddp_sync.json").read_text())
+    assert sync["world"] == 2 and sync["in_sync"] and sync["checksums"][0] == sync["checksums"][1]
+    assert Path(out / "model.pt").exists()
