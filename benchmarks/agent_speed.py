@@ -125,7 +125,10 @@ def main() -> None:
         print(f"{name:<{width}}  {cells}  {latency[5000] / latency[100]:>8.2f}")
     print()
     print("training throughput, labelled frames/s (forward + backward + AdamW, batch 4, CPU)")
-    for kind, label in (("statelinformer", "StateLinFormer small, 64-step segments"), ("spoc", "SPOC small, 100-step windows")):
+    for kind, label in (
+        ("statelinformer", "StateLinFormer small, 64-step segments"),
+        ("spoc", "SPOC small, 100-step windows"),
+    ):
         print(f"  {label:<40} {training_frames_per_second(kind, args.train_steps):>8,.0f}")
 
 

@@ -39,8 +39,11 @@ def conmaze_single(steps: int, image_size: int, rng: np.random.Generator) -> flo
 
 def conmaze_vector(num_envs: int, stream_steps: int, image_size: int, rng: np.random.Generator) -> float:
     envs = gym.make_vec(
-        "ConMaze-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-        image_size=image_size, max_steps=stream_steps,
+        "ConMaze-v0",
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        image_size=image_size,
+        max_steps=stream_steps,
     )
     actions = rng.integers(envs.single_action_space.n, size=(stream_steps, num_envs))
     envs.reset(seed=0)  # first touch of the view tables, not counted
@@ -61,8 +64,13 @@ def conmaze_renderer(views: int, image_size: int) -> float:
     rep = lambda a: np.repeat(a[:1], views, axis=0)  # noqa: E731
     start = time.perf_counter()
     core.renderer.render(
-        rep(core.walls), rep(core.textures), rep(core.backgrounds),
-        rep(core.landmark_ids), rep(core.landmark_cells), cells, headings,
+        rep(core.walls),
+        rep(core.textures),
+        rep(core.backgrounds),
+        rep(core.landmark_ids),
+        rep(core.landmark_cells),
+        cells,
+        headings,
     )
     return views / (time.perf_counter() - start)
 
@@ -89,7 +97,9 @@ def main() -> None:
 
     runs: dict[str, list[float]] = {}
     for _ in range(args.repeats):  # interleaved, so machine noise hits every env alike
-        runs.setdefault("MiniGrid-FourRooms-v0, RGB partial view 56x56", []).append(minigrid_rgb(args.minigrid_steps, rng))
+        runs.setdefault("MiniGrid-FourRooms-v0, RGB partial view 56x56", []).append(
+            minigrid_rgb(args.minigrid_steps, rng)
+        )
         runs.setdefault(f"ConMaze-v0 single env (gym.make), {args.image_size}x{args.image_size}", []).append(
             conmaze_single(args.single_steps, args.image_size, rng)
         )
@@ -103,7 +113,9 @@ def main() -> None:
     print(f"{'environment':<{width}}  {'steps/s (median)':>16}  {'min':>9}  {'max':>9}  {'x MiniGrid':>10}")
     for name, values in runs.items():
         median = statistics.median(values)
-        print(f"{name:<{width}}  {median:>16,.0f}  {min(values):>9,.0f}  {max(values):>9,.0f}  {median / baseline:>10.1f}")
+        print(
+            f"{name:<{width}}  {median:>16,.0f}  {min(values):>9,.0f}  {max(values):>9,.0f}  {median / baseline:>10.1f}"
+        )
     print(f"({args.repeats} repeats; ConMaze figures include every reset; renderer row is views rendered per second)")
 
 

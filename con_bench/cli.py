@@ -25,7 +25,9 @@ METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 def _rollout(args: argparse.Namespace) -> int:
     env = gym.make(args.env, max_steps=args.steps, privileged=True, image_size=args.image_size)
     agent = EXPERTS[args.agent]()
-    with tqdm(total=args.steps, desc=f"{args.agent} on {args.env} seed {args.seed}", unit="step", file=sys.stderr) as bar:
+    with tqdm(
+        total=args.steps, desc=f"{args.agent} on {args.env} seed {args.seed}", unit="step", file=sys.stderr
+    ) as bar:
         records = run_stream(env, agent, args.seed, on_step=lambda: bar.update(1))
     env.close()
     print(_task_table(records))
@@ -37,7 +39,9 @@ def _task_table(records: list[TaskRecord]) -> str:
     lines = [f"{'task':>4}  {'goal':<26} {'start':>6} {'steps':>5} {'shortest':>8}  result"]
     for r in records:
         result = "cut off" if r.cut_off else ("success" if r.success else "timeout")
-        lines.append(f"{r.task_index:>4}  {r.goal_text:<26} {r.start_step:>6} {r.steps:>5} {r.shortest_path_length:>8}  {result}")
+        lines.append(
+            f"{r.task_index:>4}  {r.goal_text:<26} {r.start_step:>6} {r.steps:>5} {r.shortest_path_length:>8}  {result}"
+        )
     return "\n".join(lines)
 
 
@@ -74,10 +78,17 @@ def results_table(runs: list[dict]) -> str:
             notes.append(f"incomplete ({len(r['finished_seeds'])}/{len(r['seeds'])} envs)")
         if not r["official_protocol"]:
             notes.append("unofficial protocol")
-        rows.append([
-            r["agent"]["name"], r["env"]["id"], _figure(s["success_rate"], 3), _figure(s["steps_to_goal"], 1),
-            _figure(s["spl"], 3), f"{s['tasks']} (+{s['cut_off_tasks']} cut off)", ", ".join(notes),
-        ])
+        rows.append(
+            [
+                r["agent"]["name"],
+                r["env"]["id"],
+                _figure(s["success_rate"], 3),
+                _figure(s["steps_to_goal"], 1),
+                _figure(s["spl"], 3),
+                f"{s['tasks']} (+{s['cut_off_tasks']} cut off)",
+                ", ".join(notes),
+            ]
+        )
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -109,8 +120,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.agent).stem}-{args.env}"
     settings = EvalSettings(
-        agent_path=Path(args.agent), protocol=protocol, out_dir=out, workers=args.workers,
-        step_time_limit=args.step_time_limit or None, context_bin=args.context_bin,
+        agent_path=Path(args.agent),
+        protocol=protocol,
+        out_dir=out,
+        workers=args.workers,
+        step_time_limit=args.step_time_limit or None,
+        context_bin=args.context_bin,
     )
     try:
         protocol.seeds()
@@ -163,19 +178,35 @@ def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
     for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):
         mine = [e for e in entries if e["env_id"] == env]
         protocol = OFFICIAL.get(env)
-        title = env if protocol is None else (
-            f"{env}: {protocol.n_envs} test envs x {protocol.steps} steps, tasks capped at {protocol.task_max_steps}"
+        title = (
+            env
+            if protocol is None
+            else (
+                f"{env}: {protocol.n_envs} test envs x {protocol.steps} steps, "
+                f"tasks capped at {protocol.task_max_steps}"
+            )
         )
         lines = [title]
-        for heading, group in (("ranked", [e for e in mine if not e["privileged"]]),
-                               ("reference bounds (privileged, not ranked)", [e for e in mine if e["privileged"]])):
+        for heading, group in (
+            ("ranked", [e for e in mine if not e["privileged"]]),
+            ("reference bounds (privileged, not ranked)", [e for e in mine if e["privileged"]]),
+        ):
             if not group:
                 continue
             rows = [["#", "agent", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]]
             for i, e in enumerate(rank(group), start=1):
                 s = e["summary"]
-                rows.append([str(i) if not e["privileged"] else "-", e["name"], _figure(s["success_rate"], 3),
-                             _figure(s["steps_to_goal"], 1), _figure(s["spl"], 3), e["date"], ", ".join(e["authors"])])
+                rows.append(
+                    [
+                        str(i) if not e["privileged"] else "-",
+                        e["name"],
+                        _figure(s["success_rate"], 3),
+                        _figure(s["steps_to_goal"], 1),
+                        _figure(s["spl"], 3),
+                        e["date"],
+                        ", ".join(e["authors"]),
+                    ]
+                )
             widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
             lines.append(f"  {heading}:")
             lines.extend("    " + "  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows)
@@ -219,8 +250,14 @@ def _generate(args: argparse.Namespace) -> int:
     from con_bench.datasets import GenerateSettings, generate
 
     settings = GenerateSettings(
-        env_id=args.env, out_dir=Path(args.out), n_envs=args.n_envs, traj_len=args.traj_len,
-        label_policy=args.label_policy, seed_offset=args.seed_offset, workers=args.workers, image_size=args.image_size,
+        env_id=args.env,
+        out_dir=Path(args.out),
+        n_envs=args.n_envs,
+        traj_len=args.traj_len,
+        label_policy=args.label_policy,
+        seed_offset=args.seed_offset,
+        workers=args.workers,
+        image_size=args.image_size,
     )
     try:
         manifest = generate(settings)
@@ -232,7 +269,8 @@ def _generate(args: argparse.Namespace) -> int:
     tasks = sum(r["tasks"] for r in records)
     size = sum((Path(args.out) / r["file"]).stat().st_size for r in records)
     print(
-        f"{len(records)} trajectories, {frames} frames, {tasks} tasks ({sum(r['successes'] for r in records)} reached), "
+        f"{len(records)} trajectories, {frames} frames, "
+        f"{tasks} tasks ({sum(r['successes'] for r in records)} reached), "
         f"label policy {manifest['label_policy']}, {size / 2**20:.1f} MiB in {args.out}"
     )
     return 0
@@ -245,11 +283,29 @@ def _train(args: argparse.Namespace) -> int:
         print(f"con-bench train needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
         return 2
 
-    flags = {k: getattr(args, k) for k in ("data", "out", "model", "protocol", "preset", "segment_len", "batch_size", "lr",
-                                           "epochs", "max_frames", "seed", "checkpoint_every", "device")}
+    flags = {
+        k: getattr(args, k)
+        for k in (
+            "data",
+            "out",
+            "model",
+            "protocol",
+            "preset",
+            "segment_len",
+            "batch_size",
+            "lr",
+            "epochs",
+            "max_frames",
+            "seed",
+            "checkpoint_every",
+            "device",
+        )
+    }
     try:
-        config = TrainConfig.from_file(args.config, **flags) if args.config else TrainConfig(
-            **{k: v for k, v in flags.items() if v is not None}
+        config = (
+            TrainConfig.from_file(args.config, **flags)
+            if args.config
+            else TrainConfig(**{k: v for k, v in flags.items() if v is not None})
         )
         if config.model == "spoc" and args.protocol is None:
             config.protocol = "stateless"
@@ -263,7 +319,10 @@ def _train(args: argparse.Namespace) -> int:
         print("con-bench train: the processes ended with different weights", file=sys.stderr)
         return 1
     out = Path(config.out)
-    print(f"trained {summary['steps']} steps on {summary['frames']} frames; policy: {out / 'model.pt'}; agent: {out / 'agent.py'}")
+    print(
+        f"trained {summary['steps']} steps on {summary['frames']} frames; "
+        f"policy: {out / 'model.pt'}; agent: {out / 'agent.py'}"
+    )
     print(f"metrics: {out / 'metrics.csv'}; curve: {out / 'training_curve.png'}")
     return 0
 

@@ -175,11 +175,15 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         existing = read_manifest(out)
         for key, value in header.items():
             if key != "con_bench_version" and existing.get(key) != value:
-                raise ResultsError(f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out")
+                raise ResultsError(
+                    f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out"
+                )
         # Keep the shards that are listed and intact; regenerate anything else.
         manifest["trajectories"] = [
-            r for r in existing["trajectories"]
-            if r["seed"] in seeds and (out / r["file"]).exists()
+            r
+            for r in existing["trajectories"]
+            if r["seed"] in seeds
+            and (out / r["file"]).exists()
             and hashlib.sha256((out / r["file"]).read_bytes()).hexdigest() == r["sha256"]
         ]
     done = {r["seed"] for r in manifest["trajectories"]}
@@ -190,7 +194,13 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         manifest["trajectories"] = sorted(manifest["trajectories"] + [record], key=lambda r: r["index"])
         write_json_atomic(out / "manifest.json", manifest)
 
-    bar = tqdm(total=len(seeds), initial=len(done), unit="traj", desc=f"generating {settings.env_id}", disable=not show_progress)
+    bar = tqdm(
+        total=len(seeds),
+        initial=len(done),
+        unit="traj",
+        desc=f"generating {settings.env_id}",
+        disable=not show_progress,
+    )
     if settings.workers == 1 or len(todo) <= 1:
         for job in todo:
             add(*_worker(job))

@@ -13,12 +13,12 @@ import signal
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -127,7 +127,12 @@ def _call_agent(loaded: LoadedAgent, seed: int, step: int, limit: float | None, 
 
 
 def run_stream_guarded(
-    loaded: LoadedAgent, env: gym.Env, protocol: Protocol, seed: int, limit: float | None, progress: Callable[[int], None]
+    loaded: LoadedAgent,
+    env: gym.Env,
+    protocol: Protocol,
+    seed: int,
+    limit: float | None,
+    progress: Callable[[int], None],
 ) -> list[dict]:
     """One stream: the agent sees public info only, and a bad action, a raise or a hang stops it."""
     observation, info = env.reset(seed=seed)
@@ -148,7 +153,12 @@ def run_stream_guarded(
 
 
 def run_streams_batched(
-    loaded: LoadedAgent, env_id: str, protocol: Protocol, seeds: list[int], limit: float | None, progress: Callable[[int], None]
+    loaded: LoadedAgent,
+    env_id: str,
+    protocol: Protocol,
+    seeds: list[int],
+    limit: float | None,
+    progress: Callable[[int], None],
 ) -> dict[int, list[dict]]:
     """B streams in lockstep through the env's vector form and the agent's act_batch."""
     envs = make_eval_env(env_id, protocol, loaded.privileged, num_envs=len(seeds))
@@ -156,7 +166,11 @@ def run_streams_batched(
     _call_agent(loaded, seeds[0], 0, limit, lambda: loaded.reset(seeds[0]))
     split = lambda obs, i: {k: v[i] for k, v in obs.items()}  # noqa: E731
     per_env_infos = lambda infos: [  # noqa: E731
-        {k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i]) for k in infos if not k.startswith("_")}
+        {
+            k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i])
+            for k in infos
+            if not k.startswith("_")
+        }
         for i in range(len(seeds))
     ]
     current = per_env_infos(infos)
@@ -167,7 +181,9 @@ def run_streams_batched(
         actions = _call_agent(loaded, seeds[0], step, limit, lambda: loaded.agent.act_batch(observations, public))
         actions = np.asarray(actions)
         if actions.shape != (len(seeds),) or not all(action_space.contains(a) for a in actions):
-            raise _failure(loaded, seeds[0], step, f"act_batch returned invalid actions {actions!r} (each in {action_space})")
+            raise _failure(
+                loaded, seeds[0], step, f"act_batch returned invalid actions {actions!r} (each in {action_space})"
+            )
         observations, _, terminations, truncations, infos = envs.step(actions)
         current = per_env_infos(infos)
         over = bool(terminations.any() or truncations.any())
@@ -278,8 +294,12 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     started = time.perf_counter()
 
     bar = tqdm(
-        total=len(seeds) * protocol.steps, initial=len(finished) * protocol.steps, unit="step",
-        desc=f"{loaded.name} on {env_id}", disable=not show_progress, smoothing=0.05,
+        total=len(seeds) * protocol.steps,
+        initial=len(finished) * protocol.steps,
+        unit="step",
+        desc=f"{loaded.name} on {env_id}",
+        disable=not show_progress,
+        smoothing=0.05,
     )
     bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
 
@@ -323,7 +343,9 @@ def _run_pool(settings, protocol, todo, batched, bar, record) -> str | None:
     jobs = [todo[i::workers] for i in range(workers)] if batched else [[s] for s in todo]
     error = None
     with ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_init_worker,
+        workers,
+        mp_context=context,
+        initializer=_init_worker,
         initargs=(Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, counter),
     ) as pool:
         pending = {pool.submit(_run_in_worker, job) for job in jobs}
@@ -345,8 +367,13 @@ def _run_pool(settings, protocol, todo, batched, bar, record) -> str | None:
 
 
 def build_results(
-    loaded: LoadedAgent, env_id: str, protocol: Protocol, seeds: list[int], finished: dict[int, list[dict]],
-    error: str | None, context_bin: int,
+    loaded: LoadedAgent,
+    env_id: str,
+    protocol: Protocol,
+    seeds: list[int],
+    finished: dict[int, list[dict]],
+    error: str | None,
+    context_bin: int,
 ) -> dict:
     scored_seeds = [s for s in seeds if s in finished]
     tasks = [task for s in scored_seeds for task in finished[s]]

@@ -77,7 +77,7 @@ class ExploringExpert:
         self.reset()
 
     @classmethod
-    def behaviour(cls, rng: np.random.Generator) -> "ExploringExpert":
+    def behaviour(cls, rng: np.random.Generator) -> ExploringExpert:
         """The dataset behaviour policy with per-trajectory knobs drawn as in the paper's data
         protocol: keep ratio ~ U(0.05, 1), noise from ~U(0.5, 1.5) down to ~U(0, 0.5) over 1000 steps."""
         return cls(

@@ -73,7 +73,9 @@ def _check_streams(results: dict, origin: str, steps: int, cap: int) -> None:
             if not 1 <= task["steps"] <= cap or (task["timeout"] and task["steps"] != cap):
                 raise LeaderboardError(f"{where}: {task['steps']} steps is impossible with a cap of {cap}")
             if task["success"] + task["timeout"] + task["cut_off"] != 1 or (task["cut_off"] and k != len(tasks) - 1):
-                raise LeaderboardError(f"{where}: a task ends in exactly one of success, timeout or cut off (last only)")
+                raise LeaderboardError(
+                    f"{where}: a task ends in exactly one of success, timeout or cut off (last only)"
+                )
             step += task["steps"]
         if step > steps or (tasks and tasks[-1]["cut_off"] and step != steps):
             raise LeaderboardError(f"{origin}: env seed {seed}: tasks cover {step} steps of a {steps}-step stream")
@@ -162,12 +164,18 @@ class Leaderboard:
                 raise LeaderboardError(f"{where}: results file {path} does not match results_sha256")
             results = load_results(path)
             check_results(results, str(path))
-            expected = make_entry(results, entry["results_sha256"], entry["name"], entry["authors"], entry["url"], entry["date"])
+            expected = make_entry(
+                results, entry["results_sha256"], entry["name"], entry["authors"], entry["url"], entry["date"]
+            )
             if expected != entry:
-                raise LeaderboardError(f"{where}: field '{_first_difference(expected, entry, 'entry')}' differs from its results file")
+                raise LeaderboardError(
+                    f"{where}: field '{_first_difference(expected, entry, 'entry')}' differs from its results file"
+                )
         return entries
 
-    def submit(self, results_path: str | Path, name: str, authors: list[str], url: str = "", date: str | None = None) -> dict:
+    def submit(
+        self, results_path: str | Path, name: str, authors: list[str], url: str = "", date: str | None = None
+    ) -> dict:
         results_path = Path(results_path)
         try:
             raw = results_path.read_bytes()

@@ -76,7 +76,11 @@ def distances_to(next_state: np.ndarray, targets: np.ndarray, step_cost: np.ndar
 
 
 def greedy_action(
-    next_state: np.ndarray, distance: np.ndarray, state: int, actions: tuple[int, ...], step_cost: np.ndarray | None = None
+    next_state: np.ndarray,
+    distance: np.ndarray,
+    state: int,
+    actions: tuple[int, ...],
+    step_cost: np.ndarray | None = None,
 ) -> int | None:
     """The action among ``actions`` that starts a cheapest path; ties go to the earlier action.
     None when no target is reachable from ``state``."""

@@ -22,8 +22,14 @@ def _line_with_band(ax, x: list, entries: list[dict], metric: str, label: str) -
         return
     xs = [p[0] for p in points]
     line = ax.plot(xs, [p[1]["value"] for p in points], marker="o", markersize=3, label=label)[0]
-    ax.fill_between(xs, [p[1]["ci"][0] for p in points], [p[1]["ci"][1] for p in points],
-                    color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.fill_between(
+        xs,
+        [p[1]["ci"][0] for p in points],
+        [p[1]["ci"][1] for p in points],
+        color=line.get_color(),
+        alpha=0.2,
+        linewidth=0,
+    )
 
 
 def _finish(fig, ax, path: Path) -> Path:

@@ -20,8 +20,16 @@ from typing import Any
 RESULTS_FORMAT = "con-bench-results"
 RESULTS_FORMAT_VERSION = 1
 TASK_FIELDS = (
-    "env_seed", "task_index", "goal", "goal_text", "start_step", "steps",
-    "success", "timeout", "shortest_path_length", "cut_off",
+    "env_seed",
+    "task_index",
+    "goal",
+    "goal_text",
+    "start_step",
+    "steps",
+    "success",
+    "timeout",
+    "shortest_path_length",
+    "cut_off",
 )
 
 
@@ -84,8 +92,10 @@ class Journal:
             raise ResultsError(f"{self.path}: line 1 is not a journal header")
         for number, entry in enumerate(entries[1:], start=2):
             if (
-                not isinstance(entry, dict) or entry.get("kind") != "stream"
-                or not isinstance(entry.get("env_seed"), int) or not isinstance(entry.get("tasks"), list)
+                not isinstance(entry, dict)
+                or entry.get("kind") != "stream"
+                or not isinstance(entry.get("env_seed"), int)
+                or not isinstance(entry.get("tasks"), list)
             ):
                 raise ResultsError(f"{self.path}: line {number} is not a stream entry")
             streams[entry["env_seed"]] = entry["tasks"]
@@ -118,8 +128,16 @@ def load_results(path: str | Path) -> dict:
         raise ResultsError(f"results file {path} is not a con-bench results file (field 'format')")
     if data.get("format_version") != RESULTS_FORMAT_VERSION:
         raise ResultsError(f"results file {path}: unsupported format_version {data.get('format_version')!r}")
-    for field, kind in (("agent", dict), ("env", dict), ("protocol", dict), ("seeds", list), ("tasks", list),
-                        ("summary", dict), ("curves", dict), ("complete", bool)):
+    for field, kind in (
+        ("agent", dict),
+        ("env", dict),
+        ("protocol", dict),
+        ("seeds", list),
+        ("tasks", list),
+        ("summary", dict),
+        ("curves", dict),
+        ("complete", bool),
+    ):
         if not isinstance(data.get(field), kind):
             raise ResultsError(f"results file {path}: field '{field}' is missing or not a {kind.__name__}")
     for i, task in enumerate(data["tasks"]):

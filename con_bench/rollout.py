@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import gymnasium as gym
 
@@ -55,9 +55,7 @@ class TaskRecorder:
             self._start(observation, info)
 
 
-def run_stream(
-    env: gym.Env, agent, seed: int, on_step: Callable[[], None] | None = None
-) -> list[TaskRecord]:
+def run_stream(env: gym.Env, agent, seed: int, on_step: Callable[[], None] | None = None) -> list[TaskRecord]:
     """Reset ``env`` with ``seed``, step ``agent`` (``reset()`` / ``act(observation, info)``) until
     the stream ends, and return one record per task; an unfinished last task is marked ``cut_off``.
     ``env`` must have a finite ``max_steps``."""

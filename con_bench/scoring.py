@@ -61,7 +61,9 @@ def score(
         "env": np.array([env_index[tasks[i]["env_seed"]] for i in done], dtype=np.int64),
         "success": np.array([float(tasks[i]["success"]) for i in done]),
         "steps": np.array([float(tasks[i]["steps"]) for i in done]),
-        "spl": np.array([task_spl(tasks[i]["success"], tasks[i]["shortest_path_length"], tasks[i]["steps"]) for i in done]),
+        "spl": np.array(
+            [task_spl(tasks[i]["success"], tasks[i]["shortest_path_length"], tasks[i]["steps"]) for i in done]
+        ),
         "start": np.array([tasks[i]["start_step"] for i in done], dtype=np.int64),
         "visits": np.array([visits[i] for i in done], dtype=np.int64),
     }
@@ -73,13 +75,22 @@ def score(
     context = []
     for start in range(0, stream_steps, context_bin):
         mask = (arrays["start"] >= start) & (arrays["start"] < start + context_bin)
-        context.append({"start": start, "end": min(start + context_bin, stream_steps), **_aggregate(arrays, mask, n_envs, confidence)})
+        context.append(
+            {
+                "start": start,
+                "end": min(start + context_bin, stream_steps),
+                **_aggregate(arrays, mask, n_envs, confidence),
+            }
+        )
     revisit = []
     for k in range(REVISIT_GROUPS):
         last = k == REVISIT_GROUPS - 1
         mask = arrays["visits"] >= k if last else arrays["visits"] == k
         revisit.append({"prior_visits": k, "or_more": last, **_aggregate(arrays, mask, n_envs, confidence)})
-    return {"summary": summary, "curves": {"context_bin": context_bin, "by_context": context, "by_prior_visits": revisit}}
+    return {
+        "summary": summary,
+        "curves": {"context_bin": context_bin, "by_context": context, "by_prior_visits": revisit},
+    }
 
 
 def _aggregate(arrays: dict, mask: np.ndarray, n_envs: int, confidence: float) -> dict:

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 # The info keys every env returns on every reset and step (docs/envs.md); agents see only these.
 PUBLIC_INFO_KEYS = (
     "goal_text",

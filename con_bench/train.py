@@ -61,8 +61,14 @@ class TrainConfig:
         if self.model not in PROTOCOLS:
             raise ValueError(f"unknown model {self.model!r}; choose from {sorted(PROTOCOLS)}")
         if self.protocol not in PROTOCOLS[self.model]:
-            why = " (SPOC has no recurrent memory: it trains on windows inside single tasks)" if self.model == "spoc" else ""
-            raise ValueError(f"protocol {self.protocol!r} is not available for {self.model}{why}; use {PROTOCOLS[self.model]}")
+            why = (
+                " (SPOC has no recurrent memory: it trains on windows inside single tasks)"
+                if self.model == "spoc"
+                else ""
+            )
+            raise ValueError(
+                f"protocol {self.protocol!r} is not available for {self.model}{why}; use {PROTOCOLS[self.model]}"
+            )
         for name in ("segment_len", "batch_size", "epochs", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -70,7 +76,7 @@ class TrainConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
 
     @classmethod
-    def from_file(cls, path: str | Path, **overrides) -> "TrainConfig":
+    def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
         data = json.loads(Path(path).read_text())
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
@@ -89,8 +95,9 @@ class Segment:
     task_start: int = 0  # SPOC windows: the step at which the window's task began
 
 
-def segment_plan(lengths: list[int], batch_size: int, segment_len: int, epoch: int, seed: int,
-                 rank: int = 0, world: int = 1) -> list[list[Segment]]:
+def segment_plan(
+    lengths: list[int], batch_size: int, segment_len: int, epoch: int, seed: int, rank: int = 0, world: int = 1
+) -> list[list[Segment]]:
     """Per batch row, the segments it trains on this epoch, in order. Trajectories are shuffled per
     epoch, split across processes, and dealt to the least-loaded row; a row reads each trajectory
     start to end in consecutive segments."""
@@ -106,8 +113,15 @@ def segment_plan(lengths: list[int], batch_size: int, segment_len: int, epoch: i
     return rows
 
 
-def window_plan(task_index_per_trajectory: list[np.ndarray], batch_size: int, window: int, epoch: int, seed: int,
-                rank: int = 0, world: int = 1) -> list[list[Segment]]:
+def window_plan(
+    task_index_per_trajectory: list[np.ndarray],
+    batch_size: int,
+    window: int,
+    epoch: int,
+    seed: int,
+    rank: int = 0,
+    world: int = 1,
+) -> list[list[Segment]]:
     """SPOC: windows of at most ``window`` steps inside single tasks, shuffled, dealt round-robin."""
     windows = []
     for trajectory, task_index in enumerate(task_index_per_trajectory):
@@ -115,7 +129,9 @@ def window_plan(task_index_per_trajectory: list[np.ndarray], batch_size: int, wi
         starts, ends = np.r_[0, boundaries], np.r_[boundaries, len(task_index)]
         for task_start, task_end in zip(starts, ends):
             for start in range(task_start, task_end, window):
-                windows.append(Segment(trajectory, int(start), int(min(start + window, task_end)), True, int(task_start)))
+                windows.append(
+                    Segment(trajectory, int(start), int(min(start + window, task_end)), True, int(task_start))
+                )
     order = np.random.default_rng([seed, epoch]).permutation(len(windows))[rank::world]
     rows: list[list[Segment]] = [[] for _ in range(batch_size)]
     for i, w in enumerate(order):
@@ -163,7 +179,9 @@ class TrajectoryStore:
         return self._cache[index]
 
 
-def collate(store: TrajectoryStore, segments: list[Segment | None], length: int, no_action: int, per_task: bool) -> dict:
+def collate(
+    store: TrajectoryStore, segments: list[Segment | None], length: int, no_action: int, per_task: bool
+) -> dict:
     """Batch tensors (B, length, ...) and a mask of real (not padding) steps."""
     first = next(s for s in segments if s is not None)
     sample = store.get(first.trajectory)["images"]
@@ -187,9 +205,12 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], length: int,
         if per_task and seg.start == seg.task_start:
             previous[row, 0] = no_action  # each task is its own episode for SPOC
     previous[previous < 0] = no_action
-    return {k: torch.from_numpy(v) for k, v in dict(
-        images=images, goals=goals, previous=previous, labels=labels, task_steps=task_steps, mask=mask
-    ).items()}
+    return {
+        k: torch.from_numpy(v)
+        for k, v in dict(
+            images=images, goals=goals, previous=previous, labels=labels, task_steps=task_steps, mask=mask
+        ).items()
+    }
 
 
 # -- the loop ---------------------------------------------------------------------------------------
@@ -214,7 +235,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     config.check()
     flush_denormals()
     rank, world = _distributed()
-    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if config.device == "auto" else config.device)
+    device = torch.device(
+        ("cuda" if torch.cuda.is_available() else "cpu") if config.device == "auto" else config.device
+    )
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", rank % torch.cuda.device_count())
     torch.manual_seed(config.seed)
@@ -241,7 +264,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     no_action = model.encoder.no_action
     core = model
     if world > 1:
-        model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
 
     steps_per_epoch = [plan_steps(config, lengths, task_indices, e, world) for e in range(config.epochs)]
     tokens_per_step = config.batch_size * config.segment_len * world
@@ -284,19 +309,42 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     def save() -> None:
         if rank != 0:
             return
-        meta = dict(protocol=config.protocol, steps=step, frames=frames, data_manifest_sha256=data_hash,
-                    env_id=manifest["env_id"], train_config=asdict(config))
+        meta = dict(
+            protocol=config.protocol,
+            steps=step,
+            frames=frames,
+            data_manifest_sha256=data_hash,
+            env_id=manifest["env_id"],
+            train_config=asdict(config),
+        )
         _save_atomic(checkpoint_payload(core, **meta), out / "model.pt")
         write_agent_file(out, f"{config.model}-{config.protocol}")
-        _save_atomic({
-            "config": asdict(config), "data_manifest_sha256": data_hash, "model": core.state_dict(),
-            "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(), "step": step, "epoch": epoch,
-            "position": position, "frames": frames, "elapsed": elapsed,
-            "memory": None if state is None else (state.time_shift.cpu(), state.wkv.cpu(), state.channel_shift.cpu()),
-        }, latest)
+        _save_atomic(
+            {
+                "config": asdict(config),
+                "data_manifest_sha256": data_hash,
+                "model": core.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "schedule": schedule.state_dict(),
+                "step": step,
+                "epoch": epoch,
+                "position": position,
+                "frames": frames,
+                "elapsed": elapsed,
+                "memory": None
+                if state is None
+                else (state.time_shift.cpu(), state.wkv.cpu(), state.channel_shift.cpu()),
+            },
+            latest,
+        )
 
-    bar = tqdm(total=total_steps, initial=step, unit="step", desc=f"{config.model} {config.protocol}",
-               disable=not show_progress or rank != 0)
+    bar = tqdm(
+        total=total_steps,
+        initial=step,
+        unit="step",
+        desc=f"{config.model} {config.protocol}",
+        disable=not show_progress or rank != 0,
+    )
     window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
     model.train()
     while step < total_steps and epoch < config.epochs:
@@ -309,15 +357,23 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 idle = True
             else:
                 idle = False
-            batch = {k: v.to(device) for k, v in collate(store, segments, config.segment_len, no_action,
-                                                          per_task=config.model == "spoc").items()}
+            batch = {
+                k: v.to(device)
+                for k, v in collate(
+                    store, segments, config.segment_len, no_action, per_task=config.model == "spoc"
+                ).items()
+            }
             if config.model == "statelinformer":
-                logits, final = model(batch["images"], batch["goals"], batch["previous"], carry_state(state, segments, config.protocol))
+                logits, final = model(
+                    batch["images"], batch["goals"], batch["previous"], carry_state(state, segments, config.protocol)
+                )
                 state = final.detach()
             else:
                 logits = model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
             mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
-            token_loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none")
+            token_loss = F.cross_entropy(
+                logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none"
+            )
             loss = (token_loss * mask.reshape(-1)).sum() / mask.sum().clamp(min=1)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -336,8 +392,16 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
             if step % config.log_every == 0 or step == total_steps:
                 seconds = time.perf_counter() - window_start
                 elapsed += seconds
-                row = [step, epoch, frames, window_loss / max(1, window_tokens), window_correct / max(1, window_tokens),
-                       schedule.get_last_lr()[0], window_tokens * world / max(seconds, 1e-9), round(elapsed, 3)]
+                row = [
+                    step,
+                    epoch,
+                    frames,
+                    window_loss / max(1, window_tokens),
+                    window_correct / max(1, window_tokens),
+                    schedule.get_last_lr()[0],
+                    window_tokens * world / max(seconds, 1e-9),
+                    round(elapsed, 3),
+                ]
                 if rank == 0:
                     with open(metrics_path, "a", newline="") as f:
                         csv.writer(f).writerow(row)
@@ -391,7 +455,9 @@ def write_agent_file(directory: Path, name: str) -> Path:
     checkpoint = directory / "model.pt"
     payload = torch.load(checkpoint, map_location="cpu", weights_only=True)
     text = AGENT_FILE.format(
-        name=name, directory=directory, env_id=payload.get("env_id", "ConMaze-v0"),
+        name=name,
+        directory=directory,
+        env_id=payload.get("env_id", "ConMaze-v0"),
         sha256=hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
     )
     write_bytes_atomic(directory / "agent.py", text.encode())
@@ -406,7 +472,9 @@ def _check_in_sync(model: torch.nn.Module, out: Path, rank: int, world: int) -> 
     torch.distributed.all_gather(gathered, checksum.to(torch.float64))
     in_sync = all(torch.equal(g, gathered[0]) for g in gathered)
     if rank == 0:
-        (out / "ddp_sync.json").write_text(json.dumps({"world": world, "checksums": [g.tolist() for g in gathered], "in_sync": in_sync}))
+        (out / "ddp_sync.json").write_text(
+            json.dumps({"world": world, "checksums": [g.tolist() for g in gathered], "in_sync": in_sync})
+        )
     return in_sync
 
 

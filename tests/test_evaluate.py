@@ -46,8 +46,17 @@ def test_oracle_is_perfect_and_results_are_complete(tmp_path):
     for name in ("success_vs_context.png", "steps_vs_context.png", "steps_vs_prior_visits.png"):
         assert (tmp_path / "oracle" / name).stat().st_size > 1000
     task = results["tasks"][0]
-    assert set(task) >= {"env_seed", "task_index", "goal", "start_step", "steps", "success", "timeout",
-                         "shortest_path_length", "cut_off"}
+    assert set(task) >= {
+        "env_seed",
+        "task_index",
+        "goal",
+        "start_step",
+        "steps",
+        "success",
+        "timeout",
+        "shortest_path_length",
+        "cut_off",
+    }
 
 
 def test_random_is_far_below_the_exploring_expert(tmp_path):
@@ -103,7 +112,8 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(tmp_path):
     out = tmp_path / "killed"
     process = subprocess.Popen(
         [sys.executable, "-m", "con_bench.cli", "evaluate", *args, "--out", str(out)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     journal = out / "journal.jsonl"
     deadline = time.time() + 60
@@ -121,7 +131,10 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(tmp_path):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_results(tmp_path, workers):
-    agent = agent_file(tmp_path, "crashes", """
+    agent = agent_file(
+        tmp_path,
+        "crashes",
+        """
         class Crashes:
             def reset(self, seed=None):
                 self.seed = seed
@@ -131,7 +144,8 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
                 return 0
         def make_agent(spec):
             return Crashes()
-    """)
+    """,
+    )
     out = tmp_path / "crash"
     with pytest.raises(EvaluationError) as caught:
         run(agent, out, workers=workers)
@@ -145,7 +159,10 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
 
 
 def test_an_agent_returning_a_bad_action_is_stopped(tmp_path):
-    agent = agent_file(tmp_path, "bad_action", """
+    agent = agent_file(
+        tmp_path,
+        "bad_action",
+        """
         def make_agent(spec):
             class Bad:
                 def reset(self):
@@ -153,14 +170,18 @@ def test_an_agent_returning_a_bad_action_is_stopped(tmp_path):
                 def act(self, observation, info):
                     return 7 if info["stream_step"] == 3 else 0
             return Bad()
-    """)
+    """,
+    )
     with pytest.raises(EvaluationError, match=r"env seed 2000000 at stream step 3: returned invalid action 7"):
         run(agent, tmp_path / "bad")
     assert not load_results(tmp_path / "bad" / "results.json")["complete"]
 
 
 def test_a_hanging_agent_hits_the_step_time_limit(tmp_path):
-    agent = agent_file(tmp_path, "hangs", """
+    agent = agent_file(
+        tmp_path,
+        "hangs",
+        """
         import time
         def make_agent(spec):
             class Hangs:
@@ -171,7 +192,8 @@ def test_a_hanging_agent_hits_the_step_time_limit(tmp_path):
                         time.sleep(30)
                     return 0
             return Hangs()
-    """)
+    """,
+    )
     start = time.time()
     with pytest.raises(EvaluationError, match=r"step 5: exceeded the per-step time limit of 0.5 s"):
         run(agent, tmp_path / "hang", step_time_limit=0.5)
@@ -184,7 +206,10 @@ def test_a_hanging_agent_hits_the_step_time_limit(tmp_path):
         ("x = 1\n", "defines no make_agent"),
         ("def make_agent(spec:\n", "failed to import: SyntaxError"),
         ("def make_agent(spec):\n    return object()\n", "has no reset"),
-        ("def make_agent(spec):\n    raise RuntimeError('no checkpoint')\n", "make_agent.*raised RuntimeError: no checkpoint"),
+        (
+            "def make_agent(spec):\n    raise RuntimeError('no checkpoint')\n",
+            "make_agent.*raised RuntimeError: no checkpoint",
+        ),
     ],
 )
 def test_malformed_agent_files(tmp_path, body, message):
@@ -219,7 +244,10 @@ def test_agents_see_public_info_only_unless_privileged(tmp_path):
 
 
 def test_batched_agent_matches_the_unbatched_one(tmp_path):
-    agent = agent_file(tmp_path, "batched_oracle", """
+    agent = agent_file(
+        tmp_path,
+        "batched_oracle",
+        """
         from con_bench.experts import OracleExpert
         class BatchedOracle:
             privileged = True
@@ -235,7 +263,8 @@ def test_batched_agent_matches_the_unbatched_one(tmp_path):
                         for i, (e, info) in enumerate(zip(self.experts, infos))]
         def make_agent(spec):
             return BatchedOracle()
-    """)
+    """,
+    )
     batched = run(agent, tmp_path / "batched")
     single = run(AGENTS / "oracle.py", tmp_path / "single")
     assert batched["agent"]["batched"] and not single["agent"]["batched"]
@@ -251,10 +280,23 @@ def test_resuming_with_another_agent_is_refused(tmp_path):
 def test_cli_evaluate_and_compare(tmp_path, capsys):
     args = ["--n-envs", "2", "--steps", "300", "--task-max-steps", "100"]
     assert main(["evaluate", str(AGENTS / "oracle.py"), *args, "--out", str(tmp_path / "a")]) == 0
-    assert main(["evaluate", str(AGENTS / "random_agent.py"), *args, "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
+    assert (
+        main(["evaluate", str(AGENTS / "random_agent.py"), *args, "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
+    )
     out = capsys.readouterr().out
     assert "oracle" in out and "SR [95% CI]" in out and "by context length" in out
-    assert main(["compare", str(tmp_path / "a/results.json"), str(tmp_path / "b/results.json"), "--out", str(tmp_path / "c")]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                str(tmp_path / "a/results.json"),
+                str(tmp_path / "b/results.json"),
+                "--out",
+                str(tmp_path / "c"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "oracle" in out and "random" in out
     assert (tmp_path / "c" / "success_vs_context.png").exists()

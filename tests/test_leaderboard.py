@@ -185,7 +185,12 @@ def test_rank_orders_by_success_then_spl_then_steps():
         m = lambda v: {"value": v, "ci": None}  # noqa: E731
         return {"name": name, "summary": {"success_rate": m(sr), "spl": m(spl), "steps_to_goal": m(steps)}}
 
-    entries = [entry("c", 0.5, 0.4, 100), entry("a", 0.7, 0.1, 300), entry("b", 0.5, 0.4, 90), entry("d", None, None, None)]
+    entries = [
+        entry("c", 0.5, 0.4, 100),
+        entry("a", 0.7, 0.1, 300),
+        entry("b", 0.5, 0.4, 90),
+        entry("d", None, None, None),
+    ]
     assert [e["name"] for e in rank(entries)] == ["a", "b", "c", "d"]
 
 

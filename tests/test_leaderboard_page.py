@@ -30,7 +30,10 @@ def _entries() -> list[dict]:
     template = json.loads((REPO_BOARD / "leaderboard.json").read_text())["entries"][0]
     out = []
     for name, sr, steps, privileged in [
-        ("alpha", 0.6, 200.0, False), (XSS_NAME, 0.4, 100.0, False), ("gamma", 0.5, 300.0, False), ("oracle", 1.0, 15.0, True)
+        ("alpha", 0.6, 200.0, False),
+        (XSS_NAME, 0.4, 100.0, False),
+        ("gamma", 0.5, 300.0, False),
+        ("oracle", 1.0, 15.0, True),
     ]:
         entry = copy.deepcopy(template)
         entry.update(name=name, privileged=privileged, results_sha256=f"{len(out):064x}")
@@ -63,9 +66,18 @@ def browser(tmp_path):
 
     options = webdriver.ChromeOptions()
     options.binary_location = CHROMIUM or "/usr/bin/chromium"
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic",
-                 "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 f"--user-data-dir={tmp_path / 'profile'}"):
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+    ):
         options.add_argument(flag)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER or "/usr/bin/chromedriver"), options=options)
     yield driver
@@ -75,7 +87,9 @@ def browser(tmp_path):
 def _names(driver, table_class):
     from selenium.webdriver.common.by import By
 
-    return [row.get_attribute("data-name") for row in driver.find_elements(By.CSS_SELECTOR, f"table.{table_class} tbody tr")]
+    return [
+        row.get_attribute("data-name") for row in driver.find_elements(By.CSS_SELECTOR, f"table.{table_class} tbody tr")
+    ]
 
 
 @pytest.mark.slow
@@ -94,7 +108,9 @@ def test_page_ranks_sorts_and_shows_names_as_text(served, browser):
     ranks = [c.text for c in browser.find_elements(By.CSS_SELECTOR, "table.ranked tbody td.rank")]
     assert ranks == ["1", "2", "3"]
 
-    header = next(th for th in browser.find_elements(By.CSS_SELECTOR, "table.ranked th") if th.text.startswith("Steps to goal"))
+    header = next(
+        th for th in browser.find_elements(By.CSS_SELECTOR, "table.ranked th") if th.text.startswith("Steps to goal")
+    )
     header.click()
     assert _names(browser, "ranked") == [XSS_NAME, "alpha", "gamma"]  # fewest steps first
     header.click()
@@ -104,7 +120,7 @@ def test_page_ranks_sorts_and_shows_names_as_text(served, browser):
     assert XSS_NAME in cells  # shown literally
     assert not browser.find_elements(By.CSS_SELECTOR, "#boards img")
     with pytest.raises(NoAlertPresentException):
-        browser.switch_to.alert.text
+        browser.switch_to.alert.text  # noqa: B018 - reading it raises when there is no alert
 
     assert len(browser.find_elements(By.CSS_SELECTOR, "svg polyline")) == 4  # every entry is ticked
     browser.find_element(By.CSS_SELECTOR, "table.ranked tbody tr input").click()
@@ -113,8 +129,19 @@ def test_page_ranks_sorts_and_shows_names_as_text(served, browser):
 
 def test_leaderboard_serve_serves_the_page():
     process = subprocess.Popen(
-        [sys.executable, "-m", "con_bench.cli", "leaderboard", "--serve", "--port", "0", "--leaderboard", str(REPO_BOARD)],
-        stdout=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "con_bench.cli",
+            "leaderboard",
+            "--serve",
+            "--port",
+            "0",
+            "--leaderboard",
+            str(REPO_BOARD),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         line = ""

@@ -28,9 +28,7 @@ def test_layout_rules(seed):
     free = {tuple(rc) for rc in np.argwhere(~walls)}
     start = divmod(layout.start_cell, GRID_SIZE)
     assert _reachable(walls, start) == free  # one connected region
-    n_edges = sum(
-        1 for r, c in free for n in ((r + 1, c), (r, c + 1)) if n in free
-    )
+    n_edges = sum(1 for r, c in free for n in ((r + 1, c), (r, c + 1)) if n in free)
     assert n_edges > len(free) - 1  # more edges than a tree: loops exist
     assert 6 <= len(layout.landmark_ids) <= 9
     assert len(set(layout.landmark_ids.tolist())) == len(layout.landmark_ids)

@@ -25,13 +25,21 @@ def test_statelinformer_presets():
 
 def test_statelinformer_acting_step_by_step_equals_the_training_forward():
     torch.manual_seed(0)
-    model = statelinformer.StateLinFormer(statelinformer.preset("small", d_model=64, n_layer=2, head_size=16)).double().eval()
+    model = (
+        statelinformer.StateLinFormer(statelinformer.preset("small", d_model=64, n_layer=2, head_size=16))
+        .double()
+        .eval()
+    )
     with torch.no_grad():
         for p in model.parameters():
             p.add_(0.05 * torch.randn_like(p))
     images, goals, previous = _batch()
     state = model.initial_state(2)
-    state.wkv, state.time_shift, state.channel_shift = state.wkv.double(), state.time_shift.double(), state.channel_shift.double()
+    state.wkv, state.time_shift, state.channel_shift = (
+        state.wkv.double(),
+        state.time_shift.double(),
+        state.channel_shift.double(),
+    )
     logits, _ = model(images, goals, previous, state, mode="chunked")
     assert logits.shape == (2, 30, 3)
     context, stepped = state, []
@@ -54,7 +62,9 @@ def test_spoc_window_and_per_task_context():
     for t in range(20):
         logits, context = model.act_step(context, images[:, t], goals[:, t], previous[:, t], task_steps[:, t])
         start = max(0, t + 1 - 8)
-        window = model(images[:, start : t + 1], goals[:, start : t + 1], previous[:, start : t + 1], task_steps[:, start : t + 1])
+        window = model(
+            images[:, start : t + 1], goals[:, start : t + 1], previous[:, start : t + 1], task_steps[:, start : t + 1]
+        )
         torch.testing.assert_close(logits, window[:, -1])
     # A new task (task_step 0) in row 1 empties that row's window only.
     logits, context = model.act_step(context, images[:, 0], goals[:, 0], previous[:, 0], torch.tensor([20, 0]))

@@ -109,6 +109,14 @@ def test_batched_render_equals_one_by_one():
     poses = (np.array([7 * 15 + 2, 7 * 15 + 3]), np.array([EAST, EAST]))
     both = renderer.render(walls, textures, bg, ids, cells, *poses)
     for i in range(2):
-        one = renderer.render(walls[i : i + 1], textures[i : i + 1], bg[i : i + 1], ids[i : i + 1], cells[i : i + 1], poses[0][i : i + 1], poses[1][i : i + 1])
+        one = renderer.render(
+            walls[i : i + 1],
+            textures[i : i + 1],
+            bg[i : i + 1],
+            ids[i : i + 1],
+            cells[i : i + 1],
+            poses[0][i : i + 1],
+            poses[1][i : i + 1],
+        )
         np.testing.assert_array_equal(both[i], one[0])
     assert both.shape == (2, 24, 32, 3)

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from con_bench.models.rwkv7 import _fla_chunk_rwkv7, RWKV7, RWKV7Config, RWKV7State, wkv_chunked, wkv_recurrent
+from con_bench.models.rwkv7 import RWKV7, RWKV7Config, RWKV7State, _fla_chunk_rwkv7, wkv_chunked, wkv_recurrent
 
 
 def _inputs(batch=2, t_len=37, heads=3, n=8, dtype=torch.float64, seed=0):
@@ -12,7 +12,15 @@ def _inputs(batch=2, t_len=37, heads=3, n=8, dtype=torch.float64, seed=0):
     kk = torch.nn.functional.normalize(rnd(batch, t_len, heads, n), dim=-1)
     a = torch.rand(batch, t_len, heads, n, generator=g, dtype=dtype)
     log_decay = -0.6065 * torch.rand(batch, t_len, heads, n, generator=g, dtype=dtype)
-    return rnd(batch, t_len, heads, n), log_decay, rnd(batch, t_len, heads, n), rnd(batch, t_len, heads, n), -kk, kk * a, rnd(batch, heads, n, n)
+    return (
+        rnd(batch, t_len, heads, n),
+        log_decay,
+        rnd(batch, t_len, heads, n),
+        rnd(batch, t_len, heads, n),
+        -kk,
+        kk * a,
+        rnd(batch, heads, n, n),
+    )
 
 
 @pytest.mark.parametrize("t_len, chunk", [(37, 16), (16, 16), (5, 16), (64, 8)])
@@ -37,7 +45,11 @@ def test_recurrence_matches_the_reference_equations():
     r, w, k, v, a, b, h0 = _inputs(batch=1, t_len=3, heads=1, n=4)
     s = h0[0, 0].T.clone()
     for t in range(3):
-        s = s @ torch.diag(torch.exp(w[0, t, 0])) + torch.outer(s @ a[0, t, 0], b[0, t, 0]) + torch.outer(v[0, t, 0], k[0, t, 0])
+        s = (
+            s @ torch.diag(torch.exp(w[0, t, 0]))
+            + torch.outer(s @ a[0, t, 0], b[0, t, 0])
+            + torch.outer(v[0, t, 0], k[0, t, 0])
+        )
     y, h = wkv_recurrent(r, w, k, v, a, b, h0)
     torch.testing.assert_close(h[0, 0].T, s)
     torch.testing.assert_close(y[0, -1, 0], s @ r[0, -1, 0])
@@ -104,7 +116,9 @@ def test_gradients_flow_through_the_chunked_form():
     assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
 
 
-@pytest.mark.skipif(_fla_chunk_rwkv7 is None or not torch.cuda.is_available(), reason="needs CUDA and flash-linear-attention")
+@pytest.mark.skipif(
+    _fla_chunk_rwkv7 is None or not torch.cuda.is_available(), reason="needs CUDA and flash-linear-attention"
+)
 def test_fla_kernel_matches_the_chunked_form():
     r, w, k, v, a, b, h0 = (x.float().cuda() for x in _inputs(t_len=64, n=16))
     y1, s1 = wkv_chunked(r, w, k, v, a, b, h0, 16)

@@ -7,17 +7,25 @@ from con_bench.scoring import prior_visits, score, task_spl
 
 def task(seed, index, goal, start, steps, success, shortest, cut_off=False):
     return {
-        "env_seed": seed, "task_index": index, "goal": goal, "goal_text": "", "start_step": start, "steps": steps,
-        "success": success, "timeout": not success and not cut_off, "shortest_path_length": shortest, "cut_off": cut_off,
+        "env_seed": seed,
+        "task_index": index,
+        "goal": goal,
+        "goal_text": "",
+        "start_step": start,
+        "steps": steps,
+        "success": success,
+        "timeout": not success and not cut_off,
+        "shortest_path_length": shortest,
+        "cut_off": cut_off,
     }
 
 
 TASKS = [
-    task(1, 0, 3, 0, 10, True, 5),       # SPL 0.5
-    task(1, 1, 4, 10, 500, False, 20),   # timeout: counts the cap, SPL 0
-    task(1, 2, 3, 510, 4, True, 4),      # SPL 1
+    task(1, 0, 3, 0, 10, True, 5),  # SPL 0.5
+    task(1, 1, 4, 10, 500, False, 20),  # timeout: counts the cap, SPL 0
+    task(1, 2, 3, 510, 4, True, 4),  # SPL 1
     task(1, 3, 4, 514, 6, False, 9, cut_off=True),
-    task(2, 0, 7, 0, 8, True, 8),        # SPL 1
+    task(2, 0, 7, 0, 8, True, 8),  # SPL 1
 ]
 
 

@@ -90,13 +90,22 @@ def test_the_training_loop_hands_each_row_its_own_previous_state(dataset, tmp_pa
             return logits, final
 
         monkeypatch.setattr(StateLinFormer, "forward", spy)
-        config = TrainConfig(data=str(dataset), out=str(tmp_path / protocol), protocol=protocol, epochs=2,
-                             segment_len=40, batch_size=2, lr=1e-3)
+        config = TrainConfig(
+            data=str(dataset),
+            out=str(tmp_path / protocol),
+            protocol=protocol,
+            epochs=2,
+            segment_len=40,
+            batch_size=2,
+            lr=1e-3,
+        )
         train(config, show_progress=False)
         monkeypatch.setattr(StateLinFormer, "forward", original)
         lengths = [160] * 4
         plans = [segment_plan(lengths, 2, 40, e, 0) for e in range(2)]
-        steps = [[[row[i] if i < len(row) else None for row in plan] for i in range(max(map(len, plan)))] for plan in plans]
+        steps = [
+            [[row[i] if i < len(row) else None for row in plan] for i in range(max(map(len, plan)))] for plan in plans
+        ]
         flat = [s for epoch in steps for s in epoch]
         assert len(calls) == len(flat)
         for i, segments in enumerate(flat):
@@ -111,7 +120,9 @@ def test_the_training_loop_hands_each_row_its_own_previous_state(dataset, tmp_pa
 
 
 def test_loss_drops_on_a_tiny_dataset(dataset, tmp_path):
-    config = TrainConfig(data=str(dataset), out=str(tmp_path / "fit"), epochs=20, segment_len=40, batch_size=2, lr=3e-3, log_every=8)
+    config = TrainConfig(
+        data=str(dataset), out=str(tmp_path / "fit"), epochs=20, segment_len=40, batch_size=2, lr=3e-3, log_every=8
+    )
     train(config, show_progress=False)
     lines = (tmp_path / "fit" / "metrics.csv").read_text().splitlines()[1:]
     losses = [float(line.split(",")[3]) for line in lines]
@@ -122,12 +133,24 @@ def test_loss_drops_on_a_tiny_dataset(dataset, tmp_path):
 def test_checkpoint_round_trips_to_an_agent_that_evaluate_runs(dataset, tmp_path):
     for model, protocol in (("statelinformer", "stateful"), ("spoc", "stateless")):
         out = tmp_path / model
-        train(TrainConfig(data=str(dataset), out=str(out), model=model, protocol=protocol, epochs=1, segment_len=40,
-                          batch_size=2), show_progress=False)
+        train(
+            TrainConfig(
+                data=str(dataset), out=str(out), model=model, protocol=protocol, epochs=1, segment_len=40, batch_size=2
+            ),
+            show_progress=False,
+        )
         loaded, payload = load_model(out / "model.pt")
-        assert payload["kind"] == model and payload["protocol"] == protocol and len(payload["data_manifest_sha256"]) == 64
-        results = evaluate(EvalSettings(out / "agent.py", Protocol("ConMaze-v0", n_envs=2, steps=120, task_max_steps=40),
-                                        tmp_path / f"eval-{model}"), show_progress=False)
+        assert (
+            payload["kind"] == model and payload["protocol"] == protocol and len(payload["data_manifest_sha256"]) == 64
+        )
+        results = evaluate(
+            EvalSettings(
+                out / "agent.py",
+                Protocol("ConMaze-v0", n_envs=2, steps=120, task_max_steps=40),
+                tmp_path / f"eval-{model}",
+            ),
+            show_progress=False,
+        )
         assert results["complete"] and results["agent"]["batched"] and results["agent"]["name"] == f"{model}-{protocol}"
         assert results["summary"]["tasks"] > 0
 
@@ -142,8 +165,12 @@ def test_a_changed_checkpoint_is_refused_by_its_agent_file(dataset, tmp_path):
     from con_bench.agent_api import AgentError
 
     with pytest.raises(AgentError, match="SHA-256"):
-        evaluate(EvalSettings(out / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=10, task_max_steps=5), tmp_path / "e"),
-                 show_progress=False)
+        evaluate(
+            EvalSettings(
+                out / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=10, task_max_steps=5), tmp_path / "e"
+            ),
+            show_progress=False,
+        )
 
 
 def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch):
@@ -183,9 +210,29 @@ def test_bad_configs_are_refused(tmp_path):
 def test_two_process_gloo_training_keeps_the_weights_in_sync(dataset, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-               "-m", "con_bench.cli", "train", "--data", str(dataset), "--out", str(out),
-               "--epochs", "1", "--segment-len", "40", "--batch-size", "1", "--device", "cpu"]
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "con_bench.cli",
+        "train",
+        "--data",
+        str(dataset),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--segment-len",
+        "40",
+        "--batch-size",
+        "1",
+        "--device",
+        "cpu",
+    ]
     done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     sync = json.loads((out / "ddp_sync.json").read_text())

@@ -144,8 +144,13 @@ class ConMazeCore:
             b, p = maze[start : start + chunk], pose[start : start + chunk]
             cells, headings = p // NUM_HEADINGS, p % NUM_HEADINGS
             self.views[b, p] = self.renderer.render(
-                self.walls[b], self.textures[b], self.backgrounds[b],
-                self.landmark_ids[b], self.landmark_cells[b], cells, headings,
+                self.walls[b],
+                self.textures[b],
+                self.backgrounds[b],
+                self.landmark_ids[b],
+                self.landmark_cells[b],
+                cells,
+                headings,
             )
             if self.track_visibility:
                 self.visible[b, p] = self.renderer.visible_cells(self.walls[b], cells, headings)
@@ -175,7 +180,9 @@ class ConMazeCore:
         goal = self.streams.begin_task(b, rng, layout.landmark_ids, satisfied=layout.landmark_ids == here)
         self.streams.shortest_path_length[b] = self.goal_distance[b, goal, self.pose[b]]
 
-    def step(self, actions: np.ndarray, rngs: list[np.random.Generator], active: np.ndarray | None = None) -> StreamStep:
+    def step(
+        self, actions: np.ndarray, rngs: list[np.random.Generator], active: np.ndarray | None = None
+    ) -> StreamStep:
         """Apply ``actions`` (B,) to the mazes selected by ``active`` (all when None)."""
         index = np.arange(self.num_mazes) if active is None else np.flatnonzero(active)
         act = actions[index]

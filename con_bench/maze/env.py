@@ -20,7 +20,6 @@ from con_bench.maze.layout import NUM_LANDMARKS
 from con_bench.task_stream import PUBLIC_INFO_KEYS  # noqa: F401  (re-exported)
 
 
-
 def _image_shape(image_size: int | tuple[int, int]) -> tuple[int, int]:
     if isinstance(image_size, (int, np.integer)):
         return int(image_size), int(image_size)
@@ -213,7 +212,13 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         self._needs_reset = outcome.truncated.copy()
         rewards = outcome.task_success.astype(np.float32)
         terminations = np.zeros(self.num_envs, dtype=bool)
-        return self._observation(), rewards, terminations, outcome.truncated, self._info(outcome.task_success, outcome.task_timeout)
+        return (
+            self._observation(),
+            rewards,
+            terminations,
+            outcome.truncated,
+            self._info(outcome.task_success, outcome.task_timeout),
+        )
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -242,9 +242,7 @@ def _shape_mask(shape: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.nda
     inside_box = (v >= 0) & (v < 1) & (np.abs(u) <= 0.5)
     radial = (2 * u) ** 2 + (2 * v - 1) ** 2
     pillar, ball, cube, cone = (shape[:, None] == SHAPES.index(s) for s in SHAPES)
-    covered = inside_box & np.where(
-        ball, radial <= 1.0, np.where(cone, np.abs(2 * u) <= 1.0 - v, True)
-    )
+    covered = inside_box & np.where(ball, radial <= 1.0, np.where(cone, np.abs(2 * u) <= 1.0 - v, True))
     round_shade = np.sqrt(np.clip(1.0 - (2 * u) ** 2, 0.0, 1.0))
     light = np.select(
         [pillar, ball, cube],

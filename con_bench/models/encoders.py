@@ -8,7 +8,7 @@ learned embeddings; the previous-action vocabulary has one extra id for "no prev
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
@@ -23,6 +23,27 @@ class EncoderConfig:
     input_size: tuple[int, int] | None = None  # resize frames to (H, W) first; None keeps them
     goal_dim: int = 32
     action_dim: int = 32
+
+
+def encoder_from_dict(data: dict) -> EncoderConfig:
+    """Inverse of dataclasses.asdict for a checkpoint's encoder config (JSON has no tuples)."""
+    data = dict(data)
+    data["channels"] = tuple(data["channels"])
+    if data.get("input_size") is not None:
+        data["input_size"] = tuple(data["input_size"])
+    return EncoderConfig(**data)
+
+
+def resolve_preset(presets: dict, name: str, family: str, encoder: EncoderConfig | None, overrides: dict) -> dict:
+    """A preset's settings with overrides; ``encoder`` brings the env's goals, actions and frame size
+    while the preset keeps its own CNN widths."""
+    if name not in presets:
+        raise ValueError(f"unknown {family} preset {name!r}; choose from {sorted(presets)}")
+    settings = {**presets[name], **overrides}
+    if encoder is not None:
+        base = asdict(settings.get("encoder", EncoderConfig()))
+        settings["encoder"] = EncoderConfig(**{**base, **{k: v for k, v in asdict(encoder).items() if k != "channels"}})
+    return settings
 
 
 MAX_ENCODER_SIDE = 128  # larger frames (ConRoom's 394x224) are downscaled to this longest side

@@ -111,8 +111,13 @@ def make_agent_from_checkpoint(
     if spec is not None:
         encoder = model.config.encoder
         if spec.action_space.n != encoder.num_actions:
-            raise ValueError(f"checkpoint {path} acts with {encoder.num_actions} actions; {spec.env_id} has {spec.action_space.n}")
+            raise ValueError(
+                f"checkpoint {path} acts with {encoder.num_actions} actions; {spec.env_id} has {spec.action_space.n}"
+            )
         if spec.observation_space["goal"].n != encoder.num_goals:
-            raise ValueError(f"checkpoint {path} knows {encoder.num_goals} goals; {spec.env_id} has {spec.observation_space['goal'].n}")
+            raise ValueError(
+                f"checkpoint {path} knows {encoder.num_goals} goals; "
+                f"{spec.env_id} has {spec.observation_space['goal'].n}"
+            )
     label = name or f"{payload['kind']}-{payload.get('protocol', 'unknown')}"
     return PolicyAgent(model, label, device)

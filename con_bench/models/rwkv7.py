@@ -76,18 +76,18 @@ class RWKV7State:
     channel_shift: torch.Tensor  # (L, B, C) last normalised input of each channel mix
 
     @classmethod
-    def zeros(cls, config: RWKV7Config, batch: int, device=None, dtype=torch.float32) -> "RWKV7State":
-        l, c, h, n = config.n_layer, config.d_model, config.n_head, config.head_size
+    def zeros(cls, config: RWKV7Config, batch: int, device=None, dtype=torch.float32) -> RWKV7State:
+        layers, c, h, n = config.n_layer, config.d_model, config.n_head, config.head_size
         return cls(
-            time_shift=torch.zeros(l, batch, c, device=device, dtype=dtype),
-            wkv=torch.zeros(l, batch, h, n, n, device=device, dtype=torch.float32),
-            channel_shift=torch.zeros(l, batch, c, device=device, dtype=dtype),
+            time_shift=torch.zeros(layers, batch, c, device=device, dtype=dtype),
+            wkv=torch.zeros(layers, batch, h, n, n, device=device, dtype=torch.float32),
+            channel_shift=torch.zeros(layers, batch, c, device=device, dtype=dtype),
         )
 
-    def detach(self) -> "RWKV7State":
+    def detach(self) -> RWKV7State:
         return RWKV7State(self.time_shift.detach(), self.wkv.detach(), self.channel_shift.detach())
 
-    def reset_rows(self, rows: torch.Tensor) -> "RWKV7State":
+    def reset_rows(self, rows: torch.Tensor) -> RWKV7State:
         """A copy with the batch rows where ``rows`` (B,) is True set back to zero."""
         keep = (~rows.to(torch.bool)).to(self.wkv.device)
         return RWKV7State(
@@ -149,11 +149,7 @@ def wkv_chunked(r, log_decay, k, v, a, b, state, chunk_len: int = 16):
         qk = (r_scaled @ k_inv.transpose(-1, -2)).masked_fill(~lower, 0.0)
         outputs.append(r_scaled @ h + qb @ u + qk @ vc)
         g_end = torch.exp(log_g[:, :, -1:, :])  # (B, H, 1, N)
-        h = (
-            g_end.transpose(-1, -2) * h
-            + (b_inv * g_end).transpose(-1, -2) @ u
-            + (k_inv * g_end).transpose(-1, -2) @ vc
-        )
+        h = g_end.transpose(-1, -2) * h + (b_inv * g_end).transpose(-1, -2) @ u + (k_inv * g_end).transpose(-1, -2) @ vc
     y = torch.stack(outputs, dim=2).permute(0, 2, 3, 1, 4).reshape(batch, chunks * chunk_len, heads, n)
     return y[:, :t_len], h
 
@@ -247,8 +243,15 @@ class TimeMix(nn.Module):
         heads = lambda t: t.reshape(batch, t_len, h, n).to(wkv_state.dtype)  # noqa: E731
         kk = heads(kk)
         y, new_state = wkv(
-            heads(r), heads(log_decay), heads(k), heads(v), -kk, kk * heads(a), wkv_state,
-            self.config.chunk_len, mode,
+            heads(r),
+            heads(log_decay),
+            heads(k),
+            heads(v),
+            -kk,
+            kk * heads(a),
+            wkv_state,
+            self.config.chunk_len,
+            mode,
         )
         y = self.ln_x(y.reshape(batch * t_len, c).to(x.dtype)).view(batch, t_len, c)
         bonus = (r.view(batch, t_len, h, n) * k.view(batch, t_len, h, n) * self.r_k).sum(-1, keepdim=True)

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from con_bench.models.encoders import EncoderConfig, StepEncoder
+from con_bench.models.encoders import EncoderConfig, StepEncoder, encoder_from_dict, resolve_preset
 
 
 @dataclass(frozen=True)
@@ -32,12 +32,8 @@ class SpocConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "SpocConfig":
-        encoder = dict(data["encoder"])
-        encoder["channels"] = tuple(encoder["channels"])
-        if encoder.get("input_size") is not None:
-            encoder["input_size"] = tuple(encoder["input_size"])
-        return cls(**{**data, "encoder": EncoderConfig(**encoder)})
+    def from_dict(cls, data: dict) -> SpocConfig:
+        return cls(**{**data, "encoder": encoder_from_dict(data["encoder"])})
 
 
 PRESETS = {
@@ -48,13 +44,7 @@ PRESETS = {
 
 
 def preset(name: str, encoder: EncoderConfig | None = None, **overrides) -> SpocConfig:
-    if name not in PRESETS:
-        raise ValueError(f"unknown SPOC preset {name!r}; choose from {sorted(PRESETS)}")
-    settings = {**PRESETS[name], **overrides}
-    if encoder is not None:
-        base = settings.get("encoder", EncoderConfig())
-        settings["encoder"] = EncoderConfig(**{**asdict(base), **{k: v for k, v in asdict(encoder).items() if k != "channels"}})
-    return SpocConfig(**settings)
+    return SpocConfig(**resolve_preset(PRESETS, name, "SPOC", encoder, overrides))
 
 
 def sinusoidal(positions: torch.Tensor, dim: int) -> torch.Tensor:
@@ -129,7 +119,9 @@ class SpocPolicy(nn.Module):
 
     def initial_context(self, batch: int, device=None) -> SpocContext:
         return SpocContext(
-            tokens=torch.zeros(batch, self.config.window, self.config.d_model, device=device, dtype=self.ln_out.weight.dtype),
+            tokens=torch.zeros(
+                batch, self.config.window, self.config.d_model, device=device, dtype=self.ln_out.weight.dtype
+            ),
             length=torch.zeros(batch, dtype=torch.long, device=device),
         )
 

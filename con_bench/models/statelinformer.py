@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
-from con_bench.models.encoders import EncoderConfig, StepEncoder
+from con_bench.models.encoders import EncoderConfig, StepEncoder, encoder_from_dict, resolve_preset
 from con_bench.models.rwkv7 import RWKV7, RWKV7Config, RWKV7State
 
 
@@ -33,12 +33,8 @@ class StateLinFormerConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "StateLinFormerConfig":
-        encoder = dict(data["encoder"])
-        encoder["channels"] = tuple(encoder["channels"])
-        if encoder.get("input_size") is not None:
-            encoder["input_size"] = tuple(encoder["input_size"])
-        return cls(**{**data, "encoder": EncoderConfig(**encoder)})
+    def from_dict(cls, data: dict) -> StateLinFormerConfig:
+        return cls(**{**data, "encoder": encoder_from_dict(data["encoder"])})
 
 
 PRESETS = {
@@ -50,13 +46,7 @@ PRESETS = {
 
 
 def preset(name: str, encoder: EncoderConfig | None = None, **overrides) -> StateLinFormerConfig:
-    if name not in PRESETS:
-        raise ValueError(f"unknown StateLinFormer preset {name!r}; choose from {sorted(PRESETS)}")
-    settings = {**PRESETS[name], **overrides}
-    if encoder is not None:  # the env decides goals, actions and frame size; the preset keeps its widths
-        base = settings.get("encoder", EncoderConfig())
-        settings["encoder"] = EncoderConfig(**{**asdict(base), **{k: v for k, v in asdict(encoder).items() if k != "channels"}})
-    return StateLinFormerConfig(**settings)
+    return StateLinFormerConfig(**resolve_preset(PRESETS, name, "StateLinFormer", encoder, overrides))
 
 
 class StateLinFormer(nn.Module):
