@@ -104,8 +104,9 @@ def _public(info: dict, privileged: bool) -> dict:
     return out
 
 
-def _failure(loaded: LoadedAgent, seed: int, step: int, what: str) -> _StreamFailure:
-    return _StreamFailure(f"agent {loaded.path} failed on env seed {seed} at stream step {step}: {what}")
+def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) -> _StreamFailure:
+    where = f"env seed {seeds}" if isinstance(seeds, int) else f"env seeds {seeds[0]}-{seeds[-1]} (batched)"
+    return _StreamFailure(f"agent {loaded.path} failed on {where} at stream step {step}: {what}")
 
 
 def _describe(error: BaseException, loaded: LoadedAgent) -> str:
@@ -116,7 +117,7 @@ def _describe(error: BaseException, loaded: LoadedAgent) -> str:
     return f"{type(error).__name__}: {error}{where}"
 
 
-def _call_agent(loaded: LoadedAgent, seed: int, step: int, limit: float | None, call: Callable):
+def _call_agent(loaded: LoadedAgent, seed: int | list[int], step: int, limit: float | None, call: Callable):
     try:
         with _time_limit(limit):
             return call()
@@ -163,7 +164,7 @@ def run_streams_batched(
     """B streams in lockstep through the env's vector form and the agent's act_batch."""
     envs = make_eval_env(env_id, protocol, loaded.privileged, num_envs=len(seeds))
     observations, infos = envs.reset(seed=seeds)
-    _call_agent(loaded, seeds[0], 0, limit, lambda: loaded.reset(seeds[0]))
+    _call_agent(loaded, seeds, 0, limit, lambda: loaded.reset(seeds[0]))
     split = lambda obs, i: {k: v[i] for k, v in obs.items()}  # noqa: E731
     per_env_infos = lambda infos: [  # noqa: E731
         {
@@ -178,11 +179,11 @@ def run_streams_batched(
     action_space = envs.single_action_space
     for step in range(protocol.steps):
         public = [_public(info, loaded.privileged) for info in current]
-        actions = _call_agent(loaded, seeds[0], step, limit, lambda: loaded.agent.act_batch(observations, public))
+        actions = _call_agent(loaded, seeds, step, limit, lambda: loaded.agent.act_batch(observations, public))
         actions = np.asarray(actions)
         if actions.shape != (len(seeds),) or not all(action_space.contains(a) for a in actions):
             raise _failure(
-                loaded, seeds[0], step, f"act_batch returned invalid actions {actions!r} (each in {action_space})"
+                loaded, seeds, step, f"act_batch returned invalid actions {actions!r} (each in {action_space})"
             )
         observations, _, terminations, truncations, infos = envs.step(actions)
         current = per_env_infos(infos)
