@@ -4,7 +4,8 @@ An agent file is a Python file defining ``make_agent(spec)``. It returns an obje
 
 - ``reset()`` — called once at the start of each environment stream (not at each task: memory
   across tasks is the point). If it accepts a ``seed`` keyword, the evaluator passes the stream's
-  env seed, so a stochastic agent can be reproducible however streams are spread over workers;
+  env seed (a batched agent accepting ``seeds`` gets every stream's seed of its group), so a
+  stochastic agent can be reproducible however streams are spread over workers;
 - ``act(observation, info) -> action`` — every step;
 - optionally ``act_batch(observations, infos) -> actions`` — steps B streams at once: ``observations``
   is a dict of batched arrays (as a Gymnasium vector env returns them), ``infos`` a list of B info
@@ -55,11 +56,14 @@ class LoadedAgent:
     sha256: str
     privileged: bool
     batched: bool
-    reset_takes_seed: bool
+    reset_parameters: frozenset[str]
 
-    def reset(self, seed: int) -> None:
-        if self.reset_takes_seed:
-            self.agent.reset(seed=seed)
+    def reset(self, seeds: list[int]) -> None:
+        """Start the streams of ``seeds`` (one, or a batched agent's group)."""
+        if "seeds" in self.reset_parameters:
+            self.agent.reset(seeds=list(seeds))
+        elif "seed" in self.reset_parameters:
+            self.agent.reset(seed=seeds[0])
         else:
             self.agent.reset()
 
@@ -95,9 +99,9 @@ def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
         if not callable(getattr(agent, method, None)):
             raise AgentError(f"agent file {path}: the object make_agent returned has no {method}() method")
     try:
-        reset_takes_seed = "seed" in inspect.signature(agent.reset).parameters
+        reset_parameters = frozenset(inspect.signature(agent.reset).parameters)
     except (TypeError, ValueError):
-        reset_takes_seed = False
+        reset_parameters = frozenset()
     return LoadedAgent(
         agent=agent,
         path=path,
@@ -105,5 +109,5 @@ def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
         sha256=digest,
         privileged=bool(getattr(agent, "privileged", False)),
         batched=callable(getattr(agent, "act_batch", None)),
-        reset_takes_seed=reset_takes_seed,
+        reset_parameters=reset_parameters,
     )

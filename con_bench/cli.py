@@ -126,6 +126,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         workers=args.workers,
         step_time_limit=args.step_time_limit or None,
         context_bin=args.context_bin,
+        batch_size=args.batch_size,
     )
     try:
         protocol.seeds()
@@ -344,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", help="output folder (default runs/AGENT-ENV); re-running resumes")
     evaluate.add_argument("--step-time-limit", type=float, default=10.0, help="seconds per agent call (0: none)")
     evaluate.add_argument("--context-bin", type=int, default=DEFAULT_CONTEXT_BIN, help="steps per context-length bin")
+    evaluate.add_argument("--batch-size", type=int, default=16, help="streams per act_batch call (batched agents)")
     evaluate.set_defaults(run=_evaluate)
 
     compare = commands.add_parser("compare", help="tabulate and plot several results.json files together")

@@ -47,6 +47,7 @@ class EvalSettings:
     workers: int = 1
     step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
     context_bin: int = DEFAULT_CONTEXT_BIN
+    batch_size: int = 16  # streams per act_batch call, for agents that have one
 
 
 class _StreamFailure(Exception):
@@ -137,7 +138,7 @@ def run_stream_guarded(
 ) -> list[dict]:
     """One stream: the agent sees public info only, and a bad action, a raise or a hang stops it."""
     observation, info = env.reset(seed=seed)
-    _call_agent(loaded, seed, 0, limit, lambda: loaded.reset(seed))
+    _call_agent(loaded, seed, 0, limit, lambda: loaded.reset([seed]))
     recorder = TaskRecorder(observation, info)
     action_space = env.action_space
     for step in range(protocol.steps):
@@ -164,7 +165,7 @@ def run_streams_batched(
     """B streams in lockstep through the env's vector form and the agent's act_batch."""
     envs = make_eval_env(env_id, protocol, loaded.privileged, num_envs=len(seeds))
     observations, infos = envs.reset(seed=seeds)
-    _call_agent(loaded, seeds, 0, limit, lambda: loaded.reset(seeds[0]))
+    _call_agent(loaded, seeds, 0, limit, lambda: loaded.reset(seeds))
     split = lambda obs, i: {k: v[i] for k, v in obs.items()}  # noqa: E731
     per_env_infos = lambda infos: [  # noqa: E731
         {
@@ -238,21 +239,24 @@ def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]
                 counter.value += pending[0]
             pending[0] = 0
 
-    done: dict[int, list[dict]] = {}
     try:
-        for group in _groups(seeds, _worker["runner"].loaded.batched):
-            done.update(_worker["runner"].run(group, progress))
+        return _worker["runner"].run(seeds, progress), None
     except _StreamFailure as failure:
-        return done, str(failure)
-    return done, None
+        return {}, str(failure)
 
 
-def _groups(seeds: list[int], batched: bool) -> list[list[int]]:
-    return [seeds] if batched else [[s] for s in seeds]
+def _jobs(seeds: list[int], finished: dict, batched: bool, batch_size: int) -> list[list[int]]:
+    """Units of work: single streams, or for batched agents fixed groups of ``batch_size`` streams
+    cut from the full seed list, so a stream's batch never depends on --workers or on resuming."""
+    if not batched:
+        return [[s] for s in seeds if s not in finished]
+    groups = [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
+    return [g for g in groups if any(s not in finished for s in g)]
 
 
-def _header(loaded: LoadedAgent, env_id: str, protocol: Protocol) -> dict:
+def _header(loaded: LoadedAgent, env_id: str, protocol: Protocol, batch_size: int) -> dict:
     return {
+        "batch_size": batch_size if loaded.batched else None,
         "format_version": RESULTS_FORMAT_VERSION,
         "agent_sha256": loaded.sha256,
         "agent_name": loaded.name,
@@ -279,7 +283,9 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
 
     journal = Journal(out_dir / "journal.jsonl")
     header, finished = journal.read()
-    wanted = _header(loaded, env_id, protocol)
+    if settings.batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {settings.batch_size}")
+    wanted = _header(loaded, env_id, protocol, settings.batch_size)
     if header is None:
         journal.start(wanted)
     else:
@@ -290,7 +296,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
                     "use a different --out or delete it"
                 )
     finished = {s: t for s, t in finished.items() if s in seeds}
-    todo = [s for s in seeds if s not in finished]
+    jobs = _jobs(seeds, finished, loaded.batched, settings.batch_size)
     error: str | None = None
     started = time.perf_counter()
 
@@ -311,20 +317,21 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
 
     try:
-        if todo and (settings.workers == 1 or loaded.batched and len(todo) == 1):
-            for group in _groups(todo, loaded.batched):
+        if len(jobs) == 1 or (jobs and settings.workers == 1):
+            for job in jobs:
                 try:
-                    record(local.run(group, bar.update))
+                    record(local.run(job, bar.update))
                 except _StreamFailure as failure:
                     error = str(failure)
                     break
-        elif todo:
-            error = _run_pool(settings, protocol, todo, loaded.batched, bar, record)
+        elif jobs:
+            error = _run_pool(settings, protocol, jobs, bar, record)
     finally:
         bar.n = len(finished) * protocol.steps
         bar.close()
 
     results = build_results(loaded, env_id, protocol, seeds, finished, error, settings.context_bin)
+    results["agent"]["batch_size"] = settings.batch_size if loaded.batched else None
     results["run"] = {
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "wall_seconds": round(time.perf_counter() - started, 3),
@@ -337,11 +344,10 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     return results
 
 
-def _run_pool(settings, protocol, todo, batched, bar, record) -> str | None:
+def _run_pool(settings, protocol, jobs, bar, record) -> str | None:
     context = multiprocessing.get_context("spawn")  # no forked copies of an agent's threads
     counter = context.Value("q", 0)
-    workers = min(settings.workers, len(todo))
-    jobs = [todo[i::workers] for i in range(workers)] if batched else [[s] for s in todo]
+    workers = min(settings.workers, len(jobs))
     error = None
     with ProcessPoolExecutor(
         workers,

@@ -316,3 +316,29 @@ def test_cli_rejects_bad_protocol_arguments(capsys):
     assert main(["evaluate", str(AGENTS / "oracle.py"), "--n-envs", "5000"]) == 2
     assert "cannot take 5000" in capsys.readouterr().err
     assert main(["evaluate", str(AGENTS / "oracle.py"), "--env", "Nope-v0"]) == 2
+
+
+def test_batched_groups_do_not_depend_on_workers(tmp_path):
+    agent = agent_file(
+        tmp_path,
+        "batched_random",
+        """
+        import numpy as np
+        class BatchedRandom:
+            def reset(self, seeds):
+                self.rngs = [np.random.default_rng(s) for s in seeds]
+            def act(self, observation, info):
+                raise AssertionError("the evaluator should use act_batch")
+            def act_batch(self, observations, infos):
+                assert len(infos) == len(self.rngs) == 2
+                return [int(r.integers(3)) for r in self.rngs]
+        def make_agent(spec):
+            return BatchedRandom()
+        """,
+    )
+    protocol = Protocol("ConMaze-v0", n_envs=4, steps=150, task_max_steps=50)
+    one = run(agent, tmp_path / "one", protocol=protocol, batch_size=2)
+    two = run(agent, tmp_path / "two", protocol=protocol, batch_size=2, workers=2)
+    assert without_run(one) == without_run(two) and one["agent"]["batch_size"] == 2
+    unbatched = run(AGENTS / "random_agent.py", tmp_path / "plain", protocol=protocol)
+    assert [t["steps"] for t in one["tasks"]] == [t["steps"] for t in unbatched["tasks"]]

@@ -56,21 +56,25 @@ def flush_denormals() -> None:
 
 
 class PolicyAgent:
-    """A trained model as a con-bench agent (greedy actions unless ``sample``)."""
+    """A trained model as a con-bench agent.
+
+    Actions are sampled from the policy's softmax, each stream with its own generator seeded from its
+    env seed, so results are reproducible and do not depend on how streams are batched
+    (``sample=False``: greedy argmax, which tends to get stuck in loops).
+    """
 
     privileged = False
 
-    def __init__(self, model: torch.nn.Module, name: str, device: str | torch.device = "cpu", sample: bool = False):
+    def __init__(self, model: torch.nn.Module, name: str, device: str | torch.device = "cpu", sample: bool = True):
         self.model, self.name, self.device, self.sample = model, name, torch.device(device), sample
         flush_denormals()
-        self.rng = torch.Generator(device="cpu")
         self.reset()
 
-    def reset(self, seed: int | None = None) -> None:
+    def reset(self, seed: int | None = None, seeds: list[int] | None = None) -> None:
         self.context = None
         self.previous_actions = None
-        if seed is not None:
-            self.rng.manual_seed(seed)
+        self.stream_seeds = list(seeds) if seeds is not None else ([seed] if seed is not None else None)
+        self.generators = None
 
     def act(self, observation, info) -> int:
         batched = {k: np.asarray(v)[None] for k, v in observation.items()}
@@ -81,6 +85,8 @@ class PolicyAgent:
         if self.context is None:
             self.context = self.model.initial_context(batch, self.device)
             self.previous_actions = torch.full((batch,), self.model.encoder.no_action, dtype=torch.long)
+            seeds = self.stream_seeds if self.stream_seeds and len(self.stream_seeds) == batch else range(batch)
+            self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
         images = torch.as_tensor(np.asarray(observations["image"]), device=self.device)
         goals = torch.as_tensor(np.asarray(observations["goal"]), device=self.device)
         task_steps = torch.as_tensor([int(i["task_step"]) for i in infos], device=self.device)
@@ -88,7 +94,10 @@ class PolicyAgent:
             self.context, images, goals, self.previous_actions.to(self.device), task_steps
         )
         if self.sample:
-            actions = torch.multinomial(torch.softmax(logits.float().cpu(), -1), 1, generator=self.rng)[:, 0]
+            probabilities = torch.softmax(logits.float().cpu(), -1)
+            actions = torch.stack(
+                [torch.multinomial(p, 1, generator=g)[0] for p, g in zip(probabilities, self.generators)]
+            )
         else:
             actions = logits.argmax(-1).cpu()
         self.previous_actions = actions
