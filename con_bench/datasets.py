@@ -216,10 +216,11 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     return manifest
 
 
-def load_trajectory(directory: str | Path, record: dict) -> dict[str, np.ndarray]:
+def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...] = ARRAYS) -> dict[str, np.ndarray]:
+    """The named arrays of one shard (npz members are read, and decompressed, only when named)."""
     path = Path(directory) / record["file"]
     try:
         with np.load(path) as data:
-            return {name: data[name] for name in ARRAYS}
+            return {name: data[name] for name in arrays}
     except (OSError, ValueError, KeyError) as error:
         raise ResultsError(f"dataset shard {path} is unreadable: {error}") from None

@@ -275,16 +275,15 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
 
     protocol, out_dir = settings.protocol, Path(settings.out_dir)
     env_id = protocol.env_id
-    if settings.workers < 1:
-        raise ValueError(f"workers must be >= 1, got {settings.workers}")
+    for name in ("workers", "batch_size"):
+        if getattr(settings, name) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(settings, name)}")
     seeds = protocol.seeds()
     local = _Runner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit)
     loaded = local.loaded
 
     journal = Journal(out_dir / "journal.jsonl")
     header, finished = journal.read()
-    if settings.batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {settings.batch_size}")
     wanted = _header(loaded, env_id, protocol, settings.batch_size)
     if header is None:
         journal.start(wanted)
@@ -330,8 +329,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         bar.n = len(finished) * protocol.steps
         bar.close()
 
-    results = build_results(loaded, env_id, protocol, seeds, finished, error, settings.context_bin)
-    results["agent"]["batch_size"] = settings.batch_size if loaded.batched else None
+    results = build_results(loaded, env_id, protocol, seeds, finished, error, settings.context_bin, settings.batch_size)
     results["run"] = {
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "wall_seconds": round(time.perf_counter() - started, 3),
@@ -381,6 +379,7 @@ def build_results(
     finished: dict[int, list[dict]],
     error: str | None,
     context_bin: int,
+    batch_size: int = 16,
 ) -> dict:
     scored_seeds = [s for s in seeds if s in finished]
     tasks = [task for s in scored_seeds for task in finished[s]]
@@ -395,6 +394,7 @@ def build_results(
             "sha256": loaded.sha256,
             "privileged": loaded.privileged,
             "batched": loaded.batched,
+            "batch_size": batch_size if loaded.batched else None,
         },
         "env": {"id": env_id, "version": gym.spec(env_id).version},
         "protocol": protocol.to_dict(),

@@ -251,7 +251,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     store = TrajectoryStore(data_dir, records, capacity=2 * config.batch_size + 2)
     first = store.get(0)
     lengths = [r["length"] for r in records]
-    task_indices = [store.get(i)["task_index"] for i in range(len(records))] if config.model == "spoc" else None
+    task_indices = None
+    if config.model == "spoc":  # window boundaries need only the task index, not the images
+        task_indices = [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records]
 
     import gymnasium as gym
 
