@@ -75,6 +75,18 @@ def conmaze_renderer(views: int, image_size: int) -> float:
     return views / (time.perf_counter() - start)
 
 
+def conmaze_reset_ms(image_size: int, resets: int = 5) -> float:
+    """Median time of reset() to a new maze (generation, goal distances, every pose's view)."""
+    env = gym.make("ConMaze-v0", image_size=image_size)
+    env.reset(seed=0)
+    times = []
+    for seed in range(1, resets + 1):
+        start = time.perf_counter()
+        env.reset(seed=seed)
+        times.append(time.perf_counter() - start)
+    return 1000 * statistics.median(times)
+
+
 def minigrid_rgb(steps: int, rng: np.random.Generator) -> float:
     import minigrid  # noqa: F401  (registers the MiniGrid envs)
     from minigrid.wrappers import RGBImgPartialObsWrapper
@@ -117,6 +129,8 @@ def main() -> None:
             f"{name:<{width}}  {median:>16,.0f}  {min(values):>9,.0f}  {max(values):>9,.0f}  {median / baseline:>10.1f}"
         )
     print(f"({args.repeats} repeats; ConMaze figures include every reset; renderer row is views rendered per second)")
+    for size in (64, 128):
+        print(f"ConMaze-v0 reset to a new maze at {size}x{size}: {conmaze_reset_ms(size):.0f} ms (median of 5)")
 
 
 if __name__ == "__main__":

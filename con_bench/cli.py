@@ -103,6 +103,15 @@ def context_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def revisit_table(results: dict) -> str:
+    lines = ["by earlier successful visits to the same goal (revisit gain):"]
+    for g in results["curves"]["by_prior_visits"]:
+        label = f"{g['prior_visits']}{'+' if g['or_more'] else ''}"
+        cells = "  ".join(f"{METRIC_LABELS[m]} {_figure(g[m], 3 if m != 'steps_to_goal' else 1)}" for m in METRICS)
+        lines.append(f"  {label:>11} {g['tasks']:>5} tasks  {cells}")
+    return "\n".join(lines)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from con_bench.evaluate import EvalSettings, EvaluationError, evaluate
 
@@ -139,6 +148,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         return 1
     print(results_table([results]))
     print(context_table(results))
+    print(revisit_table(results))
     print(f"results: {out / 'results.json'}  plots: {out}/*.png")
     return 0
 

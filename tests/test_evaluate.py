@@ -284,7 +284,7 @@ def test_cli_evaluate_and_compare(tmp_path, capsys):
         main(["evaluate", str(AGENTS / "random_agent.py"), *args, "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
     )
     out = capsys.readouterr().out
-    assert "oracle" in out and "SR [95% CI]" in out and "by context length" in out
+    assert "oracle" in out and "SR [95% CI]" in out and "by context length" in out and "revisit gain" in out
     assert (
         main(
             [
