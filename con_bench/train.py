@@ -424,6 +424,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     summary = {"steps": step, "frames": frames, "out": str(out)}
     if world > 1:
         summary["in_sync"] = _check_in_sync(core, out, rank, world)
+        torch.distributed.destroy_process_group()
     if rank == 0:
         plot_training_curve(metrics_path, out / "training_curve.png", f"{config.model} ({config.protocol})")
         if writer is not None:
