@@ -8,8 +8,8 @@ labelled at every step by a label policy looking at the same state:
   noise — the best a memory agent can learn from the same history;
 - ``oracle``: the privileged full-map planner, as in the paper authors' maze data.
 
-On disk (format version 1): ``manifest.json`` plus one shard per trajectory,
-``traj_<index>.npz`` (numpy's zip of arrays, deflate-compressed: lossless), holding
+On disk (format version 1): ``manifest.json`` plus one shard per trajectory, ``traj_<index>.npz``
+(numpy's zip of arrays, deflate-compressed: lossless) with its record ``traj_<index>.json``, holding
 
 | array | shape, dtype | meaning |
 |---|---|---|
@@ -21,9 +21,10 @@ On disk (format version 1): ``manifest.json`` plus one shard per trajectory,
 | ``task_success`` | (T,) bool | the task succeeded on step t's action |
 | ``task_timeout`` | (T,) bool | the task timed out on step t's action |
 
-The manifest records the env and its settings, the label policy, each shard's seed, length, the
-behaviour knobs drawn for it and the shard's SHA-256. Generation is resumable (finished shards are
-kept) and parallel over trajectories.
+The manifest records the env and its settings, the label policy, whether all requested trajectories
+are there (``complete``), and per shard its seed, length, the behaviour knobs drawn for it and its
+SHA-256; each shard's record is also written beside it (``traj_<index>.json``) as soon as the shard is
+done. Generation is resumable (shards whose record matches are kept) and parallel over trajectories.
 """
 
 from __future__ import annotations
@@ -170,7 +171,6 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     header = _header(settings)
-    manifest = {**header, "trajectories": []}
     if (out / "manifest.json").exists():
         existing = read_manifest(out)
         for key, value in header.items():
@@ -178,42 +178,53 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
                 raise ResultsError(
                     f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out"
                 )
-        # Keep the shards that are listed and intact; regenerate anything else.
-        manifest["trajectories"] = [
-            r
-            for r in existing["trajectories"]
-            if r["seed"] in seeds
-            and (out / r["file"]).exists()
-            and hashlib.sha256((out / r["file"]).read_bytes()).hexdigest() == r["sha256"]
-        ]
-    done = {r["seed"] for r in manifest["trajectories"]}
-    todo = [(settings, i + settings.seed_offset, s) for i, s in enumerate(seeds) if s not in done]
+    # Each shard's record sits beside it (traj_<index>.json, written after the shard), so progress
+    # costs O(1) per trajectory; the manifest is assembled from the records that match their shards.
+    records = {}
+    for path in sorted(out.glob("traj_*.json")):
+        try:
+            record = json.loads(path.read_text())
+            shard = out / record["file"]
+            if record["seed"] in seeds and hashlib.sha256(shard.read_bytes()).hexdigest() == record["sha256"]:
+                records[record["seed"]] = record
+        except (OSError, KeyError, TypeError, json.JSONDecodeError):
+            continue  # torn or foreign: that trajectory is generated again
+    write_json_atomic(out / "manifest.json", _manifest(header, records, len(seeds)))
+    todo = [(settings, i + settings.seed_offset, s) for i, s in enumerate(seeds) if s not in records]
 
     def add(data: bytes, record: dict) -> None:
         write_bytes_atomic(out / record["file"], data)
-        manifest["trajectories"] = sorted(manifest["trajectories"] + [record], key=lambda r: r["index"])
-        write_json_atomic(out / "manifest.json", manifest)
+        write_json_atomic(out / record["file"].replace(".npz", ".json"), record)
+        records[record["seed"]] = record
 
     bar = tqdm(
         total=len(seeds),
-        initial=len(done),
+        initial=len(records),
         unit="traj",
         desc=f"generating {settings.env_id}",
         disable=not show_progress,
     )
-    if settings.workers == 1 or len(todo) <= 1:
-        for job in todo:
-            add(*_worker(job))
-            bar.update(1)
-    else:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(settings.workers, mp_context=context) as pool:
-            for data, record in pool.map(_worker, todo):
-                add(data, record)
+    try:
+        if settings.workers == 1 or len(todo) <= 1:
+            for job in todo:
+                add(*_worker(job))
                 bar.update(1)
-    bar.close()
-    write_json_atomic(out / "manifest.json", manifest)
+        else:
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(settings.workers, mp_context=context) as pool:
+                for data, record in pool.map(_worker, todo):
+                    add(data, record)
+                    bar.update(1)
+    finally:
+        bar.close()
+        manifest = _manifest(header, records, len(seeds))
+        write_json_atomic(out / "manifest.json", manifest)
     return manifest
+
+
+def _manifest(header: dict, records: dict[int, dict], wanted: int) -> dict:
+    trajectories = sorted(records.values(), key=lambda r: r["index"])
+    return {**header, "complete": len(trajectories) == wanted, "trajectories": trajectories}
 
 
 def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...] = ARRAYS) -> dict[str, np.ndarray]:

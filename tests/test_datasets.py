@@ -85,3 +85,26 @@ def test_manifest_errors(tmp_path):
 def test_cli_generate(tmp_path, capsys):
     assert main(["generate", "--n-envs", "1", "--traj-len", "100", "--out", str(tmp_path / "d")]) == 0
     assert "1 trajectories, 100 frames" in capsys.readouterr().out
+
+
+def test_a_crash_mid_generation_keeps_finished_shards_and_resumes(tmp_path, monkeypatch):
+    import con_bench.datasets as datasets
+
+    clean, _ = _make(tmp_path, "clean", n_envs=3, traj_len=120)
+    real, calls = datasets._worker, [0]
+
+    def dies_on_the_second(job):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise KeyboardInterrupt
+        return real(job)
+
+    monkeypatch.setattr(datasets, "_worker", dies_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        _make(tmp_path, "crashed", n_envs=3, traj_len=120)
+    partial = read_manifest(tmp_path / "crashed")
+    assert not partial["complete"] and len(partial["trajectories"]) == 1
+    monkeypatch.setattr(datasets, "_worker", real)
+    resumed, _ = _make(tmp_path, "crashed", n_envs=3, traj_len=120)
+    assert resumed["complete"] and calls[0] == 2
+    assert [r["sha256"] for r in resumed["trajectories"]] == [r["sha256"] for r in clean["trajectories"]]
