@@ -42,7 +42,7 @@ import numpy as np
 
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.experts import ExploringExpert, OracleExpert
-from con_bench.results import ResultsError, write_bytes_atomic, write_json_atomic
+from con_bench.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.splits import split_seeds
 
 DATASET_FORMAT = "con-bench-dataset"
@@ -144,13 +144,14 @@ def _header(settings: GenerateSettings) -> dict:
 
 def read_manifest(directory: str | Path) -> dict:
     path = Path(directory) / "manifest.json"
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ResultsError(f"no dataset manifest at {path}") from None
-    except json.JSONDecodeError as error:
-        raise ResultsError(f"{path} is not valid JSON: {error.msg}") from None
-    if manifest.get("format") != DATASET_FORMAT or manifest.get("format_version") != DATASET_FORMAT_VERSION:
+    if not path.exists():
+        raise ResultsError(f"no dataset manifest at {path}")
+    manifest = read_json(path, "dataset manifest")
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("format") != DATASET_FORMAT
+        or manifest.get("format_version") != DATASET_FORMAT_VERSION
+    ):
         raise ResultsError(f"{path} is not a con-bench dataset manifest (format version {DATASET_FORMAT_VERSION})")
     return manifest
 

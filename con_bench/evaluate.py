@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import con_bench
-from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, file_sha256, load_agent
+from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent
 from con_bench.results import RESULTS_FORMAT, RESULTS_FORMAT_VERSION, Journal, ResultsError, write_json_atomic
 from con_bench.rollout import TaskRecorder
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
@@ -409,4 +409,4 @@ def build_results(
     }
 
 
-__all__ = ["EvalSettings", "EvaluationError", "evaluate", "build_results", "file_sha256"]
+__all__ = ["EvalSettings", "EvaluationError", "build_results", "evaluate"]

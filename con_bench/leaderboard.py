@@ -13,13 +13,12 @@ truth) are listed apart as reference bounds.
 from __future__ import annotations
 
 import hashlib
-import json
 from datetime import datetime, timezone
 from pathlib import Path
 
 import jsonschema
 
-from con_bench.results import ResultsError, load_results, write_bytes_atomic, write_json_atomic
+from con_bench.results import load_results, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.scoring import score
 from con_bench.splits import official_protocol
 
@@ -132,20 +131,14 @@ class Leaderboard:
         self.schema_path = self.directory / "schema.json"
 
     def _validator(self) -> jsonschema.Draft202012Validator:
-        try:
-            schema = json.loads(self.schema_path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise LeaderboardError(f"cannot read the leaderboard schema {self.schema_path}: {error}") from None
+        schema = read_json(self.schema_path, "leaderboard schema", LeaderboardError)
         return jsonschema.Draft202012Validator(schema)
 
     def load(self) -> list[dict]:
         """The entries, each checked against the schema; a clear error names the entry and field."""
         if not self.path.exists():
             return []
-        try:
-            data = json.loads(self.path.read_text())
-        except json.JSONDecodeError as error:
-            raise LeaderboardError(f"{self.path} is not valid JSON: {error.msg} at line {error.lineno}") from None
+        data = read_json(self.path, "leaderboard", LeaderboardError)
         errors = sorted(self._validator().iter_errors(data), key=lambda e: list(e.absolute_path))
         if errors:
             raise LeaderboardError(_describe_schema_error(self.path, data, errors[0]))
@@ -213,4 +206,4 @@ def _describe_schema_error(path: Path, data: dict, error: jsonschema.ValidationE
     return f"{path}: field '{field}': {error.message}"
 
 
-__all__ = ["Leaderboard", "LeaderboardError", "ResultsError", "check_results", "make_entry", "rank"]
+__all__ = ["Leaderboard", "LeaderboardError", "check_results", "make_entry", "rank"]

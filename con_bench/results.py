@@ -115,15 +115,20 @@ class Journal:
             os.fsync(f.fileno())
 
 
+def read_json(path: str | Path, what: str, error: type[Exception] = ResultsError) -> Any:
+    """Parse a JSON file; a missing or malformed one raises ``error`` naming it (as ``what``)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise error(f"{what} {path} does not exist") from None
+    except json.JSONDecodeError as problem:
+        raise error(f"{what} {path} is not valid JSON: {problem.msg} at line {problem.lineno}") from None
+
+
 def load_results(path: str | Path) -> dict:
     """Read and check a results.json; raise ResultsError naming the file and field on any problem."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ResultsError(f"results file {path} does not exist") from None
-    except json.JSONDecodeError as error:
-        raise ResultsError(f"results file {path} is not valid JSON: {error.msg} at line {error.lineno}") from None
+    data = read_json(path, "results file")
     if not isinstance(data, dict) or data.get("format") != RESULTS_FORMAT:
         raise ResultsError(f"results file {path} is not a con-bench results file (field 'format')")
     if data.get("format_version") != RESULTS_FORMAT_VERSION:

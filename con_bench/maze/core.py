@@ -70,6 +70,7 @@ class ConMazeCore:
         height, width = image_size
         self.track_visibility = track_visibility
         self.num_mazes = num_mazes
+        self._every_maze = np.arange(num_mazes)
         self.require_stop = require_stop
         self.num_actions = 4 if require_stop else 3
         self.renderer = MazeRenderer(width, height, fov_degrees)
@@ -184,7 +185,7 @@ class ConMazeCore:
         self, actions: np.ndarray, rngs: list[np.random.Generator], active: np.ndarray | None = None
     ) -> StreamStep:
         """Apply ``actions`` (B,) to the mazes selected by ``active`` (all when None)."""
-        index = np.arange(self.num_mazes) if active is None else np.flatnonzero(active)
+        index = self._every_maze if active is None else np.flatnonzero(active)
         act = actions[index]
         self.pose[index] = self.next_pose[index, self.pose[index], act]
         at_goal = self.cell_object[index, self.pose[index] // NUM_HEADINGS] == self.streams.goal[index]
