@@ -10,3 +10,6 @@ if "ConMaze-v0" not in registry:
         entry_point="con_bench.maze.env:ConMazeEnv",
         vector_entry_point="con_bench.maze.env:ConMazeVectorEnv",
     )
+
+if "ConRoom-v0" not in registry:
+    register(id="ConRoom-v0", entry_point="con_bench.room.env:ConRoomEnv")

@@ -16,28 +16,98 @@ from __future__ import annotations
 
 import numpy as np
 
-from con_bench.planning import NavGraph, PrivilegedScene, distances_to, greedy_action
+from con_bench.planning import NavGraph, PrivilegedScene, distances_to, greedy_action, pose_search
 
 UNKNOWN, FREE, WALL = 0, 1, 2
 
 
+class PlanFollower:
+    """Commits to a ``pose_search`` plan and follows it while the pose goes as planned (the dynamics
+    are deterministic, so it does unless the expert itself deviates): searching afresh every step
+    from an approximate heuristic can flip between two plans forever."""
+
+    def __init__(self):
+        self.clear()
+
+    def clear(self) -> None:
+        self.actions: list[int] = []
+        self.expected: tuple | None = None
+        self.key = None
+
+    def next_action(self, dynamics, pose: tuple, key) -> int | None:
+        """The plan's next action, or None when the plan is spent, made for another ``key``, or
+        the pose is not where the plan expected."""
+        if not self.actions or key != self.key or pose != self.expected:
+            return None
+        action = self.actions.pop(0)
+        self.expected = dynamics.step(pose, action)
+        return action
+
+    def adopt(self, dynamics, pose: tuple, actions: list[int] | None, key) -> int | None:
+        self.actions, self.expected, self.key = list(actions or []), pose, key
+        return self.next_action(dynamics, pose, key)
+
+    @property
+    def spent_at(self) -> tuple | None:
+        """The pose where the last plan ran out, if it did."""
+        return self.expected if not self.actions else None
+
+
+def _random_move(rng: np.random.Generator, nav: NavGraph) -> int:
+    return nav.move_actions[rng.integers(len(nav.move_actions))]
+
+
 class OracleExpert:
+    """Follows an exact shortest path on the env's lattice. Where the lattice approximates
+    continuous poses (ConRoom) it follows an exact-dynamics search guided by the lattice distances;
+    a pose the lattice counts as found but the env does not is excluded for the rest of the task."""
+
     privileged = True
 
+    def __init__(self, seed: int | None = None):
+        self.rng = np.random.default_rng(seed)
+        self.reset()
+
     def reset(self, seed: int | None = None) -> None:
-        pass  # stateless
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._follower = PlanFollower()
+        self._failed: set[int] = set()
+        self._heuristic: tuple | None = None
 
     def act(self, observation: dict, info: dict) -> int:
         priv = info["privileged"]
-        nav: NavGraph = priv["scene"].nav_graph
+        scene: PrivilegedScene = priv["scene"]
+        nav = scene.nav_graph
         state = priv["pose"]
-        distance = priv["scene"].goal_distance[observation["goal"]]
+        distance = scene.goal_distance[observation["goal"]]
         if nav.stop_action is not None and distance[state] == 1:
             return nav.stop_action  # standing at the goal: one action (stop) left
+        if scene.dynamics is not None:
+            return self._follow_search(scene, priv, distance, (info["task_index"], int(observation["goal"])))
         action = greedy_action(nav.next_state, distance, state, nav.move_actions)
         if action is None:
             raise RuntimeError(f"goal {observation['goal']} is unreachable from state {state}")
         return action
+
+    def _follow_search(self, scene: PrivilegedScene, priv: dict, distance: np.ndarray, task) -> int:
+        pose, dynamics = priv["exact_pose"], scene.dynamics
+        action = self._follower.next_action(dynamics, pose, task)
+        if action is not None:
+            return action
+        if task != self._follower.key:
+            self._failed = set()
+        elif self._follower.spent_at == pose:
+            self._failed.add(priv["pose"])
+        if self._heuristic is None or self._heuristic[0] is not distance:
+            unreachable = distance == np.iinfo(distance.dtype).max
+            self._heuristic = (distance, np.where(unreachable, np.inf, distance.astype(np.float64)))
+        heuristic = self._heuristic[1]
+        targets = heuristic == (0 if scene.nav_graph.stop_action is None else 1)
+        targets[list(self._failed)] = False
+        path = pose_search(dynamics, pose, heuristic, targets, scene.nav_graph.move_actions)
+        action = self._follower.adopt(dynamics, pose, path, task)
+        return _random_move(self.rng, scene.nav_graph) if action is None else action
 
 
 class ExploringExpert:
@@ -93,10 +163,11 @@ class ExploringExpert:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self.memory: np.ndarray | None = None  # (n_cells + 1,) UNKNOWN / FREE / WALL; last = off-grid
-        self.memory_object: np.ndarray | None = None  # (n_cells,) object id remembered in each cell
+        self.memory_object: np.ndarray | None = None  # (n_cells,) bit g set: goal g remembered in the cell
         self.steps = 0
         self._plan_key = None
         self._distance = None
+        self._follower = PlanFollower()
 
     def noise(self) -> float:
         fraction = min(1.0, self.steps / self.noise_decay_steps)
@@ -106,7 +177,7 @@ class ExploringExpert:
         priv = info["privileged"]
         nav: NavGraph = priv["scene"].nav_graph
         belief, objects = self.observe(priv)
-        action = self.plan(int(observation["goal"]), priv["pose"], nav, belief, objects)
+        action = self.plan(int(observation["goal"]), priv, belief, objects)
         if self.rng.random() < self.noise():
             action = nav.move_actions[self.rng.integers(len(nav.move_actions))]
         self.steps += 1
@@ -119,10 +190,10 @@ class ExploringExpert:
         if self.memory is None:
             self.memory = np.full(nav.num_cells + 1, UNKNOWN, dtype=np.int8)
             self.memory[-1] = WALL
-            self.memory_object = np.full(nav.num_cells, -1, dtype=np.int64)
-            self._cell_object = np.full(nav.num_cells, -1, dtype=np.int64)  # read only where visible
+            self.memory_object = np.zeros(nav.num_cells, dtype=np.int64)
+            self._cell_object = np.zeros(nav.num_cells, dtype=np.int64)  # read only where visible
             for goal, cells in scene.object_cells.items():
-                self._cell_object[list(cells)] = goal
+                self._cell_object[list(cells)] |= 1 << goal
         visible = priv["visible_cells"]
         seen = np.where(scene.blocked_cells[visible], WALL, FREE).astype(np.int8)
         seen_object = self._cell_object[visible]
@@ -134,26 +205,54 @@ class ExploringExpert:
         belief[visible], objects[visible] = seen, seen_object
         return belief, objects
 
-    def plan(self, goal: int, state: int, nav: NavGraph, belief: np.ndarray, objects: np.ndarray) -> int:
-        goal_cells = np.flatnonzero(objects == goal)
-        at_goal = nav.state_cell[state] in goal_cells
-        if at_goal and nav.stop_action is not None:
-            return nav.stop_action
+    def plan(self, goal: int, priv: dict, belief: np.ndarray, objects: np.ndarray) -> int:
+        scene: PrivilegedScene = priv["scene"]
+        nav = scene.nav_graph
+        state = priv["pose"]
+        goal_cells = np.flatnonzero(objects & (1 << goal))
         if len(goal_cells):
-            target_cells = np.zeros(nav.num_cells, dtype=bool)
-            target_cells[goal_cells] = True
+            targets = scene.target_states(goal, goal_cells)
+            if targets[state]:
+                if nav.stop_action is not None:
+                    return nav.stop_action
+                # At a pose the lattice counts as found but the env did not: step off and retry.
+                return _random_move(self.rng, nav)
         else:
-            target_cells = belief[:-1] == UNKNOWN
-        key = (belief.tobytes(), target_cells.tobytes())
+            targets = (belief[:-1] == UNKNOWN)[nav.state_cell]
+        if scene.dynamics is not None:
+            action = self._follow_search(scene, priv, goal, len(goal_cells) > 0, belief, targets)
+        else:
+            self._update_distance(nav, belief, targets)
+            action = greedy_action(nav.free_next_state, self._distance, state, nav.move_actions, self._step_cost)
+        if action is None:  # nothing left to explore and the goal not in memory: wander
+            action = _random_move(self.rng, nav)
+        return action
+
+    def _update_distance(self, nav: NavGraph, belief: np.ndarray, targets: np.ndarray) -> None:
+        key = (belief.tobytes(), targets.tobytes())
         if key != self._plan_key:
             self._step_cost = self._cost_of_belief[belief[nav.entered_cell]]
             turns = nav.entered_cell < 0
             self._step_cost[turns] = 1.0
             if nav.stop_action is not None:
                 self._step_cost[:, nav.stop_action] = np.inf
-            self._distance = distances_to(nav.free_next_state, target_cells[nav.state_cell], self._step_cost)
+            self._distance = distances_to(nav.free_next_state, targets, self._step_cost)
             self._plan_key = key
-        action = greedy_action(nav.free_next_state, self._distance, state, nav.move_actions, self._step_cost)
-        if action is None:  # nothing left to explore and the goal not in memory: wander
-            action = nav.move_actions[self.rng.integers(len(nav.move_actions))]
-        return action
+
+    def _follow_search(self, scene, priv, goal, goal_known, belief, targets) -> int | None:
+        """Continuous-pose envs: follow a committed exact-dynamics plan; search again when the
+        goal or whether it is known changes, the plan is spent, or its frontier cell got seen."""
+        nav, pose, dynamics = scene.nav_graph, priv["exact_pose"], scene.dynamics
+        key = (goal, goal_known)
+        end = self._follower.actions and nav.state_cell[dynamics.state_of(self._plan_end)]
+        if goal_known or not self._follower.actions or belief[end] == UNKNOWN:
+            action = self._follower.next_action(dynamics, pose, key)
+            if action is not None:
+                return action
+        self._update_distance(nav, belief, targets)
+        path = pose_search(dynamics, pose, self._distance, targets, nav.move_actions, self._step_cost,
+                           max_expansions=2000)
+        self._plan_end = pose
+        for action in path or []:
+            self._plan_end = dynamics.step(self._plan_end, action)
+        return self._follower.adopt(dynamics, pose, path, key)

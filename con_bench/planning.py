@@ -5,12 +5,19 @@ each action does from each state, and which grid cell each state stands in. The 
 env's exact goal distances; the exploring expert plans on the same graph with costs from what it
 believes about each cell. Distances are reverse multi-source Dijkstra (scipy's C implementation: the
 exploring expert replans whenever its map changes, which is most steps while exploring).
+
+Where the env's poses are continuous (ConRoom: free positions, 6 degree headings) the lattice is an
+approximation of the motion, so planners there run ``pose_search`` over the env's exact dynamics,
+with the lattice distances as the A* heuristic.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -35,16 +42,85 @@ class NavGraph:
         return len(self.state_cell)
 
 
+class PoseDynamics(Protocol):
+    """An env's exact motion model, for envs whose poses are continuous (ConRoom)."""
+
+    def step(self, pose: tuple, action: int) -> tuple: ...  # the pose an action leads to, collisions included
+
+    def state_of(self, pose: tuple) -> int: ...  # the lattice state holding a pose
+
+
 @dataclass(frozen=True)
 class PrivilegedScene:
     """The static ground truth of one scene, shared by reference with privileged agents every step
     (under ``info["privileged"]["scene"]``); its arrays are read-only."""
 
     nav_graph: NavGraph
-    goal_distance: np.ndarray  # (num_goal_classes, S) actions to success from each state; int32 max = unreachable
+    goal_distance: Any  # [goal] -> (S,) int32 actions to success from each state; int32 max = unreachable
     blocked_cells: np.ndarray  # (n_cells,) bool, cells an agent cannot enter
     object_cells: dict[int, tuple[int, ...]]  # goal id -> the cells holding an instance of it
     layout: Any  # the env's own scene description (a MazeLayout for ConMaze)
+    # (goal, cell) -> the states from which the goal's instance in that cell counts as found; None:
+    # standing in the cell (ConMaze). ConRoom counts instances in reach and in view.
+    success_states: Mapping[tuple[int, int], np.ndarray] | None = None
+    # The exact motion model where poses are continuous and the lattice approximates them (ConRoom);
+    # planners then search it (pose_search) from ``info["privileged"]["exact_pose"]``.
+    dynamics: PoseDynamics | None = None
+
+    def target_states(self, goal: int, cells: np.ndarray) -> np.ndarray:
+        """(S,) bool: the states that find one of ``goal``'s instances held in ``cells``."""
+        nav = self.nav_graph
+        if self.success_states is None:
+            return np.isin(nav.state_cell, cells)
+        mask = np.zeros(nav.num_states, dtype=bool)
+        for cell in cells:
+            states = self.success_states.get((int(goal), int(cell)))
+            if states is not None:
+                mask[states] = True
+        return mask
+
+
+class _ReverseGraph:
+    """The edges of an action table, reversed and de-duplicated once, so that each search only
+    fills in the edge costs (the exploring expert searches the same graph almost every step)."""
+
+    def __init__(self, next_state: np.ndarray):
+        n_states = next_state.shape[0]
+        source = np.repeat(np.arange(n_states), next_state.shape[1])
+        target = next_state.ravel()
+        edges = np.flatnonzero(source != target)  # self-loops never help
+        edges = edges[np.lexsort((source[edges], target[edges]))]
+        src, dst = source[edges], target[edges]
+        first = np.ones(len(edges), dtype=bool)
+        first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
+        self.edges = edges  # flat (state * A + action) index of each edge, grouped by (dst, src)
+        self.groups = np.flatnonzero(first)  # several actions may lead to the same state
+        self.indices = src[first]
+        self.indptr = np.searchsorted(dst[first], np.arange(n_states + 1))
+        self.shape = (n_states, n_states)
+
+    def matrix(self, step_cost: np.ndarray | None) -> csr_matrix:
+        if step_cost is None:
+            data = np.ones(len(self.indices))
+        else:  # the cheapest of duplicate edges; inf costs stay as edges that never help
+            data = np.minimum.reduceat(np.asarray(step_cost, dtype=np.float64).ravel()[self.edges], self.groups)
+        return csr_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+
+_GRAPH_CACHE: dict[int, tuple[np.ndarray, _ReverseGraph]] = {}
+_GRAPH_CACHE_SIZE = 4
+
+
+def _reverse_graph(next_state: np.ndarray) -> _ReverseGraph:
+    if next_state.flags.writeable:  # only read-only tables are sure not to change under the cache
+        return _ReverseGraph(next_state)
+    hit = _GRAPH_CACHE.get(id(next_state))
+    if hit is None or hit[0] is not next_state:
+        if len(_GRAPH_CACHE) >= _GRAPH_CACHE_SIZE:
+            _GRAPH_CACHE.pop(next(iter(_GRAPH_CACHE)))
+        hit = (next_state, _ReverseGraph(next_state))
+        _GRAPH_CACHE[id(next_state)] = hit
+    return hit[1]
 
 
 def distances_to(next_state: np.ndarray, targets: np.ndarray, step_cost: np.ndarray | None = None) -> np.ndarray:
@@ -52,20 +128,10 @@ def distances_to(next_state: np.ndarray, targets: np.ndarray, step_cost: np.ndar
 
     ``next_state`` is (S, A); ``targets`` a bool mask (S,), or (K, S) for K target sets sharing one
     graph; ``step_cost`` (S, A) gives each action's cost (inf: forbidden), unit costs when None.
-    Self-loops never help and are dropped. Returns float distances shaped like ``targets``; inf
-    where no target is reachable.
+    Returns float distances shaped like ``targets``; inf where no target is reachable. Read-only
+    ``next_state`` tables keep their reversed graph between calls.
     """
-    n_states = next_state.shape[0]
-    source = np.broadcast_to(np.arange(n_states)[:, None], next_state.shape)
-    cost = np.ones(next_state.shape) if step_cost is None else step_cost
-    keep = (next_state != source) & np.isfinite(cost)
-    src, dst, w = source[keep], next_state[keep], cost[keep]
-    # Several actions may lead to the same state: keep the cheapest edge (csr would sum duplicates).
-    order = np.lexsort((w, src, dst))
-    src, dst, w = src[order], dst[order], w[order]
-    first = np.ones(len(src), dtype=bool)
-    first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
-    reverse = csr_matrix((w[first], (dst[first], src[first])), shape=(n_states, n_states))
+    reverse = _reverse_graph(next_state).matrix(step_cost)
     target_sets = np.atleast_2d(targets)
     out = np.full(target_sets.shape, np.inf)
     for k, mask in enumerate(target_sets):
@@ -73,6 +139,52 @@ def distances_to(next_state: np.ndarray, targets: np.ndarray, step_cost: np.ndar
         if len(target_states):
             out[k] = dijkstra(reverse, directed=True, indices=target_states, min_only=True)
     return out.reshape(np.shape(targets))
+
+
+def pose_search(
+    dynamics: PoseDynamics,
+    start: tuple,
+    heuristic: np.ndarray,
+    targets: np.ndarray,
+    actions: tuple[int, ...],
+    step_cost: np.ndarray | None = None,
+    max_expansions: int = 5000,
+) -> list[int] | None:
+    """A* over the exact pose dynamics ("hybrid A*"): poses are expanded with the env's own motion
+    model and pruned by lattice state, guided by a lattice distance ``heuristic`` (S,). Returns the
+    actions to the first pose whose lattice state is in ``targets`` ((S,) bool), [] when already
+    there, None when none is found within ``max_expansions``."""
+    tie = itertools.count()
+    root = dynamics.state_of(start)
+    if not np.isfinite(heuristic[root]):
+        return None
+    frontier = [(float(heuristic[root]), 0.0, next(tie), start, root, None)]
+    parent: dict[int, tuple[int | None, int | None]] = {}
+    closed: set[int] = set()
+    while frontier and len(closed) < max_expansions:
+        _, cost, _, pose, state, via = heapq.heappop(frontier)
+        if state in closed:
+            continue
+        closed.add(state)
+        parent[state] = via
+        if targets[state]:
+            path = []
+            while parent[state] is not None:
+                state, action = parent[state]
+                path.append(action)
+            return path[::-1]
+        for action in actions:
+            nxt = dynamics.step(pose, action)
+            if nxt == pose:
+                continue
+            nxt_state = dynamics.state_of(nxt)
+            step = 1.0 if step_cost is None else float(step_cost[state, action])
+            h = heuristic[nxt_state]
+            if nxt_state in closed or not np.isfinite(step) or not np.isfinite(h):
+                continue
+            g = cost + step
+            heapq.heappush(frontier, (g + float(h), -g, next(tie), nxt, nxt_state, (state, action)))
+    return None
 
 
 def greedy_action(

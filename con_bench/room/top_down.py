@@ -1,0 +1,37 @@
+"""A top-down map of a ConRoom house for humans and docs: floors, walls, items (goal instances
+outlined), and the agent with its view direction."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from con_bench.room.layout import HouseLayout
+from con_bench.room.scene import floor_texture
+
+WALL_RGB = (40, 40, 40)
+ITEM_RGB = (90, 90, 200)
+GOAL_RGB = (230, 60, 40)
+AGENT_RGB = (20, 160, 60)
+
+
+def render_top_down(layout: HouseLayout, x: float, y: float, yaw: float, goal: int, pixels_per_metre: int = 40) -> np.ndarray:
+    width, depth = layout.size
+    w, h = int(round(width * pixels_per_metre)), int(round(depth * pixels_per_metre))
+    image = cv2.resize(floor_texture(layout), (w, h), interpolation=cv2.INTER_AREA)
+
+    def px(px_x: float, px_y: float) -> tuple[int, int]:
+        return int(round(px_x * pixels_per_metre)), int(round(px_y * pixels_per_metre))
+
+    for item in layout.items:
+        x0, y0, x1, y1 = item.footprint
+        colour = GOAL_RGB if item.category == goal else ITEM_RGB
+        cv2.rectangle(image, px(x0, y0), px(x1, y1), colour, 2 if item.category == goal else 1)
+    for wall in layout.walls:
+        x0, y0, x1, y1 = wall.box
+        cv2.rectangle(image, px(max(x0, 0), max(y0, 0)), px(min(x1, width), min(y1, depth)), WALL_RGB, -1)
+    centre = px(x, y)
+    cv2.circle(image, centre, max(2, int(0.2 * pixels_per_metre)), AGENT_RGB, -1)
+    tip = px(x + 0.45 * np.cos(yaw), y + 0.45 * np.sin(yaw))
+    cv2.line(image, centre, tip, AGENT_RGB, 2)
+    return np.ascontiguousarray(image[::-1])  # y grows upwards on the map
