@@ -250,8 +250,9 @@ class ExploringExpert:
             if action is not None:
                 return action
         self._update_distance(nav, belief, targets)
-        path = pose_search(dynamics, pose, self._distance, targets, nav.move_actions, self._step_cost,
-                           max_expansions=2000)
+        path = pose_search(
+            dynamics, pose, self._distance, targets, nav.move_actions, self._step_cost, max_expansions=2000
+        )
         self._plan_end = pose
         for action in path or []:
             self._plan_end = dynamics.step(self._plan_end, action)

@@ -42,7 +42,7 @@ def test_exploring_expert_only_knows_what_it_has_seen():
         obs, _, _, _, info = env.step(expert.act(obs, info))
         known = set(np.flatnonzero(expert.memory[:-1]).tolist())
         assert known <= seen
-        remembered = set(np.flatnonzero(expert.memory_object >= 0).tolist())
+        remembered = set(np.flatnonzero(expert.memory_object != 0).tolist())
         assert remembered <= seen
     assert len(seen) < 225
 

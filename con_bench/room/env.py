@@ -126,8 +126,10 @@ class ConRoomEnv(gym.Env):
         self.min_visible_pixels = max(1, int(round(min_visible_fraction * width * height)))
         self.num_actions = 7 if require_stop else 6
         self.action_names = ACTION_NAMES[: self.num_actions]
-        observation = {"image": spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8),
-                       "goal": spaces.Discrete(NUM_CATEGORIES)}
+        observation = {
+            "image": spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8),
+            "goal": spaces.Discrete(NUM_CATEGORIES),
+        }
         if depth:
             observation["depth"] = spaces.Box(0.0, np.inf, shape=(height, width), dtype=np.float32)
         self.observation_space = spaces.Dict(observation)
@@ -214,7 +216,9 @@ class ConRoomEnv(gym.Env):
 
         next_state = self.lattice.next_state
         n, a = next_state.shape
-        graph = csr_matrix((np.ones(n * a, dtype=np.int8), (np.repeat(np.arange(n), a), next_state.ravel())), shape=(n, n))
+        graph = csr_matrix(
+            (np.ones(n * a, dtype=np.int8), (np.repeat(np.arange(n), a), next_state.ravel())), shape=(n, n)
+        )
         states = breadth_first_order(graph, state, directed=True, return_predecessors=False)
         cells = np.zeros(self.lattice.num_cells, dtype=bool)
         cells[states // NUM_HEADINGS] = True  # turning in place reaches every heading of a cell
@@ -233,7 +237,7 @@ class ConRoomEnv(gym.Env):
         targets = np.array([[(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2], [(x0 + x1) / 2, (y0 + y1) / 2, z1 - 0.02]])
         eyes = np.column_stack([lat.centres[cells], np.full(len(cells), self.camera.height_m)])
         hits = self._scene.first_hits(np.repeat(eyes, len(targets), 0), np.tile(targets, (len(cells), 1)))
-        sees = (hits.reshape(len(cells), len(targets)) == k)
+        sees = hits.reshape(len(cells), len(targets)) == k
         states = []
         for heading in range(NUM_HEADINGS):
             forward, right, up = self.camera.basis(heading_yaw(heading))
@@ -284,7 +288,9 @@ class ConRoomEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
             names = ", ".join(f"{i}={name}" for i, name in enumerate(self.action_names))
-            raise ValueError(f"invalid action {action!r} for ConRoom action space Discrete({self.num_actions}) ({names})")
+            raise ValueError(
+                f"invalid action {action!r} for ConRoom action space Discrete({self.num_actions}) ({names})"
+            )
         action = int(action)
         self.x, self.y, self.heading = self._apply(self.x, self.y, self.heading, action)
         self._render()
@@ -325,7 +331,8 @@ class ConRoomEnv(gym.Env):
         proj = pybullet.computeProjectionMatrixFOV(cam.vertical_fov_degrees, cam.width / cam.height, near, FAR)
         kind = pybullet.ER_TINY_RENDERER if self.renderer == "tiny" else pybullet.ER_BULLET_HARDWARE_OPENGL
         _, _, rgba, depth_buffer, seg = pybullet.getCameraImage(
-            cam.width, cam.height, view, proj, shadow=0, renderer=kind, physicsClientId=self._scene.client)
+            cam.width, cam.height, view, proj, shadow=0, renderer=kind, physicsClientId=self._scene.client
+        )
         rgb = np.ascontiguousarray(np.reshape(rgba, (cam.height, cam.width, 4))[..., :3], dtype=np.uint8)
         d = np.reshape(depth_buffer, (cam.height, cam.width))
         depth = (FAR * near / (FAR - (FAR - near) * d)).astype(np.float32)
@@ -378,8 +385,9 @@ class ConRoomEnv(gym.Env):
         """A map of the house with its items, the agent and the current goal's instances (for humans)."""
         from con_bench.room.top_down import render_top_down
 
-        return render_top_down(self.layout, self.x, self.y, heading_yaw(self.heading), int(self.streams.goal[0]),
-                               pixels_per_metre)
+        return render_top_down(
+            self.layout, self.x, self.y, heading_yaw(self.heading), int(self.streams.goal[0]), pixels_per_metre
+        )
 
     def visible_cells(self, stride: int = 6) -> np.ndarray:
         """Cells the camera sees now (from the depth of every ``stride``-th pixel), plus the cells
@@ -446,4 +454,3 @@ def _read_only(array: np.ndarray) -> np.ndarray:
     view = array.view()
     view.flags.writeable = False
     return view
-

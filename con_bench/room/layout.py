@@ -303,8 +303,14 @@ def _place_furniture(rng, furniture: Furniture, room_index: int, room: Room, sta
             continue
         colours = tuple(tuple(int(c) for c in slot[rng.integers(len(slot))]) for slot in furniture.palette)
         state["footprints"].append(footprint)
-        return Item(CATEGORY_ID[furniture.name], room_index, (float(position[0]), float(position[1]), 0.0),
-                    float(yaw), colours, box)
+        return Item(
+            CATEGORY_ID[furniture.name],
+            room_index,
+            (float(position[0]), float(position[1]), 0.0),
+            float(yaw),
+            colours,
+            box,
+        )
     return None
 
 
@@ -374,11 +380,17 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
         lo, hi, at = first * GRID, (first + DOOR_CELLS) * GRID, line * GRID
         box = (at, lo, at, hi) if vertical else (lo, at, hi, at)
         doors.append(Door((a, b), box))
-        door_zones.append((at - 0.8, lo - 0.1, at + 0.8, hi + 0.1) if vertical else (lo - 0.1, at - 0.8, hi + 0.1, at + 0.8))
+        door_zones.append(
+            (at - 0.8, lo - 0.1, at + 0.8, hi + 0.1) if vertical else (lo - 0.1, at - 0.8, hi + 0.1, at + 0.8)
+        )
     walls = _walls(room_grid, door_units)
 
-    state = {"footprints": [], "object_footprints": [], "door_zones": door_zones,
-             "floor": _FloorCheck((width * GRID, depth * GRID), walls)}
+    state = {
+        "footprints": [],
+        "object_footprints": [],
+        "door_zones": door_zones,
+        "floor": _FloorCheck((width * GRID, depth * GRID), walls),
+    }
     items: list[Item] = []
     furniture_by_name = {f.name: f for f in FURNITURE}
     for i, room in enumerate(rooms):
@@ -399,4 +411,3 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
 
     texture_seed = int(rng.integers(2**63))
     return HouseLayout((width, depth), tuple(rooms), tuple(walls), tuple(doors), tuple(items), texture_seed)
-

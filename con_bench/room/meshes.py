@@ -40,7 +40,7 @@ class ObjectMesh:
         return (self.vertices.max(0) - self.vertices.min(0)) / 2
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def object_mesh(name: str) -> ObjectMesh:
     spec = next(m for m in MESH_OBJECTS if m.name == name)
     return _load(spec)
@@ -84,19 +84,58 @@ def cylinder_triangles(centre, radius: float, half_height: float, segments: int 
     tris = []
     for i in range(segments):
         j = (i + 1) % segments
-        tris += [[bottom[i], bottom[j], top[j]], [bottom[i], top[j], top[i]], [high, top[i], top[j]], [low, bottom[j], bottom[i]]]
+        tris += [
+            [bottom[i], bottom[j], top[j]],
+            [bottom[i], top[j], top[i]],
+            [high, top[i], top[j]],
+            [low, bottom[j], bottom[i]],
+        ]
     return np.array(tris)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _unit_sphere() -> np.ndarray:
     """A subdivided icosahedron (320 faces)."""
     t = (1 + 5**0.5) / 2
-    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-                  [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
-    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
-         (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
-         (8, 6, 7), (9, 8, 1)]
+    v = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        float,
+    )
+    f = [
+        (0, 11, 5),
+        (0, 5, 1),
+        (0, 1, 7),
+        (0, 7, 10),
+        (0, 10, 11),
+        (1, 5, 9),
+        (5, 11, 4),
+        (11, 10, 2),
+        (10, 7, 6),
+        (7, 1, 8),
+        (3, 9, 4),
+        (3, 4, 2),
+        (3, 2, 6),
+        (3, 6, 8),
+        (3, 8, 9),
+        (4, 9, 5),
+        (2, 4, 11),
+        (6, 2, 10),
+        (8, 6, 7),
+        (9, 8, 1),
+    ]
     tris = v[np.array(f)]
     for _ in range(2):
         a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]

@@ -22,8 +22,15 @@ from con_bench.room.layout import GRID, NUM_HEADINGS, HouseLayout
 from con_bench.room.scene import HouseScene
 
 MOVE_AHEAD, MOVE_BACK, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL, STOP = range(7)
-ACTION_NAMES = ("move_ahead", "move_back", "rotate_left", "rotate_right", "rotate_left_small",
-                "rotate_right_small", "stop")
+ACTION_NAMES = (
+    "move_ahead",
+    "move_back",
+    "rotate_left",
+    "rotate_right",
+    "rotate_left_small",
+    "rotate_right_small",
+    "stop",
+)
 MOVE_DISTANCE = 0.2
 HEADING_STEP = {TURN_LEFT: 5, TURN_RIGHT: -5, TURN_LEFT_SMALL: 1, TURN_RIGHT_SMALL: -1}  # in 6 degree steps
 HEADING_RADIANS = 2 * math.pi / NUM_HEADINGS

@@ -80,9 +80,18 @@ def build_raster_scene(groups, floor_texture, texel, ceiling_height, ceiling_rgb
         centre = (points.min(0) + points.max(0)) / 2
         spheres[k] = (*centre, np.linalg.norm(points - centre, axis=1).max())
     return RasterScene(
-        tris, np.minimum(colours, 255.0), normal, one_sided.astype(np.bool_), start,
-        np.array([g[0] for g in groups], dtype=np.int32), spheres, np.ascontiguousarray(floor_texture), float(texel),
-        float(ceiling_height), np.asarray(ceiling_rgb, np.float32), np.asarray(outside_rgb, np.float32),
+        tris,
+        np.minimum(colours, 255.0),
+        normal,
+        one_sided.astype(np.bool_),
+        start,
+        np.array([g[0] for g in groups], dtype=np.int32),
+        spheres,
+        np.ascontiguousarray(floor_texture),
+        float(texel),
+        float(ceiling_height),
+        np.asarray(ceiling_rgb, np.float32),
+        np.asarray(outside_rgb, np.float32),
     )
 
 
@@ -104,16 +113,36 @@ class Rasteriser:
         tan_x = (cam.width / 2) / cam.focal
         tan_y = (cam.height / 2) / cam.focal
         _render(
-            scene.triangles, scene.colours, scene.normals, scene.one_sided, scene.group_start, scene.group_id,
-            scene.group_sphere, scene.floor_texture, scene.texel, scene.ceiling_height, scene.ceiling_rgb,
-            scene.outside_rgb, eye, forward, right, up, cam.focal, tan_x, tan_y, self.rgb, self.depth, self.ids,
+            scene.triangles,
+            scene.colours,
+            scene.normals,
+            scene.one_sided,
+            scene.group_start,
+            scene.group_id,
+            scene.group_sphere,
+            scene.floor_texture,
+            scene.texel,
+            scene.ceiling_height,
+            scene.ceiling_rgb,
+            scene.outside_rgb,
+            eye,
+            forward,
+            right,
+            up,
+            cam.focal,
+            tan_x,
+            tan_y,
+            self.rgb,
+            self.depth,
+            self.ids,
         )
         return self.rgb, self.depth, self.ids
 
 
 @numba.njit(cache=True, fastmath=True)
-def _background(floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal,
-                rgb, depth, ids):
+def _background(
+    floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, rgb, depth, ids
+):
     height, width = depth.shape
     ny, nx = floor_texture.shape[0], floor_texture.shape[1]
     cx, cy = width / 2.0, height / 2.0
@@ -186,10 +215,33 @@ def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
 
 
 @numba.njit(cache=True, fastmath=True)
-def _render(triangles, colours, normals, one_sided, group_start, group_id, group_sphere, floor_texture, texel,
-            ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, tan_x, tan_y, rgb, depth, ids):
-    _background(floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal,
-                rgb, depth, ids)
+def _render(
+    triangles,
+    colours,
+    normals,
+    one_sided,
+    group_start,
+    group_id,
+    group_sphere,
+    floor_texture,
+    texel,
+    ceiling_height,
+    ceiling_rgb,
+    outside_rgb,
+    eye,
+    forward,
+    right,
+    up,
+    focal,
+    tan_x,
+    tan_y,
+    rgb,
+    depth,
+    ids,
+):
+    _background(
+        floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, rgb, depth, ids
+    )
     slack_x = math.sqrt(1.0 + tan_x * tan_x)
     slack_y = math.sqrt(1.0 + tan_y * tan_y)
     cam = np.empty((3, 3))

@@ -73,7 +73,9 @@ def wall_groups(layout: HouseLayout) -> list[tuple[np.ndarray, np.ndarray]]:
     groups = []
     for wall in layout.walls:
         x0, y0, x1, y1 = wall.box
-        tris = box_triangles(((x0 + x1) / 2, (y0 + y1) / 2, WALL_HEIGHT / 2), ((x1 - x0) / 2, (y1 - y0) / 2, WALL_HEIGHT / 2))
+        tris = box_triangles(
+            ((x0 + x1) / 2, (y0 + y1) / 2, WALL_HEIGHT / 2), ((x1 - x0) / 2, (y1 - y0) / 2, WALL_HEIGHT / 2)
+        )
         normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
         axis = 0 if wall.vertical else 1
         colours = np.tile(np.array(EXTERIOR_WALL_RGB, np.uint8), (len(tris), 1))
@@ -154,8 +156,13 @@ class HouseScene:
         for wall, (_, colours) in zip(layout.walls, wall_groups(layout)):
             x0, y0, x1, y1 = wall.box
             rgb = colours[0] if wall.low_room < 0 else layout.rooms[wall.low_room].wall_rgb
-            self._primitive(BOX, ((x1 - x0) / 2, (y1 - y0) / 2, WALL_HEIGHT / 2), rgb,
-                            ((x0 + x1) / 2, (y0 + y1) / 2, WALL_HEIGHT / 2), (0, 0, 0, 1))
+            self._primitive(
+                BOX,
+                ((x1 - x0) / 2, (y1 - y0) / 2, WALL_HEIGHT / 2),
+                rgb,
+                ((x0 + x1) / 2, (y0 + y1) / 2, WALL_HEIGHT / 2),
+                (0, 0, 0, 1),
+            )
         for k, item in enumerate(layout.items):
             name = CATEGORIES[item.category]
             yaw = item.yaw
@@ -168,19 +175,25 @@ class HouseScene:
             else:
                 mesh = object_mesh(name)
                 path = os.path.join(pybullet_data_path(), _MESHES[name].file)
-                frame = {"fileName": path, "meshScale": [mesh.scale] * 3,
-                         "physicsClientId": c}
+                frame = {"fileName": path, "meshScale": [mesh.scale] * 3, "physicsClientId": c}
                 orient = _matrix_quaternion(mesh.rotation)
                 collision = pybullet.createCollisionShape(
-                    pybullet.GEOM_MESH, collisionFramePosition=mesh.offset.tolist(),
-                    collisionFrameOrientation=orient, **frame)
+                    pybullet.GEOM_MESH,
+                    collisionFramePosition=mesh.offset.tolist(),
+                    collisionFrameOrientation=orient,
+                    **frame,
+                )
                 visual = -1
                 if visuals:
                     colour = _MESHES[name].colour
                     rgba = [1, 1, 1, 1] if colour is None else [*(np.asarray(colour) / 255), 1]
                     visual = pybullet.createVisualShape(
-                        pybullet.GEOM_MESH, visualFramePosition=mesh.offset.tolist(),
-                        visualFrameOrientation=orient, rgbaColor=rgba, **frame)
+                        pybullet.GEOM_MESH,
+                        visualFramePosition=mesh.offset.tolist(),
+                        visualFrameOrientation=orient,
+                        rgbaColor=rgba,
+                        **frame,
+                    )
                 body = self._body(collision, visual, item.position, _quaternion(yaw))
                 self.body_item[body] = k
         if floor == "plane":
@@ -189,13 +202,19 @@ class HouseScene:
         elif floor == "rooms":
             for room in layout.rooms:
                 x0, y0, x1, y1 = room.bounds
-                self._primitive(BOX, ((x1 - x0) / 2, (y1 - y0) / 2, 0.005), room.floor_rgb,
-                                ((x0 + x1) / 2, (y0 + y1) / 2, -0.005), (0, 0, 0, 1))
+                self._primitive(
+                    BOX,
+                    ((x1 - x0) / 2, (y1 - y0) / 2, 0.005),
+                    room.floor_rgb,
+                    ((x0 + x1) / 2, (y0 + y1) / 2, -0.005),
+                    (0, 0, 0, 1),
+                )
         elif floor is not None:
             raise ValueError(f"floor must be 'rooms', 'plane' or None, got {floor!r}")
         low, high = AGENT_BODY
-        shape = pybullet.createCollisionShape(pybullet.GEOM_CYLINDER, radius=AGENT_RADIUS, height=high - low,
-                                              physicsClientId=c)
+        shape = pybullet.createCollisionShape(
+            pybullet.GEOM_CYLINDER, radius=AGENT_RADIUS, height=high - low, physicsClientId=c
+        )
         self.agent = self._body(shape, -1, (0, 0, -10))
         self.agent_offset = (low + high) / 2
 
@@ -217,8 +236,9 @@ class HouseScene:
         out = np.full(len(starts), -2, dtype=np.int64)
         batch = pybullet.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
         for s in range(0, len(starts), batch):
-            hits = pybullet.rayTestBatch(starts[s : s + batch].tolist(), ends[s : s + batch].tolist(),
-                                         physicsClientId=self.client)
+            hits = pybullet.rayTestBatch(
+                starts[s : s + batch].tolist(), ends[s : s + batch].tolist(), physicsClientId=self.client
+            )
             for k, hit in enumerate(hits):
                 if hit[0] >= 0:
                     out[s + k] = self.body_item.get(hit[0], -1)

@@ -15,7 +15,9 @@ GOAL_RGB = (230, 60, 40)
 AGENT_RGB = (20, 160, 60)
 
 
-def render_top_down(layout: HouseLayout, x: float, y: float, yaw: float, goal: int, pixels_per_metre: int = 40) -> np.ndarray:
+def render_top_down(
+    layout: HouseLayout, x: float, y: float, yaw: float, goal: int, pixels_per_metre: int = 40
+) -> np.ndarray:
     width, depth = layout.size
     w, h = int(round(width * pixels_per_metre)), int(round(depth * pixels_per_metre))
     image = cv2.resize(floor_texture(layout), (w, h), interpolation=cv2.INTER_AREA)
