@@ -22,8 +22,23 @@ EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
 METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 
 
+def image_size_arg(text: str) -> int | tuple[int, int]:
+    """``64`` (square) or ``224x394`` (height x width)."""
+    try:
+        parts = [int(p) for p in text.lower().split("x")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or min(parts, default=0) < 8:
+        raise argparse.ArgumentTypeError(f"image size must be N or HxW with sides >= 8, got {text!r}")
+    return parts[0] if len(parts) == 1 else (parts[0], parts[1])
+
+
+def _env_image_kwargs(args: argparse.Namespace) -> dict:
+    return {} if args.image_size is None else {"image_size": args.image_size}
+
+
 def _rollout(args: argparse.Namespace) -> int:
-    env = gym.make(args.env, max_steps=args.steps, privileged=True, image_size=args.image_size)
+    env = gym.make(args.env, max_steps=args.steps, privileged=True, **_env_image_kwargs(args))
     agent = EXPERTS[args.agent]()
     with tqdm(
         total=args.steps, desc=f"{args.agent} on {args.env} seed {args.seed}", unit="step", file=sys.stderr
@@ -387,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--label-policy", choices=("explorer", "oracle"), default="explorer")
     gen.add_argument("--workers", type=int, default=1)
     gen.add_argument("--seed-offset", type=int, default=0, help="skip this many train scenes")
-    gen.add_argument("--image-size", type=int, default=64)
+    gen.add_argument("--image-size", type=image_size_arg, help="N or HxW (default: the env's own)")
     gen.set_defaults(run=_generate)
 
     tr = commands.add_parser("train", help="train StateLinFormer (stateful/stateless) or SPOC on a dataset")
@@ -413,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     rollout.add_argument("--agent", choices=sorted(EXPERTS), default="exploring")
     rollout.add_argument("--seed", type=int, default=0)
     rollout.add_argument("--steps", type=int, default=1000, help="stream length (max_steps)")
-    rollout.add_argument("--image-size", type=int, default=64)
+    rollout.add_argument("--image-size", type=image_size_arg, help="N or HxW (default: the env's own)")
     rollout.set_defaults(run=_rollout)
     return parser
 

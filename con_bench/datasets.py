@@ -60,12 +60,14 @@ class GenerateSettings:
     label_policy: str = "explorer"
     seed_offset: int = 0
     workers: int = 1
-    image_size: int = 64
+    image_size: int | tuple[int, int] | None = None  # the env's default when None
     task_max_steps: int | None = None  # the env's default when None
 
 
 def _env_kwargs(settings: GenerateSettings) -> dict:
-    kwargs = {"max_steps": None, "privileged": True, "image_size": settings.image_size}
+    kwargs = {"max_steps": None, "privileged": True}
+    if settings.image_size is not None:
+        kwargs["image_size"] = settings.image_size
     if settings.task_max_steps is not None:
         kwargs["task_max_steps"] = settings.task_max_steps
     return kwargs

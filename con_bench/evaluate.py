@@ -82,7 +82,10 @@ def make_eval_env(env_id: str, protocol: Protocol, privileged: bool, num_envs: i
     settings = dict(max_steps=protocol.steps, task_max_steps=protocol.task_max_steps, privileged=privileged)
     if num_envs is None:
         return gym.make(env_id, **settings)
-    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **settings)
+    # Envs without a native batched form (ConRoom: one pybullet world each) step one by one.
+    native = gym.spec(env_id).vector_entry_point is not None
+    mode = "vector_entry_point" if native else "sync"
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **settings)
 
 
 def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:

@@ -10,7 +10,8 @@ every env so a seed never moves between splits:
 | test  | 2,000,000 .. 2,000,999 |
 
 The official protocol evaluates the first ``n_envs`` test seeds for ``steps`` steps each, with the
-env's own task cap, as in the paper (16 environments, 5000 steps, 500 steps per maze task).
+env's own task cap, as in the paper (16 environments, 5000 steps, 500 steps per maze task; ConRoom
+houses are larger, so their tasks get 1000 steps, as in the paper's ProcTHOR setting).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class Protocol:
 # The official protocol of each env: what the leaderboard accepts.
 OFFICIAL: dict[str, Protocol] = {
     "ConMaze-v0": Protocol("ConMaze-v0", task_max_steps=500),
+    "ConRoom-v0": Protocol("ConRoom-v0", task_max_steps=1000),
 }
 
 

@@ -77,7 +77,7 @@ class ConRoomEnv(gym.Env):
         image_size: (height, width) of the observation; 224 x 394 as in SPOC.
         vertical_fov_degrees, camera_height, camera_pitch_degrees: the camera (pitched down so
             that objects within reach are in view).
-        depth: add a float32 ``depth`` observation (metres along the view axis).
+        depth: add a float32 ``depth`` observation (metres along the view axis, at most 30).
         max_steps: steps per stream before ``truncated``; ``None`` for an unbounded stream.
         task_max_steps: steps a task may take before it times out and the next goal starts.
         require_stop: add a ``stop`` action; a task succeeds only when stop is taken at a goal.
@@ -97,7 +97,7 @@ class ConRoomEnv(gym.Env):
         image_size: tuple[int, int] = (224, 394),
         vertical_fov_degrees: float = 59.0,
         camera_height: float = 1.4,
-        camera_pitch_degrees: float = -30.0,
+        camera_pitch_degrees: float = -40.0,
         depth: bool = False,
         max_steps: int | None = 5000,
         task_max_steps: int = 1000,
@@ -131,7 +131,7 @@ class ConRoomEnv(gym.Env):
             "goal": spaces.Discrete(NUM_CATEGORIES),
         }
         if depth:
-            observation["depth"] = spaces.Box(0.0, np.inf, shape=(height, width), dtype=np.float32)
+            observation["depth"] = spaces.Box(0.0, FAR, shape=(height, width), dtype=np.float32)
         self.observation_space = spaces.Dict(observation)
         self.action_space = spaces.Discrete(self.num_actions)
         self.streams = TaskStreams(1, task_max_steps, max_steps)
@@ -141,9 +141,18 @@ class ConRoomEnv(gym.Env):
 
     # -- scenes ---------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new house from the seed. ``options`` may give ``"layout"`` (a HouseLayout to use
+        instead of a generated one) and ``"pose"`` ((x, y, heading index) to start from)."""
         super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"layout", "pose"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; ConRoom takes 'layout' and 'pose'")
         self._close_scene()
-        self.layout = generate_house(self.np_random, self.num_rooms)
+        layout = options.get("layout")
+        if layout is not None and not isinstance(layout, HouseLayout):
+            raise TypeError(f"options['layout'] must be a HouseLayout, got {type(layout).__name__}")
+        self.layout = layout if layout is not None else generate_house(self.np_random, self.num_rooms)
         pybullet_renders = self.renderer != "raster"
         self._scene = HouseScene(self.layout, visuals=pybullet_renders, floor="rooms" if pybullet_renders else None)
         if self.renderer == "egl":
@@ -155,6 +164,12 @@ class ConRoomEnv(gym.Env):
         cell = int(main[self.np_random.integers(len(main))])
         self.x, self.y = (float(v) for v in self.lattice.centres[cell])
         self.heading = int(self.np_random.integers(NUM_HEADINGS))
+        if "pose" in options:
+            x, y, heading = options["pose"]
+            if not 0 <= int(heading) < NUM_HEADINGS or self.lattice.cell_of(x, y) < 0 or self._scene.collides(x, y):
+                raise ValueError(f"options['pose'] {options['pose']} is off the floor, in collision or has a "
+                                 f"heading outside 0..{NUM_HEADINGS - 1}")
+            self.x, self.y, self.heading = float(x), float(y), int(heading)
         reachable = self._reachable_cells(self.state)
         self._instance_states = [self._success_states(k, reachable) for k in range(len(self.layout.items))]
         goal_states: dict[int, list[np.ndarray]] = {}
@@ -225,8 +240,9 @@ class ConRoomEnv(gym.Env):
         return cells & ~self.lattice.blocked
 
     def _success_states(self, k: int, reachable: np.ndarray) -> np.ndarray:
-        """Lattice states from whose cell centre instance k is within reach (less PLAN_MARGIN), in
-        the view with a margin, and in the line of sight (a pybullet ray hits it first)."""
+        """Lattice states from whose cell centre instance k is within reach (less PLAN_MARGIN), with
+        one of three points on its vertical axis in view (with a margin) and in the line of sight
+        (a pybullet ray through the point hits the instance first)."""
         item = self.layout.items[k]
         lat = self.lattice
         dist = footprint_distance(lat.centres[:, 0], lat.centres[:, 1], item.footprint)
@@ -234,9 +250,12 @@ class ConRoomEnv(gym.Env):
         if len(cells) == 0:
             return np.zeros(0, dtype=np.int64)
         x0, y0, z0, x1, y1, z1 = item.box
-        targets = np.array([[(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2], [(x0 + x1) / 2, (y0 + y1) / 2, z1 - 0.02]])
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        targets = np.array([[cx, cy, z0 + f * (z1 - z0)] for f in (0.25, 0.5, 0.9)])
         eyes = np.column_stack([lat.centres[cells], np.full(len(cells), self.camera.height_m)])
-        hits = self._scene.first_hits(np.repeat(eyes, len(targets), 0), np.tile(targets, (len(cells), 1)))
+        starts, aims = np.repeat(eyes, len(targets), 0), np.tile(targets, (len(cells), 1))
+        # Rays run on past the aim point: it may be in the air (above a seat, inside an open tray).
+        hits = self._scene.first_hits(starts, starts + 2.5 * (aims - starts))
         sees = hits.reshape(len(cells), len(targets)) == k
         states = []
         for heading in range(NUM_HEADINGS):
@@ -247,7 +266,7 @@ class ConRoomEnv(gym.Env):
             focal = self.camera.focal
             u = self.camera.width / 2 + focal * xc / np.maximum(zc, 1e-6)
             v = self.camera.height / 2 - focal * yc / np.maximum(zc, 1e-6)
-            margin = 0.1
+            margin = 0.05
             in_view = (zc > 0.1) & (u > margin * self.camera.width) & (u < (1 - margin) * self.camera.width)
             in_view &= (v > margin * self.camera.height) & (v < (1 - margin) * self.camera.height)
             ok = (in_view & sees).any(axis=1)
@@ -347,18 +366,18 @@ class ConRoomEnv(gym.Env):
         """(num_items,) pixels of each instance in the current frame."""
         return np.bincount(self._ids.ravel(), minlength=len(self.layout.items) + 1)[1:]
 
-    def _in_reach(self) -> np.ndarray:
+    def instances_found(self) -> np.ndarray:
         """(num_items,) bool: each instance is near enough and visible enough to count as found."""
         items = self.layout.items
         near = np.array([footprint_distance(self.x, self.y, item.footprint) <= self.success_distance for item in items])
         return near & (self.instance_pixels() >= self.min_visible_pixels)
 
     def _goal_in_reach(self, goal: int) -> bool:
-        found = self._in_reach()
+        found = self.instances_found()
         return any(found[k] for k, item in enumerate(self.layout.items) if item.category == goal)
 
     def _begin_task(self) -> None:
-        found = self._in_reach()
+        found = self.instances_found()
         satisfied_categories = {item.category for k, item in enumerate(self.layout.items) if found[k]}
         satisfied = np.isin(self.scene_goals, list(satisfied_categories))
         goal = self.streams.begin_task(0, self.np_random, self.scene_goals, satisfied=satisfied)
@@ -373,7 +392,7 @@ class ConRoomEnv(gym.Env):
     def _observation(self) -> dict:
         obs = {"image": self._rgb.copy(), "goal": int(self.streams.goal[0])}
         if self.depth:
-            obs["depth"] = self._depth.copy()
+            obs["depth"] = np.minimum(self._depth, FAR)
         return obs
 
     def render(self):

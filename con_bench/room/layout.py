@@ -203,7 +203,7 @@ def _doors(rng: np.random.Generator, rooms) -> list[tuple[int, int, bool, int, i
     return doors
 
 
-def _walls(room_grid: np.ndarray, door_units: set) -> list[Wall]:
+def wall_boxes(room_grid: np.ndarray, door_units: set) -> list[Wall]:
     """Merge the unit edges between different rooms (or a room and outside) into wall boxes."""
     depth, width = room_grid.shape
     padded = np.pad(room_grid, 1, constant_values=-1)
@@ -271,6 +271,23 @@ def _inside(box, area) -> bool:
     return box[0] >= area[0] and box[1] >= area[1] and box[2] <= area[2] and box[3] <= area[3]
 
 
+def make_item(name: str, room: int, position, yaw: float = 0.0, colours=None) -> Item:
+    """An item of category ``name`` standing at ``position`` (footprint centre; z is the height of
+    what it stands on), for hand-built houses. Furniture takes each palette slot's first colour
+    unless ``colours`` are given."""
+    if name not in CATEGORY_ID:
+        raise ValueError(f"unknown category {name!r}; known: {sorted(CATEGORY_ID)}")
+    furniture = next((f for f in FURNITURE if f.name == name), None)
+    if furniture is not None:
+        extent = _FURNITURE_EXTENT[name]
+        colours = tuple(tuple(slot[0]) for slot in furniture.palette) if colours is None else tuple(colours)
+    else:
+        half = object_mesh(name).half_extents
+        extent, colours = np.stack([-half * [1, 1, 0], half * [1, 1, 2]]), ()
+    position = tuple(float(v) for v in position)
+    return Item(CATEGORY_ID[name], room, position, float(yaw), colours, _rotated_box(extent, position, yaw))
+
+
 def _rotated_box(extent: np.ndarray, position, yaw: float) -> tuple[float, ...]:
     corners = np.array([[x, y, z] for x in extent[:, 0] for y in extent[:, 1] for z in extent[:, 2]])
     world = corners @ _yaw_matrix(yaw).T + np.asarray(position)
@@ -303,14 +320,7 @@ def _place_furniture(rng, furniture: Furniture, room_index: int, room: Room, sta
             continue
         colours = tuple(tuple(int(c) for c in slot[rng.integers(len(slot))]) for slot in furniture.palette)
         state["footprints"].append(footprint)
-        return Item(
-            CATEGORY_ID[furniture.name],
-            room_index,
-            (float(position[0]), float(position[1]), 0.0),
-            float(yaw),
-            colours,
-            box,
-        )
+        return make_item(furniture.name, room_index, (*position, 0.0), yaw, colours)
     return None
 
 
@@ -341,7 +351,7 @@ def _place_object(rng, name: str, room_index: int, room: Room, tables: list[Item
                 continue
             state["footprints"].append(footprint)
         state["object_footprints"].append(footprint)
-        return Item(CATEGORY_ID[name], room_index, tuple(float(v) for v in position), yaw, (), box)
+        return make_item(name, room_index, position, yaw)
     return None
 
 
@@ -383,7 +393,7 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
         door_zones.append(
             (at - 0.8, lo - 0.1, at + 0.8, hi + 0.1) if vertical else (lo - 0.1, at - 0.8, hi + 0.1, at + 0.8)
         )
-    walls = _walls(room_grid, door_units)
+    walls = wall_boxes(room_grid, door_units)
 
     state = {
         "footprints": [],

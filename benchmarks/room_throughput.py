@@ -1,0 +1,104 @@
+"""ConRoom-v0 throughput at 394x224 beside a naive pybullet scene of the same houses, in one run.
+
+    pip install -e . && python benchmarks/room_throughput.py
+
+ConRoom figures are env steps per second with uniformly random actions (collision checks, the
+success check over the instance mask and the observation copy included; resets excluded and
+reported apart). The naive reference is what one gets from pybullet out of the box: the same
+house's walls, furniture and meshes plus pybullet_data's textured plane.urdf as the floor, rendered
+by getCameraImage with default settings (TinyRenderer, segmentation mask on), with the same
+collision check and a pixel count per step. ``--renderers`` adds ConRoom's own pybullet paths
+("tiny": TinyRenderer with shadows off; "egl": the EGL plugin, where a GPU driver loads it).
+Every figure is the median over --repeats houses; ratios are to the naive figure of the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import pybullet
+
+from con_bench.room.env import FAR, ConRoomEnv
+from con_bench.room.navigation import HEADING_STEP, MOVE_AHEAD, MOVE_BACK, heading_yaw, move_target
+from con_bench.room.scene import HouseScene
+
+
+def conroom_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> tuple[float, float]:
+    """(steps/s, reset seconds) of one house."""
+    start = time.perf_counter()
+    env.reset(seed=seed)
+    reset_s = time.perf_counter() - start
+    start = time.perf_counter()
+    for a in actions:
+        env.step(int(a))
+    return len(actions) / (time.perf_counter() - start), reset_s
+
+
+def naive_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> float:
+    """The same house and action sequence in a plain pybullet scene (see the module docstring)."""
+    env.reset(seed=seed)
+    scene = HouseScene(env.layout, visuals=True, floor="plane")
+    cam = env.camera
+    x, y, heading = env.x, env.y, env.heading
+    proj = pybullet.computeProjectionMatrixFOV(cam.vertical_fov_degrees, cam.width / cam.height, 0.05, FAR)
+    try:
+        start = time.perf_counter()
+        for a in actions:
+            a = int(a)
+            if a in (MOVE_AHEAD, MOVE_BACK):
+                nx, ny = move_target(x, y, heading, a)
+                if not scene.collides(nx, ny):
+                    x, y = nx, ny
+            elif a in HEADING_STEP:
+                heading = (heading + HEADING_STEP[a]) % 60
+            forward, _, up = cam.basis(heading_yaw(heading))
+            eye = np.array([x, y, cam.height_m])
+            view = pybullet.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist())
+            _, _, rgba, _, seg = pybullet.getCameraImage(cam.width, cam.height, view, proj,
+                                                          physicsClientId=scene.client)
+            np.bincount(np.asarray(seg, dtype=np.int64).ravel() + 1)
+        return len(actions) / (time.perf_counter() - start)
+    finally:
+        scene.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=5, help="houses (seeds) per figure")
+    parser.add_argument("--steps", type=int, default=1000, help="ConRoom steps per house")
+    parser.add_argument("--naive-steps", type=int, default=100, help="naive-scene steps per house")
+    parser.add_argument("--renderers", nargs="*", default=["tiny"], choices=["tiny", "egl"])
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    seeds = [int(s) for s in rng.integers(1 << 30, size=args.repeats)]
+    actions = rng.integers(6, size=args.steps)
+
+    env = ConRoomEnv()
+    env.reset(seed=0)  # compiles the rasteriser (cached on disk after the first run)
+    runs = [conroom_steps_per_second(env, actions, s) for s in seeds]
+    conroom = statistics.median(r[0] for r in runs)
+    reset_ms = statistics.median(r[1] for r in runs) * 1000
+    naive = statistics.median(naive_steps_per_second(env, actions[: args.naive_steps], s) for s in seeds)
+
+    rows = [("naive pybullet scene (plane.urdf + the house, defaults)", naive),
+            ("ConRoom-v0 (rasteriser)", conroom)]
+    for name in args.renderers:
+        try:
+            other = ConRoomEnv(renderer=name)
+            fig = statistics.median(conroom_steps_per_second(other, actions[: args.naive_steps], s)[0] for s in seeds)
+            rows.append((f"ConRoom-v0 renderer={name!r}", fig))
+            other.close()
+        except RuntimeError as error:
+            print(f"renderer={name!r}: not available here ({error})")
+    print(f"ConRoom throughput at 394x224, median over {args.repeats} houses ({args.steps} random actions each)")
+    print(f"{'':58s} {'steps/s':>9s} {'vs naive':>9s}")
+    for name, fig in rows:
+        print(f"{name:58s} {fig:9.1f} {fig / naive:8.1f}x")
+    print(f"ConRoom reset (house generation, pybullet scene, lattice, success poses): {reset_ms:.0f} ms median")
+
+
+if __name__ == "__main__":
+    main()
