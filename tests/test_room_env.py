@@ -11,8 +11,7 @@ import con_bench  # noqa: F401  (registers the envs)
 from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.layout import generate_house
-from con_bench.room.navigation import MOVE_AHEAD, MOVE_BACK, STOP, TURN_LEFT, TURN_RIGHT_SMALL
-from con_bench.room.navigation import footprint_distance
+from con_bench.room.navigation import MOVE_AHEAD, MOVE_BACK, STOP, TURN_LEFT, TURN_RIGHT_SMALL, footprint_distance
 from con_bench.task_stream import PUBLIC_INFO_KEYS
 from tests.room_houses import two_rooms_no_door
 
