@@ -57,8 +57,9 @@ def naive_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> f
             forward, _, up = cam.basis(heading_yaw(heading))
             eye = np.array([x, y, cam.height_m])
             view = pybullet.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist())
-            _, _, rgba, _, seg = pybullet.getCameraImage(cam.width, cam.height, view, proj,
-                                                          physicsClientId=scene.client)
+            _, _, rgba, _, seg = pybullet.getCameraImage(
+                cam.width, cam.height, view, proj, physicsClientId=scene.client
+            )
             np.bincount(np.asarray(seg, dtype=np.int64).ravel() + 1)
         return len(actions) / (time.perf_counter() - start)
     finally:
@@ -83,8 +84,7 @@ def main() -> None:
     reset_ms = statistics.median(r[1] for r in runs) * 1000
     naive = statistics.median(naive_steps_per_second(env, actions[: args.naive_steps], s) for s in seeds)
 
-    rows = [("naive pybullet scene (plane.urdf + the house, defaults)", naive),
-            ("ConRoom-v0 (rasteriser)", conroom)]
+    rows = [("naive pybullet scene (plane.urdf + the house, defaults)", naive), ("ConRoom-v0 (rasteriser)", conroom)]
     for name in args.renderers:
         try:
             other = ConRoomEnv(renderer=name)

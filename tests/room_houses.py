@@ -12,8 +12,10 @@ def two_rooms_no_door() -> HouseLayout:
     """Two 4 x 4 m rooms side by side (x in 0..4 and 4..8), a wall at x = 4 and no doorway.
     Room 0 holds a plant, a chair and a tray at (2, 2.6); room 1 a tray just behind the wall."""
     kind = ROOM_TYPE_ID["living room"]
-    rooms = (Room(kind, (0, 0, 20, 20), (150, 110, 70), (220, 210, 190)),
-             Room(kind, (20, 0, 40, 20), (150, 110, 70), (200, 210, 225)))
+    rooms = (
+        Room(kind, (0, 0, 20, 20), (150, 110, 70), (220, 210, 190)),
+        Room(kind, (20, 0, 40, 20), (150, 110, 70), (200, 210, 225)),
+    )
     grid = np.zeros((20, 40), dtype=np.int64)
     grid[:, 20:] = 1
     items = (

@@ -85,8 +85,9 @@ def test_generated_houses_are_sound(seed):
         f = item.footprint
         assert x0 <= f[0] and y0 <= f[1] and f[2] <= x1 and f[3] <= y1
         if item.position[2] > 0.0:  # stands on a table that holds it
-            assert any(t.box[5] == item.position[2] and t.footprint[0] <= f[0] and f[2] <= t.footprint[2]
-                       for t in on_floor)
+            assert any(
+                t.box[5] == item.position[2] and t.footprint[0] <= f[0] and f[2] <= t.footprint[2] for t in on_floor
+            )
     # The agent starts in free space and every goal it can be given has a finite shortest path.
     assert not env._scene.collides(env.x, env.y)
     for goal in env.scene_goals:

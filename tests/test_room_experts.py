@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from con_bench.experts import ExploringExpert, OracleExpert
+from con_bench.rollout import run_stream
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.navigation import STOP
-from con_bench.rollout import run_stream
 
 
 def _records(make_agent, seeds, steps, **env_kwargs):

@@ -167,8 +167,10 @@ class ConRoomEnv(gym.Env):
         if "pose" in options:
             x, y, heading = options["pose"]
             if not 0 <= int(heading) < NUM_HEADINGS or self.lattice.cell_of(x, y) < 0 or self._scene.collides(x, y):
-                raise ValueError(f"options['pose'] {options['pose']} is off the floor, in collision or has a "
-                                 f"heading outside 0..{NUM_HEADINGS - 1}")
+                raise ValueError(
+                    f"options['pose'] {options['pose']} is off the floor, in collision or has a "
+                    f"heading outside 0..{NUM_HEADINGS - 1}"
+                )
             self.x, self.y, self.heading = float(x), float(y), int(heading)
         reachable = self._reachable_cells(self.state)
         self._instance_states = [self._success_states(k, reachable) for k in range(len(self.layout.items))]

@@ -1,16 +1,18 @@
-"""A top-down map of a ConRoom house for humans and docs: floors, walls, items (goal instances
-outlined), and the agent with its view direction."""
+"""A top-down map of a ConRoom house for humans and docs: floors, walls, item footprints in their
+colours (the current goal's instances outlined in red), and the agent with its view direction."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
+from con_bench.room.catalog import CATEGORIES
 from con_bench.room.layout import HouseLayout
+from con_bench.room.meshes import object_mesh
 from con_bench.room.scene import floor_texture
 
 WALL_RGB = (40, 40, 40)
-ITEM_RGB = (90, 90, 200)
+ITEM_RGB = (30, 30, 30)
 GOAL_RGB = (230, 60, 40)
 AGENT_RGB = (20, 160, 60)
 
@@ -25,10 +27,17 @@ def render_top_down(
     def px(px_x: float, px_y: float) -> tuple[int, int]:
         return int(round(px_x * pixels_per_metre)), int(round(px_y * pixels_per_metre))
 
-    for item in layout.items:
+    for item in sorted(layout.items, key=lambda i: i.position[2]):  # table tops drawn over tables
         x0, y0, x1, y1 = item.footprint
-        colour = GOAL_RGB if item.category == goal else ITEM_RGB
-        cv2.rectangle(image, px(x0, y0), px(x1, y1), colour, 2 if item.category == goal else 1)
+        fill = item.colours[0] if item.colours else object_mesh(CATEGORIES[item.category]).face_colours.mean(0)
+        cv2.rectangle(image, px(x0, y0), px(x1, y1), tuple(int(c) for c in fill), -1)
+        cv2.rectangle(
+            image,
+            px(x0, y0),
+            px(x1, y1),
+            GOAL_RGB if item.category == goal else ITEM_RGB,
+            2 if item.category == goal else 1,
+        )
     for wall in layout.walls:
         x0, y0, x1, y1 = wall.box
         cv2.rectangle(image, px(max(x0, 0), max(y0, 0)), px(min(x1, width), min(y1, depth)), WALL_RGB, -1)
