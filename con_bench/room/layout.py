@@ -29,7 +29,8 @@ GRID = 0.2  # m per floor-plan cell
 WALL_THICKNESS = 0.1
 WALL_HEIGHT = 2.5
 DOOR_CELLS = 5  # doorway width in cells (1.0 m between wall centrelines)
-MIN_ROOM_CELLS = 12  # shortest room side (2.4 m)
+MIN_ROOM_CELLS = 13  # shortest room side (2.6 m)
+ROOM_AREA = (14.0, 24.0)  # m^2 per room, uniform (typical bedrooms to living rooms)
 CLEARANCE = 0.3  # radius for which free floor must stay connected (the agent is 0.2 m)
 CHECK_RESOLUTION = 0.1  # m per cell of the connectivity check
 NUM_HEADINGS = 60  # the agent turns in 6 degree steps
@@ -362,7 +363,7 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
     n_rooms = int(rng.integers(1, 6)) if num_rooms is None else int(num_rooms)
     if not 1 <= n_rooms <= 5:
         raise ValueError(f"num_rooms must be in 1..5, got {num_rooms}")
-    area = n_rooms * rng.uniform(10.0, 16.0)
+    area = n_rooms * rng.uniform(*ROOM_AREA)
     aspect = rng.uniform(0.75, 1.33)
     width = max(MIN_ROOM_CELLS + 4, int(round(np.sqrt(area * aspect) / GRID)))
     depth = max(MIN_ROOM_CELLS + 4, int(round(np.sqrt(area / aspect) / GRID)))
