@@ -71,7 +71,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="houses (seeds) per figure")
     parser.add_argument("--steps", type=int, default=1000, help="ConRoom steps per house")
     parser.add_argument("--naive-steps", type=int, default=100, help="naive-scene steps per house")
-    parser.add_argument("--renderers", nargs="*", default=["tiny"], choices=["tiny", "egl"])
+    parser.add_argument("--renderers", nargs="*", default=["tiny", "egl"], choices=["tiny", "egl"])
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     seeds = [int(s) for s in rng.integers(1 << 30, size=args.repeats)]

@@ -168,6 +168,7 @@ class ExploringExpert:
         self._plan_key = None
         self._distance = None
         self._follower = PlanFollower()
+        self._plan_end: tuple | None = None  # where the followed plan ends (continuous-pose envs)
 
     def noise(self) -> float:
         fraction = min(1.0, self.steps / self.noise_decay_steps)
@@ -244,11 +245,12 @@ class ExploringExpert:
         goal or whether it is known changes, the plan is spent, or its frontier cell got seen."""
         nav, pose, dynamics = scene.nav_graph, priv["exact_pose"], scene.dynamics
         key = (goal, goal_known)
-        end = self._follower.actions and nav.state_cell[dynamics.state_of(self._plan_end)]
-        if goal_known or not self._follower.actions or belief[end] == UNKNOWN:
-            action = self._follower.next_action(dynamics, pose, key)
-            if action is not None:
-                return action
+        if self._follower.actions:
+            frontier_left = belief[nav.state_cell[dynamics.state_of(self._plan_end)]] == UNKNOWN
+            if goal_known or frontier_left:
+                action = self._follower.next_action(dynamics, pose, key)
+                if action is not None:
+                    return action
         self._update_distance(nav, belief, targets)
         path = pose_search(
             dynamics, pose, self._distance, targets, nav.move_actions, self._step_cost, max_expansions=2000

@@ -51,3 +51,18 @@ def test_frames_change_with_the_pose_and_only_with_it():
     turned, *_ = env.step(TURN_LEFT_SMALL)
     assert not np.array_equal(obs["image"], turned["image"])
     env.close()
+
+
+def test_egl_renderer_matches_tinyrenderer_where_it_loads():
+    try:
+        egl = ConRoomEnv(renderer="egl")
+        egl.reset(seed=0)
+    except RuntimeError as error:
+        pytest.skip(f"pybullet's EGL plugin is not available here: {error}")
+    tiny = ConRoomEnv(renderer="tiny")
+    tiny.reset(seed=0)
+    assert (egl._ids == tiny._ids).mean() >= 0.97
+    agree = egl._ids == tiny._ids
+    assert np.median(np.abs(egl._depth - tiny._depth)[agree] / tiny._depth[agree]) < 0.01
+    egl.close()
+    tiny.close()

@@ -14,6 +14,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import breadth_first_order
 
 from con_bench.planning import NavGraph, PrivilegedScene, distances_to
 from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
@@ -154,9 +157,15 @@ class ConRoomEnv(gym.Env):
             raise TypeError(f"options['layout'] must be a HouseLayout, got {type(layout).__name__}")
         self.layout = layout if layout is not None else generate_house(self.np_random, self.num_rooms)
         pybullet_renders = self.renderer != "raster"
-        self._scene = HouseScene(self.layout, visuals=pybullet_renders, floor="rooms" if pybullet_renders else None)
-        if self.renderer == "egl":
-            self._load_egl()
+        self._scene = HouseScene(
+            self.layout,
+            visuals=pybullet_renders,
+            floor="rooms" if pybullet_renders else None,
+            egl=self.renderer == "egl",
+        )
+        self._body_ids = np.zeros(max(self._scene.body_item, default=0) + 2, dtype=np.int32)  # body -> item + 1
+        for body, k in self._scene.body_item.items():
+            self._body_ids[body] = k + 1
         self._raster = raster_scene(self.layout, floor_texture(self.layout)) if not pybullet_renders else None
         self.lattice = Lattice(self.layout, self._scene, self.num_actions)
         self._item_cells = [self._cells_under(item.footprint) for item in self.layout.items]
@@ -198,18 +207,6 @@ class ConRoomEnv(gym.Env):
         self._close_scene()
         super().close()
 
-    def _load_egl(self) -> None:
-        import pkgutil
-
-        import pybullet
-
-        egl = pkgutil.get_loader("eglRenderer")
-        plugin = -1
-        if egl is not None:
-            plugin = pybullet.loadPlugin(egl.get_filename(), "_eglRendererPlugin", physicsClientId=self._scene.client)
-        if plugin < 0:
-            raise RuntimeError("renderer='egl' needs pybullet's EGL plugin and a GPU driver; none loaded here")
-
     def _cells_under(self, footprint) -> np.ndarray:
         x0, y0, x1, y1 = footprint
         c = self.lattice.centres
@@ -219,8 +216,6 @@ class ConRoomEnv(gym.Env):
 
     def _main_region(self) -> np.ndarray:
         """(num_cells,) bool: the free cells of the largest 8-connected free region."""
-        from scipy import ndimage
-
         free = ~self.lattice.blocked.reshape(self.lattice.depth, self.lattice.width)
         labels, _ = ndimage.label(free, structure=np.ones((3, 3)))
         main = np.argmax(np.bincount(labels.ravel())[1:]) + 1
@@ -228,9 +223,6 @@ class ConRoomEnv(gym.Env):
 
     def _reachable_cells(self, state: int) -> np.ndarray:
         """(num_cells,) bool: the free cells whose every heading the lattice reaches from ``state``."""
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import breadth_first_order
-
         next_state = self.lattice.next_state
         n, a = next_state.shape
         graph = csr_matrix(
@@ -358,9 +350,7 @@ class ConRoomEnv(gym.Env):
         d = np.reshape(depth_buffer, (cam.height, cam.width))
         depth = (FAR * near / (FAR - (FAR - near) * d)).astype(np.float32)
         seg = np.reshape(seg, (cam.height, cam.width)).astype(np.int64)
-        lookup = np.zeros(max(self._scene.body_item, default=0) + 2, dtype=np.int32)
-        for body, k in self._scene.body_item.items():
-            lookup[body] = k + 1
+        lookup = self._body_ids
         ids = np.where((seg >= 0) & (seg < len(lookup)), lookup[np.clip(seg, 0, len(lookup) - 1)], 0)
         return rgb, depth, ids.astype(np.int32)
 

@@ -114,20 +114,32 @@ def _matrix_quaternion(m: np.ndarray) -> tuple[float, float, float, float]:
 class HouseScene:
     """A house in its own pybullet client. ``visuals=True`` also gives pybullet visual shapes (for
     rendering with pybullet's own renderers); ``floor`` then adds "rooms" (a coloured slab per
-    room) or "plane" (pybullet_data's textured plane.urdf)."""
+    room) or "plane" (pybullet_data's textured plane.urdf); ``egl`` loads the EGL plugin first."""
 
-    def __init__(self, layout: HouseLayout, visuals: bool = False, floor: str | None = None):
+    def __init__(self, layout: HouseLayout, visuals: bool = False, floor: str | None = None, egl: bool = False):
         self.layout = layout
         self.client = pybullet.connect(pybullet.DIRECT)
         self.visuals = visuals
         self.body_item: dict[int, int] = {}  # pybullet body id -> item index (walls and floor: absent)
         try:
+            if egl:  # before any body: the plugin renders only what is created after it loads
+                self._load_egl()
             self._build(visuals, floor)
         except Exception:
             self.close()
             raise
 
     # -- building -------------------------------------------------------------------------------
+    def _load_egl(self) -> None:
+        import importlib.util
+
+        egl = importlib.util.find_spec("eglRenderer")
+        plugin = -1
+        if egl is not None and egl.origin:
+            plugin = pybullet.loadPlugin(egl.origin, "_eglRendererPlugin", physicsClientId=self.client)
+        if plugin < 0:
+            raise RuntimeError("pybullet's EGL renderer plugin did not load (it needs libEGL and a driver)")
+
     def _body(self, collision: int, visual: int, position, orientation=(0, 0, 0, 1)) -> int:
         return pybullet.createMultiBody(0, collision, visual, position, orientation, physicsClientId=self.client)
 
