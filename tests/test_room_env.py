@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import con_bench  # noqa: F401  (registers the envs)
+from con_bench.experts import OracleExpert
 from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.layout import generate_house
@@ -206,3 +207,34 @@ def test_two_hundred_envs_leak_no_connections_or_memory():
     gc.collect()
     assert _rss_mib() - before < 40, f"RSS grew {_rss_mib() - before:.1f} MiB over 180 envs"
     assert not any(pybullet.isConnected(c) for c in range(64))
+
+
+def test_sync_vector_env_runs_independent_houses():
+    envs = gym.make_vec("ConRoom-v0", num_envs=2, vectorization_mode="sync", max_steps=30)
+    obs, info = envs.reset(seed=[1, 2])
+    assert obs["image"].shape == (2, 224, 394, 3)
+    single = ConRoomEnv(max_steps=30)
+    single_obs, _ = single.reset(seed=2)
+    assert np.array_equal(obs["image"][1], single_obs["image"])
+    for _ in range(5):
+        obs, *_ = envs.step(np.array([0, 2]))
+        single_obs, *_ = single.step(2)
+    assert np.array_equal(obs["image"][1], single_obs["image"])
+    envs.close()
+    single.close()
+
+
+def test_shortest_path_length_is_the_lattice_distance_from_the_task_start():
+    env = ConRoomEnv(privileged=True, max_steps=400)
+    obs, info = env.reset(seed=8)
+    oracle = OracleExpert(seed=1)
+    checked = 0
+    for _ in range(400):
+        if info["task_step"] == 0:
+            assert info["shortest_path_length"] == env.goal_distance[obs["goal"]][env.state] > 0
+            checked += 1
+        obs, _, _, truncated, info = env.step(oracle.act(obs, info))
+        if truncated:
+            break
+    assert checked >= 5
+    env.close()
