@@ -17,8 +17,12 @@ REPO_BOARD = Path(__file__).resolve().parent.parent / "leaderboard"
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 
 
-def committed_results(name: str) -> Path:
-    entry = next(e for e in json.loads((REPO_BOARD / "leaderboard.json").read_text())["entries"] if e["name"] == name)
+def committed_entries() -> list[dict]:
+    return json.loads((REPO_BOARD / "leaderboard.json").read_text())["entries"]
+
+
+def committed_results(name: str, env_id: str = "ConMaze-v0") -> Path:
+    entry = next(e for e in committed_entries() if e["name"] == name and e["env_id"] == env_id)
     return REPO_BOARD / entry["results_file"]
 
 
@@ -40,9 +44,12 @@ def random_results(tmp_path):
 def test_the_committed_leaderboard_checks_out(capsys):
     assert main(["leaderboard", "--check", "--leaderboard", str(REPO_BOARD)]) == 0
     out = capsys.readouterr().out
-    assert "checked 3 entries" in out
-    ranked, bounds = out.split("reference bounds")
-    assert "random" in ranked and "oracle" in bounds and "exploring expert" in bounds
+    entries = committed_entries()
+    assert {e["env_id"] for e in entries} == {"ConMaze-v0", "ConRoom-v0"}
+    assert f"checked {len(entries)} entries" in out
+    for table in out.split("ConRoom-v0:"):  # each env: the random agent ranked, the experts apart
+        ranked, bounds = table.split("reference bounds")
+        assert "random" in ranked and "oracle" in bounds and "exploring expert" in bounds
 
 
 def test_submit_then_list(board, random_results, capsys):

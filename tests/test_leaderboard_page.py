@@ -153,7 +153,7 @@ def test_leaderboard_serve_serves_the_page():
         page = urllib.request.urlopen(url + "index.html", timeout=10).read().decode()
         assert "leaderboard.js" in page
         data = json.loads(urllib.request.urlopen(url + "leaderboard.json", timeout=10).read())
-        assert len(data["entries"]) == 3
+        assert data == json.loads((REPO_BOARD / "leaderboard.json").read_text())
     finally:
         process.terminate()
         process.wait(timeout=10)
