@@ -43,6 +43,7 @@ from con_bench.task_stream import TaskStreams
 GOAL_TEXT = tuple(f"find a {name}" for name in CATEGORIES)
 UNREACHABLE = np.iinfo(np.int32).max
 RENDERERS = ("raster", "tiny", "egl")
+MAX_HOUSE_DRAWS = 20
 PLAN_MARGIN = 0.1  # planners aim this much inside the success distance: the real pose is off-centre
 FAR = 30.0
 
@@ -155,7 +156,23 @@ class ConRoomEnv(gym.Env):
         layout = options.get("layout")
         if layout is not None and not isinstance(layout, HouseLayout):
             raise TypeError(f"options['layout'] must be a HouseLayout, got {type(layout).__name__}")
-        self.layout = layout if layout is not None else generate_house(self.np_random, self.num_rooms)
+        for _ in range(MAX_HOUSE_DRAWS):
+            self._load_house(layout if layout is not None else generate_house(self.np_random, self.num_rooms), options)
+            if len(self.scene_goals) >= 2 or layout is not None:
+                break
+            self._close_scene()  # a rare house with under two findable categories: draw the next one
+        if len(self.scene_goals) < 2:
+            raise RuntimeError(f"this house has fewer than two findable goal categories: {self.scene_goals.tolist()}")
+        self.goal_distance = GoalDistances(self.lattice.next_state, self._goal_states, 1 if self.require_stop else 0)
+        self._privileged_scene = self._make_privileged_scene() if self.privileged else None
+        self._render()
+        self.streams.restart(0)
+        self._begin_task()
+        return self._observation(), self._info(False, False)
+
+    def _load_house(self, layout: HouseLayout, options: dict) -> None:
+        """Build the scene, lattice, start pose and success states of ``layout``."""
+        self.layout = layout
         pybullet_renders = self.renderer != "raster"
         self._scene = HouseScene(
             self.layout,
@@ -189,14 +206,6 @@ class ConRoomEnv(gym.Env):
                 goal_states.setdefault(item.category, []).append(states)
         self._goal_states = {g: np.unique(np.concatenate(s)) for g, s in goal_states.items()}
         self.scene_goals = np.array(sorted(self._goal_states), dtype=np.int64)
-        if len(self.scene_goals) < 2:
-            raise RuntimeError(f"house from this seed has fewer than two reachable goal categories: {self.scene_goals}")
-        self.goal_distance = GoalDistances(self.lattice.next_state, self._goal_states, 1 if self.require_stop else 0)
-        self._privileged_scene = self._make_privileged_scene() if self.privileged else None
-        self._render()
-        self.streams.restart(0)
-        self._begin_task()
-        return self._observation(), self._info(False, False)
 
     def _close_scene(self) -> None:
         if self._scene is not None:
