@@ -19,6 +19,8 @@ import numba
 import numpy as np
 
 NEAR = 0.05
+# The kernels are compiled without fastmath: reassociated or fused arithmetic could move triangle
+# edges by a pixel between CPUs, and success counts pixels (it costs about 10% of a frame).
 LIGHT = np.array([0.45, 0.6, 1.0]) / np.linalg.norm([0.45, 0.6, 1.0])
 AMBIENT, DIFFUSE = 0.55, 0.45
 
@@ -139,7 +141,7 @@ class Rasteriser:
         return self.rgb, self.depth, self.ids
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _background(
     floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, rgb, depth, ids
 ):
@@ -175,7 +177,7 @@ def _background(
                     rgb[i, j, c] = np.uint8(outside_rgb[c])
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
     """Rasterise one camera-space triangle p (3, 3), already in front of the near plane."""
     height, width = depth.shape
@@ -214,7 +216,7 @@ def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
                 rgb[i, j, 2] = b
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _render(
     triangles,
     colours,
