@@ -80,6 +80,13 @@ class PrivilegedScene:
         return mask
 
 
+def read_only(array: np.ndarray) -> np.ndarray:
+    """A read-only view, for the arrays a PrivilegedScene shares with agents."""
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
 class _ReverseGraph:
     """The edges of an action table, reversed and de-duplicated once, so that each search only
     fills in the edge costs (the exploring expert searches the same graph almost every step)."""

@@ -26,7 +26,7 @@ from con_bench.maze.layout import (
     generate_layout,
 )
 from con_bench.maze.raycaster import MazeRenderer
-from con_bench.planning import NavGraph, PrivilegedScene, distances_to
+from con_bench.planning import NavGraph, PrivilegedScene, distances_to, read_only
 from con_bench.task_stream import StreamStep, TaskStreams
 
 ACTION_NAMES = ("move_forward", "turn_left", "turn_right", "stop")
@@ -159,17 +159,17 @@ class ConMazeCore:
     def _privileged_scene(self, b: int) -> PrivilegedScene:
         layout = self.layouts[b]
         nav = NavGraph(
-            state_cell=_read_only(self.state_cell),
-            next_state=_read_only(self.next_pose[b]),
-            free_next_state=_read_only(self.free_next_pose),
-            entered_cell=_read_only(self.entered_cell),
+            state_cell=read_only(self.state_cell),
+            next_state=read_only(self.next_pose[b]),
+            free_next_state=read_only(self.free_next_pose),
+            entered_cell=read_only(self.entered_cell),
             move_actions=(MOVE_FORWARD, TURN_LEFT, TURN_RIGHT),
             stop_action=STOP if self.require_stop else None,
         )
         return PrivilegedScene(
             nav_graph=nav,
-            goal_distance=_read_only(self.goal_distance[b]),
-            blocked_cells=_read_only(layout.walls.ravel()),
+            goal_distance=read_only(self.goal_distance[b]),
+            blocked_cells=read_only(layout.walls.ravel()),
             object_cells={int(g): (int(c),) for g, c in zip(layout.landmark_ids, layout.landmark_cells)},
             layout=layout,
         )
@@ -220,9 +220,3 @@ class ConMazeCore:
             "visible_cells": self.visible_cells(b),
             "scene": self.scenes[b],
         }
-
-
-def _read_only(array: np.ndarray) -> np.ndarray:
-    view = array.view()
-    view.flags.writeable = False
-    return view

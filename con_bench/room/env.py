@@ -18,7 +18,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order
 
-from con_bench.planning import NavGraph, PrivilegedScene, distances_to
+from con_bench.planning import NavGraph, PrivilegedScene, distances_to, read_only
 from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
 from con_bench.room.layout import GRID, NUM_HEADINGS, HouseLayout, generate_house
 from con_bench.room.navigation import (
@@ -279,10 +279,10 @@ class ConRoomEnv(gym.Env):
     def _make_privileged_scene(self) -> PrivilegedScene:
         lat = self.lattice
         nav = NavGraph(
-            state_cell=_read_only(lat.state_cell),
-            next_state=_read_only(lat.next_state),
-            free_next_state=_read_only(lat.free_next_state),
-            entered_cell=_read_only(lat.entered_cell),
+            state_cell=read_only(lat.state_cell),
+            next_state=read_only(lat.next_state),
+            free_next_state=read_only(lat.free_next_state),
+            entered_cell=read_only(lat.entered_cell),
             move_actions=(MOVE_AHEAD, MOVE_BACK, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL),
             stop_action=STOP if self.require_stop else None,
         )
@@ -297,10 +297,10 @@ class ConRoomEnv(gym.Env):
         return PrivilegedScene(
             nav_graph=nav,
             goal_distance=self.goal_distance,
-            blocked_cells=_read_only(lat.blocked),
+            blocked_cells=read_only(lat.blocked),
             object_cells={g: tuple(sorted(c)) for g, c in object_cells.items()},
             layout=self.layout,
-            success_states={key: _read_only(np.unique(np.concatenate(v))) for key, v in success_states.items()},
+            success_states={key: read_only(np.unique(np.concatenate(v))) for key, v in success_states.items()},
             dynamics=_RoomDynamics(self),
         )
 
@@ -468,9 +468,3 @@ class _RoomDynamics:
 
     def state_of(self, pose: tuple) -> int:
         return self._env.lattice.state_of(pose[0], pose[1], pose[2])
-
-
-def _read_only(array: np.ndarray) -> np.ndarray:
-    view = array.view()
-    view.flags.writeable = False
-    return view

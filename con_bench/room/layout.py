@@ -115,7 +115,7 @@ class HouseLayout:
 
 def furniture_triangles(furniture: Furniture, colours, position, yaw) -> tuple[np.ndarray, np.ndarray]:
     """World triangles (T, 3, 3) and their colours (T, 3) of one furniture piece."""
-    rotation = _yaw_matrix(yaw)
+    rotation = yaw_matrix(yaw)
     tris, cols = [], []
     for part in furniture.parts:
         t = primitive_triangles(part.shape, part.centre, part.size)
@@ -126,11 +126,11 @@ def furniture_triangles(furniture: Furniture, colours, position, yaw) -> tuple[n
 
 def object_triangles(name: str, position, yaw) -> tuple[np.ndarray, np.ndarray]:
     mesh = object_mesh(name)
-    vertices = mesh.vertices @ _yaw_matrix(yaw).T + np.asarray(position)
+    vertices = mesh.vertices @ yaw_matrix(yaw).T + np.asarray(position)
     return vertices[mesh.faces], mesh.face_colours
 
 
-def _yaw_matrix(yaw: float) -> np.ndarray:
+def yaw_matrix(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -291,7 +291,7 @@ def make_item(name: str, room: int, position, yaw: float = 0.0, colours=None) ->
 
 def _rotated_box(extent: np.ndarray, position, yaw: float) -> tuple[float, ...]:
     corners = np.array([[x, y, z] for x in extent[:, 0] for y in extent[:, 1] for z in extent[:, 2]])
-    world = corners @ _yaw_matrix(yaw).T + np.asarray(position)
+    world = corners @ yaw_matrix(yaw).T + np.asarray(position)
     low, high = world.min(0), world.max(0)
     return tuple(float(v) for v in (*low, *high))
 

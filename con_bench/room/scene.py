@@ -20,6 +20,7 @@ from con_bench.room.layout import (
     HouseLayout,
     furniture_triangles,
     object_triangles,
+    yaw_matrix,
 )
 from con_bench.room.meshes import box_triangles, object_mesh, pybullet_data_path
 from con_bench.room.raster import RasterScene, build_raster_scene
@@ -178,7 +179,7 @@ class HouseScene:
         for k, item in enumerate(layout.items):
             name = CATEGORIES[item.category]
             yaw = item.yaw
-            rotation = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+            rotation = yaw_matrix(yaw)
             if name in _FURNITURE:
                 for part in _FURNITURE[name].parts:
                     centre = rotation @ np.asarray(part.centre) + np.asarray(item.position)
