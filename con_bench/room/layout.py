@@ -98,20 +98,6 @@ class HouseLayout:
     def size(self) -> tuple[float, float]:
         return self.size_cells[0] * GRID, self.size_cells[1] * GRID
 
-    @property
-    def categories(self) -> np.ndarray:
-        """The categories present, sorted (the goals this house can issue)."""
-        return np.unique([item.category for item in self.items]).astype(np.int64)
-
-    def room_grid(self) -> np.ndarray:
-        """(depth, width) room index of each grid cell."""
-        width, depth = self.size_cells
-        grid = np.full((depth, width), -1, dtype=np.int64)
-        for i, room in enumerate(self.rooms):
-            x0, y0, x1, y1 = room.cells
-            grid[y0:y1, x0:x1] = i
-        return grid
-
 
 def furniture_triangles(furniture: Furniture, colours, position, yaw) -> tuple[np.ndarray, np.ndarray]:
     """World triangles (T, 3, 3) and their colours (T, 3) of one furniture piece."""
