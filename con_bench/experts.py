@@ -180,7 +180,7 @@ class ExploringExpert:
         belief, objects = self.observe(priv)
         action = self.plan(int(observation["goal"]), priv, belief, objects)
         if self.rng.random() < self.noise():
-            action = nav.move_actions[self.rng.integers(len(nav.move_actions))]
+            action = _random_move(self.rng, nav)
         self.steps += 1
         return action
 

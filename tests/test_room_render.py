@@ -43,11 +43,11 @@ def test_depth_of_a_wall_straight_ahead():
     env.close()
 
 
-def test_frames_change_with_the_pose_and_only_with_it():
+def test_top_down_map_renders_and_turning_changes_the_frame():
     env = ConRoomEnv()
     obs, _ = env.reset(seed=4)
-    again = env.render_top_down()
-    assert again.ndim == 3 and again.dtype == np.uint8
+    top = env.render_top_down()
+    assert top.ndim == 3 and top.dtype == np.uint8
     turned, *_ = env.step(TURN_LEFT_SMALL)
     assert not np.array_equal(obs["image"], turned["image"])
     env.close()

@@ -186,6 +186,8 @@ class ConRoomEnv(gym.Env):
         self._raster = raster_scene(self.layout, floor_texture(self.layout)) if not pybullet_renders else None
         self.lattice = Lattice(self.layout, self._scene, self.num_actions)
         self._item_cells = [self._cells_under(item.footprint) for item in self.layout.items]
+        self._footprints = np.array([item.footprint for item in layout.items], dtype=np.float64).reshape(-1, 4)
+        self._item_category = np.array([item.category for item in layout.items], dtype=np.int64)
         main = np.flatnonzero(self._main_region())
         cell = int(main[self.np_random.integers(len(main))])
         self.x, self.y = (float(v) for v in self.lattice.centres[cell])
@@ -369,18 +371,14 @@ class ConRoomEnv(gym.Env):
 
     def instances_found(self) -> np.ndarray:
         """(num_items,) bool: each instance is near enough and visible enough to count as found."""
-        items = self.layout.items
-        near = np.array([footprint_distance(self.x, self.y, item.footprint) <= self.success_distance for item in items])
+        near = footprint_distance(self.x, self.y, self._footprints.T) <= self.success_distance
         return near & (self.instance_pixels() >= self.min_visible_pixels)
 
     def _goal_in_reach(self, goal: int) -> bool:
-        found = self.instances_found()
-        return any(found[k] for k, item in enumerate(self.layout.items) if item.category == goal)
+        return bool(self.instances_found()[self._item_category == goal].any())
 
     def _begin_task(self) -> None:
-        found = self.instances_found()
-        satisfied_categories = {item.category for k, item in enumerate(self.layout.items) if found[k]}
-        satisfied = np.isin(self.scene_goals, list(satisfied_categories))
+        satisfied = np.isin(self.scene_goals, self._item_category[self.instances_found()])
         goal = self.streams.begin_task(0, self.np_random, self.scene_goals, satisfied=satisfied)
         self.streams.shortest_path_length[0] = self.goal_distance[goal][self.state]
 
