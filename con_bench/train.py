@@ -35,9 +35,6 @@ from con_bench.models.encoders import encoder_for
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
 
-PROTOCOLS = {"statelinformer": ("stateful", "stateless"), "spoc": ("stateless",)}
-
-
 @dataclass
 class TrainConfig:
     data: str = ""
@@ -58,16 +55,13 @@ class TrainConfig:
     device: str = "auto"
 
     def check(self) -> None:
-        if self.model not in PROTOCOLS:
-            raise ValueError(f"unknown model {self.model!r}; choose from {sorted(PROTOCOLS)}")
-        if self.protocol not in PROTOCOLS[self.model]:
-            why = (
-                " (SPOC has no recurrent memory: it trains on windows inside single tasks)"
-                if self.model == "spoc"
-                else ""
-            )
+        if self.model not in ADAPTERS:
+            raise ValueError(f"unknown model {self.model!r}; choose from {sorted(ADAPTERS)}")
+        adapter = ADAPTERS[self.model]
+        if self.protocol not in adapter.protocols:
             raise ValueError(
-                f"protocol {self.protocol!r} is not available for {self.model}{why}; use {PROTOCOLS[self.model]}"
+                f"protocol {self.protocol!r} is not available for {self.model}{adapter.protocol_note}; "
+                f"use {adapter.protocols}"
             )
         for name in ("segment_len", "batch_size", "epochs", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
@@ -92,7 +86,6 @@ class Segment:
     start: int
     end: int
     new_trajectory: bool  # the first segment of its trajectory in this row: start from zero memory
-    task_start: int = 0  # SPOC windows: the step at which the window's task began
 
 
 def segment_plan(
@@ -129,9 +122,7 @@ def window_plan(
         starts, ends = np.r_[0, boundaries], np.r_[boundaries, len(task_index)]
         for task_start, task_end in zip(starts, ends):
             for start in range(task_start, task_end, window):
-                windows.append(
-                    Segment(trajectory, int(start), int(min(start + window, task_end)), True, int(task_start))
-                )
+                windows.append(Segment(trajectory, int(start), int(min(start + window, task_end)), True))
     order = np.random.default_rng([seed, epoch]).permutation(len(windows))[rank::world]
     rows: list[list[Segment]] = [[] for _ in range(batch_size)]
     for i, w in enumerate(order):
@@ -139,15 +130,9 @@ def window_plan(
     return rows
 
 
-def plan_steps(config: TrainConfig, lengths, task_indices, epoch: int, world: int) -> int:
+def plan_steps(adapter: ModelAdapter, epoch: int, world: int) -> int:
     """Optimizer steps in an epoch: the longest row of any process (they must step together)."""
-    return max(len(row) for rank in range(world) for row in _plan(config, lengths, task_indices, epoch, rank, world))
-
-
-def _plan(config: TrainConfig, lengths, task_indices, epoch: int, rank: int, world: int) -> list[list[Segment]]:
-    if config.model == "spoc":
-        return window_plan(task_indices, config.batch_size, config.segment_len, epoch, config.seed, rank, world)
-    return segment_plan(lengths, config.batch_size, config.segment_len, epoch, config.seed, rank, world)
+    return max(len(row) for rank in range(world) for row in adapter.plan(epoch, rank, world))
 
 
 def carry_state(previous: RWKV7State, segments: list[Segment | None], protocol: str) -> RWKV7State:
@@ -156,6 +141,84 @@ def carry_state(previous: RWKV7State, segments: list[Segment | None], protocol: 
         return previous.reset_rows(torch.ones(len(segments), dtype=torch.bool))
     fresh = torch.tensor([s is None or s.new_trajectory for s in segments])
     return previous.reset_rows(fresh)
+
+
+# -- what differs between model families ------------------------------------------------------------
+class ModelAdapter:
+    """What the training loop needs to know about one model family: which segments each batch row
+    reads, how a batch goes through the model, and the memory (if any) carried between steps. A new
+    model is one new subclass in ``ADAPTERS``."""
+
+    protocols: tuple[str, ...] = ()
+    protocol_note = ""  # why a protocol is missing, for the error message
+
+    def __init__(self, config: TrainConfig, lengths: list[int], load_task_index):
+        self.config = config
+        self.lengths = lengths
+
+    def plan(self, epoch: int, rank: int, world: int) -> list[list[Segment]]:
+        raise NotImplementedError
+
+    def forward(self, model, batch: dict, segments: list[Segment | None]) -> torch.Tensor:
+        raise NotImplementedError
+
+    def start(self, core, device) -> None:
+        """Before the first step (and again at every epoch): the context of a fresh row."""
+
+    def memory(self):
+        """The context carried between optimizer steps, as saved in ``latest.pt``."""
+        return None
+
+    def load_memory(self, saved, device) -> None:
+        pass
+
+
+class RecurrentAdapter(ModelAdapter):
+    """StateLinFormer: rows read whole trajectories segment after segment; the RWKV state is carried
+    between a row's segments (stateful) or zeroed for each one (stateless)."""
+
+    protocols = ("stateful", "stateless")
+
+    def plan(self, epoch, rank, world):
+        c = self.config
+        return segment_plan(self.lengths, c.batch_size, c.segment_len, epoch, c.seed, rank, world)
+
+    def start(self, core, device):
+        self.state = core.initial_state(self.config.batch_size, device)
+
+    def forward(self, model, batch, segments):
+        logits, final = model(
+            batch["images"], batch["goals"], batch["previous"], carry_state(self.state, segments, self.config.protocol)
+        )
+        self.state = final.detach()
+        return logits
+
+    def memory(self):
+        return tuple(t.cpu() for t in (self.state.time_shift, self.state.wkv, self.state.channel_shift))
+
+    def load_memory(self, saved, device):
+        self.state = RWKV7State(*(t.to(device) for t in saved))
+
+
+class WindowAdapter(ModelAdapter):
+    """SPOC: windows of at most ``segment_len`` steps inside single tasks, no memory between them."""
+
+    protocols = ("stateless",)
+    protocol_note = " (SPOC has no recurrent memory: it trains on windows inside single tasks)"
+
+    def __init__(self, config, lengths, load_task_index):
+        super().__init__(config, lengths, load_task_index)
+        self.task_indices = load_task_index()  # window boundaries need only the task index
+
+    def plan(self, epoch, rank, world):
+        c = self.config
+        return window_plan(self.task_indices, c.batch_size, c.segment_len, epoch, c.seed, rank, world)
+
+    def forward(self, model, batch, segments):
+        return model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
+
+
+ADAPTERS: dict[str, type[ModelAdapter]] = {"statelinformer": RecurrentAdapter, "spoc": WindowAdapter}
 
 
 # -- data -------------------------------------------------------------------------------------------
@@ -175,13 +238,19 @@ class TrajectoryStore:
             previous[1:] = data["behaviour_actions"][:-1]
             previous[0] = -1  # replaced by the model's "no previous action" id
             data["previous_actions"] = previous
+            data["task_steps"] = task_steps(data["task_index"])
             self._cache[index] = data
         return self._cache[index]
 
 
-def collate(
-    store: TrajectoryStore, segments: list[Segment | None], length: int, no_action: int, per_task: bool
-) -> dict:
+def task_steps(task_index: np.ndarray) -> np.ndarray:
+    """Steps since the current task began, as the env reports ``info["task_step"]``."""
+    starts = np.r_[0, np.flatnonzero(np.diff(task_index)) + 1]
+    lengths = np.diff(np.r_[starts, len(task_index)])
+    return np.arange(len(task_index)) - np.repeat(starts, lengths)
+
+
+def collate(store: TrajectoryStore, segments: list[Segment | None], length: int, no_action: int) -> dict:
     """Batch tensors (B, length, ...) and a mask of real (not padding) steps."""
     first = next(s for s in segments if s is not None)
     sample = store.get(first.trajectory)["images"]
@@ -200,10 +269,8 @@ def collate(
         goals[row, :n] = data["goals"][seg.start : seg.end]
         previous[row, :n] = data["previous_actions"][seg.start : seg.end]
         labels[row, :n] = data["label_actions"][seg.start : seg.end]
-        task_steps[row, :n] = np.arange(seg.start, seg.end) - seg.task_start
+        task_steps[row, :n] = data["task_steps"][seg.start : seg.end]
         mask[row, :n] = True
-        if per_task and seg.start == seg.task_start:
-            previous[row, 0] = no_action  # each task is its own episode for SPOC
     previous[previous < 0] = no_action
     return {
         k: torch.from_numpy(v)
@@ -251,9 +318,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     store = TrajectoryStore(data_dir, records, capacity=2 * config.batch_size + 2)
     first = store.get(0)
     lengths = [r["length"] for r in records]
-    task_indices = None
-    if config.model == "spoc":  # window boundaries need only the task index, not the images
-        task_indices = [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records]
+    adapter = ADAPTERS[config.model](
+        config, lengths, lambda: [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records]
+    )
 
     import gymnasium as gym
 
@@ -270,7 +337,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
             model, device_ids=[device.index] if device.type == "cuda" else None
         )
 
-    steps_per_epoch = [plan_steps(config, lengths, task_indices, e, world) for e in range(config.epochs)]
+    steps_per_epoch = [plan_steps(adapter, e, world) for e in range(config.epochs)]
     tokens_per_step = config.batch_size * config.segment_len * world
     total_steps = sum(steps_per_epoch)
     if config.max_frames is not None:
@@ -279,7 +346,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
 
     step, epoch, position, frames, elapsed = 0, 0, 0, 0, 0.0
-    state = core.initial_state(config.batch_size, device) if config.model == "statelinformer" else None
+    adapter.start(core, device)
     latest = out / "latest.pt"
     if resume and latest.exists():
         saved = torch.load(latest, map_location=device, weights_only=False)
@@ -289,8 +356,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
         optimizer.load_state_dict(saved["optimizer"])
         schedule.load_state_dict(saved["schedule"])
         step, epoch, position, frames, elapsed = (saved[k] for k in ("step", "epoch", "position", "frames", "elapsed"))
-        if state is not None:
-            state = RWKV7State(*(t.to(device) for t in saved["memory"]))
+        adapter.load_memory(saved["memory"], device)
 
     writer = None
     if rank == 0:
@@ -333,9 +399,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 "position": position,
                 "frames": frames,
                 "elapsed": elapsed,
-                "memory": None
-                if state is None
-                else (state.time_shift.cpu(), state.wkv.cpu(), state.channel_shift.cpu()),
+                "memory": adapter.memory(),
             },
             latest,
         )
@@ -350,7 +414,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
     model.train()
     while step < total_steps and epoch < config.epochs:
-        plan = _plan(config, lengths, task_indices, epoch, rank, world)
+        plan = adapter.plan(epoch, rank, world)
         while position < steps_per_epoch[epoch] and step < total_steps:
             segments = [row[position] if position < len(row) else None for row in plan]
             position += 1
@@ -359,19 +423,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 idle = True
             else:
                 idle = False
-            batch = {
-                k: v.to(device)
-                for k, v in collate(
-                    store, segments, config.segment_len, no_action, per_task=config.model == "spoc"
-                ).items()
-            }
-            if config.model == "statelinformer":
-                logits, final = model(
-                    batch["images"], batch["goals"], batch["previous"], carry_state(state, segments, config.protocol)
-                )
-                state = final.detach()
-            else:
-                logits = model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
+            batch = {k: v.to(device) for k, v in collate(store, segments, config.segment_len, no_action).items()}
+            logits = adapter.forward(model, batch, segments)
             mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
             token_loss = F.cross_entropy(
                 logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none"
@@ -417,8 +470,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 save()
         if position >= steps_per_epoch[epoch]:
             epoch, position = epoch + 1, 0
-            if state is not None:  # a new epoch deals new trajectories to every row
-                state = core.initial_state(config.batch_size, device)
+            adapter.start(core, device)  # a new epoch deals new trajectories to every row
     bar.close()
     save()
     summary = {"steps": step, "frames": frames, "out": str(out)}

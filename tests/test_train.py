@@ -53,7 +53,7 @@ def test_window_plan_stays_inside_tasks():
     windows = [s for row in window_plan(task_index, 3, 100, 0, 0) for s in row]
     assert sorted((w.start, w.end) for w in windows) == [(0, 100), (100, 150), (150, 180), (180, 200)]
     assert all(w.end - w.start <= 100 for w in windows)
-    assert {w.task_start for w in windows if w.start in (0, 100)} == {0}
+    assert all(len(set(task_index[0][w.start : w.end])) == 1 for w in windows)  # one task per window
 
 
 def _state(batch=3):
@@ -238,3 +238,95 @@ def test_two_process_gloo_training_keeps_the_weights_in_sync(dataset, tmp_path):
     sync = json.loads((out / "ddp_sync.json").read_text())
     assert sync["world"] == 2 and sync["in_sync"] and sync["checksums"][0] == sync["checksums"][1]
     assert Path(out / "model.pt").exists()
+
+
+@pytest.fixture(scope="module")
+def short_task_dataset(tmp_path_factory):
+    """Tasks capped at 30 steps, so a short trajectory holds several task starts."""
+    out = tmp_path_factory.mktemp("data") / "short-tasks"
+    generate(GenerateSettings("ConMaze-v0", out, n_envs=2, traj_len=130, task_max_steps=30), show_progress=False)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["statelinformer", "spoc"])
+def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kind):
+    """Replay a recorded trajectory in the env through the acting agent (its previous actions forced to
+    the recorded behaviour actions) and through the trainer's batch builder: the inputs the model's
+    step encoder receives (image, goal, previous action; SPOC also the task step) are the same at
+    every step, the first step of the stream and of each task included."""
+    import gymnasium as gym
+    import numpy as np
+
+    from con_bench.datasets import load_trajectory, read_manifest
+    from con_bench.models.encoders import encoder_for
+    from con_bench.models.policy import PolicyAgent, build_model
+    from con_bench.train import ADAPTERS, TrajectoryStore, collate
+
+    dataset = short_task_dataset
+    manifest = read_manifest(dataset)
+    record = manifest["trajectories"][0]
+    recorded = load_trajectory(dataset, record)
+    env = gym.make(manifest["env_id"], **{**manifest["env_kwargs"], "privileged": False})
+    encoder = encoder_for(recorded["images"].shape[1:], env.observation_space["goal"].n, env.action_space.n)
+    torch.manual_seed(0)
+    model = build_model(kind, "small", encoder, d_model=64, **({"n_head": 4} if kind == "spoc" else {"head_size": 16}))
+    model.eval()
+    seen = []
+    def per_step(a):  # (..., H, W, 3) images or (...) ids -> one row per step
+        return a.reshape(-1, *a.shape[-3:]) if a.dim() >= 3 else a.reshape(-1)
+
+    model.encoder.register_forward_hook(lambda module, args, out: seen.append([per_step(a) for a in args]))
+    task_steps_seen = []
+    if kind == "spoc":
+        original_embed = model.embed
+
+        def embed(images, goals, previous, task_steps):
+            task_steps_seen.append(task_steps.reshape(-1))
+            return original_embed(images, goals, previous, task_steps)
+
+        model.embed = embed
+
+    # Acting: the real env, the agent's own previous action replaced by the recorded one.
+    agent = PolicyAgent(model, kind)
+    agent.reset(seed=record["seed"])
+    observation, info = env.reset(seed=record["seed"])
+    env_task_steps = []
+    for t in range(record["length"]):
+        np.testing.assert_array_equal(observation["image"], recorded["images"][t])
+        env_task_steps.append(info["task_step"])
+        agent.act(observation, info)
+        agent.previous_actions = torch.tensor([int(recorded["behaviour_actions"][t])])
+        observation, _, _, _, info = env.step(int(recorded["behaviour_actions"][t]))
+    acting = [torch.cat(column) for column in zip(*seen)]
+    acting_steps = torch.cat(task_steps_seen) if task_steps_seen else None
+    assert 0 in env_task_steps[1:], "the recorded stream must hold a task start after its first step"
+
+    # Training: the same trajectory as the trainer's adapter plans and collates it.
+    seen.clear(), task_steps_seen.clear()
+    config = TrainConfig(data=str(dataset), out="-", model=kind, protocol="stateless", batch_size=1, segment_len=40)
+    lengths = [r["length"] for r in manifest["trajectories"]]
+    adapter = ADAPTERS[kind](config, lengths, lambda: [recorded["task_index"]] + [np.zeros(n, int) for n in lengths[1:]])
+    adapter.start(model, "cpu")
+    store = TrajectoryStore(dataset, manifest["trajectories"], capacity=2)
+    segments = sorted((s for row in adapter.plan(0, 0, 1) for s in row if s.trajectory == 0), key=lambda s: s.start)
+    assert [(a.end, b.start) for a, b in zip(segments, segments[1:]) if a.end != b.start] == []
+    masks = []
+    with torch.no_grad():
+        for segment in segments:
+            batch = collate(store, [segment], config.segment_len, model.encoder.no_action)
+            adapter.forward(model, batch, [segment])
+            masks.append(batch["mask"].reshape(-1))
+    mask = torch.cat(masks)
+    training = [torch.cat(column)[mask] for column in zip(*seen)]
+    assert len(training[1]) == record["length"]
+    for name, a, b in zip(("images", "goals", "previous actions"), acting, training):
+        torch.testing.assert_close(a.long(), b.long(), msg=name)
+    no_action = model.encoder.no_action
+    assert int(training[2][0]) == no_action  # the stream's first step
+    first_of_task = torch.tensor(env_task_steps) == 0
+    if kind == "spoc":
+        torch.testing.assert_close(acting_steps, torch.cat(task_steps_seen)[mask])
+        torch.testing.assert_close(acting_steps, torch.tensor(env_task_steps))
+        assert (training[2][first_of_task] == no_action).all()
+    else:  # memory spans the stream: later tasks start with the real previous action
+        assert (training[2][first_of_task][1:] != no_action).all()

@@ -4,7 +4,7 @@ Per step, the fused image/goal observation plus a previous-action embedding plus
 encoding of the step's index within its task enter a causal Transformer decoder (pre-norm blocks,
 nanoGPT style); an MLP head gives action logits. As in the paper, it is trained on windows of at
 most ``window`` steps inside single tasks, and at evaluation its context holds the current task's
-last ``window`` steps and is cleared when a task ends.
+last ``window`` steps and is cleared when a task ends; a task's first step sees no previous action.
 """
 
 from __future__ import annotations
@@ -86,7 +86,6 @@ class SpocContext:
 
 class SpocPolicy(nn.Module):
     kind = "spoc"
-    resets_context_per_task = True
 
     def __init__(self, config: SpocConfig):
         super().__init__()
@@ -99,6 +98,10 @@ class SpocPolicy(nn.Module):
         )
 
     def embed(self, images, goals, previous_actions, task_steps) -> torch.Tensor:
+        # Each task is its own episode: its first step has no previous action. The rule lives here, the
+        # one place both training windows and acting pass through, so the two cannot disagree.
+        task_start = task_steps == 0
+        previous_actions = previous_actions.masked_fill(task_start, self.encoder.no_action)
         x = self.encoder(images, goals, previous_actions)
         steps = task_steps.clamp(max=self.config.max_task_steps)
         return x + sinusoidal(steps, self.config.d_model).to(x.dtype)

@@ -51,7 +51,6 @@ def preset(name: str, encoder: EncoderConfig | None = None, **overrides) -> Stat
 
 class StateLinFormer(nn.Module):
     kind = "statelinformer"
-    resets_context_per_task = False  # memory spans the whole stream
 
     def __init__(self, config: StateLinFormerConfig):
         super().__init__()
