@@ -35,6 +35,7 @@ from con_bench.models.encoders import encoder_for
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
 
+
 @dataclass
 class TrainConfig:
     data: str = ""

@@ -2,7 +2,10 @@
 
 Images: a small strided CNN trained from scratch. The paper uses a frozen pretrained image encoder;
 no such weights can be fetched offline, so frames are encoded by this CNN instead (for large frames
-such as ConRoom's 394x224, after downscaling to ``input_size``). Goals and previous actions are
+such as ConRoom's 394x224, after downscaling to ``input_size``). It opens with a non-overlapping
+``patch`` x ``patch`` convolution, then stride-2 3x3 convolutions with ReLU, in channels-last layout:
+on CPU this is 2.8x faster to train than 5x5/3x3 stride-2 GELU layers in NCHW (the CNN was ~60% of
+a training step; see docs/models.md). Goals and previous actions are
 learned embeddings; the previous-action vocabulary has one extra id for "no previous action".
 """
 
@@ -19,7 +22,8 @@ from torch import nn
 class EncoderConfig:
     num_goals: int = 15
     num_actions: int = 3
-    channels: tuple[int, ...] = (16, 32, 64, 64)
+    channels: tuple[int, ...] = (32, 64, 64)  # the first layer is the patch convolution
+    patch: int = 4
     input_size: tuple[int, int] | None = None  # resize frames to (H, W) first; None keeps them
     goal_dim: int = 32
     action_dim: int = 32
@@ -62,16 +66,21 @@ class ImageEncoder(nn.Module):
         super().__init__()
         layers, previous = [], 3
         for i, width in enumerate(config.channels):
-            layers += [nn.Conv2d(previous, width, 5 if i == 0 else 3, stride=2, padding=2 if i == 0 else 1), nn.GELU()]
+            if i == 0:
+                layers.append(nn.Conv2d(previous, width, config.patch, stride=config.patch))
+            else:
+                layers.append(nn.Conv2d(previous, width, 3, stride=2, padding=1))
+            layers.append(nn.ReLU())
             previous = width
-        self.conv = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(4))
+        self.conv = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(4)).to(memory_format=torch.channels_last)
         self.proj = nn.Linear(previous * 16, out_dim)
         self.input_size = config.input_size
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 (..., H, W, 3) -> (..., out_dim)."""
         lead = images.shape[:-3]
-        x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).to(self.proj.weight.dtype) / 255.0
+        x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2)  # a channels-last view of NHWC
+        x = x.to(self.proj.weight.dtype, memory_format=torch.channels_last) / 255.0
         if self.input_size is not None and tuple(x.shape[-2:]) != tuple(self.input_size):
             x = F.interpolate(x, size=self.input_size, mode="area")
         return self.proj(self.conv(x).flatten(1)).reshape(*lead, -1)

@@ -23,7 +23,7 @@ from con_bench.models.encoders import EncoderConfig, StepEncoder, encoder_from_d
 class SpocConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     d_model: int = 192
-    n_layer: int = 3
+    n_layer: int = 4
     n_head: int = 8
     window: int = 100
     max_task_steps: int = 1000  # longest task whose step index is encoded
@@ -37,9 +37,11 @@ class SpocConfig:
 
 
 PRESETS = {
-    "small": dict(d_model=192, n_layer=3, n_head=8),
+    # 4 layers x 192: 2.16M parameters, within 7% of StateLinFormer's small preset (2.32M), so the
+    # reference comparison is between memories, not model sizes.
+    "small": dict(d_model=192, n_layer=4, n_head=8),
     # SPOC's decoder: 3 layers x 512, 8 heads.
-    "paper": dict(d_model=512, n_layer=3, n_head=8, encoder=EncoderConfig(channels=(32, 64, 128, 256))),
+    "paper": dict(d_model=512, n_layer=3, n_head=8, encoder=EncoderConfig(channels=(64, 128, 256))),
 }
 
 

@@ -41,7 +41,7 @@ PRESETS = {
     # About 2.3M parameters: trains on a laptop CPU.
     "small": dict(d_model=192, n_layer=4, head_size=32),
     # The paper's decoder: 18 layers, hidden 512, 32 heads (head size 16).
-    "paper": dict(d_model=512, n_layer=18, head_size=16, encoder=EncoderConfig(channels=(32, 64, 128, 256))),
+    "paper": dict(d_model=512, n_layer=18, head_size=16, encoder=EncoderConfig(channels=(64, 128, 256))),
 }
 
 
@@ -78,3 +78,8 @@ class StateLinFormer(nn.Module):
 
     def initial_context(self, batch: int, device=None) -> RWKV7State:
         return self.initial_state(batch, device)
+
+    @staticmethod
+    def memory_norms(context: RWKV7State) -> torch.Tensor:
+        """(L, B): the Frobenius norm of each layer's WKV state, all heads together."""
+        return torch.linalg.vector_norm(context.wkv.flatten(2), dim=-1)
