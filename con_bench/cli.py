@@ -353,6 +353,32 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analyze_memory(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.memory_analysis import MemorySettings, analyze, memory_table
+    except ModuleNotFoundError as error:
+        print(f"con-bench analyze-memory needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / f"memory-{args.env}"
+    settings = MemorySettings(
+        agent_paths=[Path(a) for a in args.agents],
+        out_dir=out,
+        env_id=args.env,
+        n_envs=args.n_envs,
+        steps=args.steps,
+        long_steps=args.long_steps,
+        split=args.split,
+    )
+    try:
+        report = analyze(settings)
+    except (AgentError, ValueError) as error:
+        print(f"con-bench analyze-memory: {error}", file=sys.stderr)
+        return 2
+    print(memory_table(report))
+    print(f"report: {out / 'memory.json'}  norms: {out / 'memory_norms.npz'}  plot: {out / 'memory_norms.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
@@ -422,6 +448,18 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", help="cpu, cuda or auto")
     tr.add_argument("--resume", action="store_true", help="continue from OUT/latest.pt")
     tr.set_defaults(run=_train)
+
+    memory = commands.add_parser(
+        "analyze-memory", help="record the memory-state norm of recurrent agents along long streams (RSD per layer)"
+    )
+    memory.add_argument("agents", nargs="+", help="agent files with a recurrent memory (e.g. StateLinFormer)")
+    memory.add_argument("--env", default="ConMaze-v0")
+    memory.add_argument("--split", choices=sorted(SPLITS), default="test")
+    memory.add_argument("--n-envs", type=int, default=4, help="streams per agent")
+    memory.add_argument("--steps", type=int, default=5000, help="steps per stream")
+    memory.add_argument("--long-steps", type=int, default=20000, help="one further stream this long (0: none)")
+    memory.add_argument("--out", help="output folder (default runs/memory-ENV)")
+    memory.set_defaults(run=_analyze_memory)
 
     rollout = commands.add_parser("rollout", help="run an expert through one CON stream and print every task")
     rollout.add_argument("--env", default="ConMaze-v0")

@@ -101,7 +101,20 @@ def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:
     return spec
 
 
-def _public(info: dict, privileged: bool) -> dict:
+def per_env_infos(infos: dict, num_envs: int) -> list[dict]:
+    """A vector env's info (a dict of arrays) as one plain info dict per env."""
+    return [
+        {
+            k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i])
+            for k in infos
+            if not k.startswith("_")
+        }
+        for i in range(num_envs)
+    ]
+
+
+def public_info(info: dict, privileged: bool) -> dict:
+    """What an agent is shown of one env's info: the public keys (and the ground truth if privileged)."""
     out = {key: info[key] for key in PUBLIC_INFO_KEYS}
     if privileged:
         out["privileged"] = info["privileged"]
@@ -145,7 +158,7 @@ def run_stream_guarded(
     recorder = TaskRecorder(observation, info)
     action_space = env.action_space
     for step in range(protocol.steps):
-        public = _public(info, loaded.privileged)
+        public = public_info(info, loaded.privileged)
         action = _call_agent(loaded, seed, step, limit, lambda: loaded.agent.act(observation, public))
         if not action_space.contains(action):
             raise _failure(loaded, seed, step, f"returned invalid action {action!r} (action space {action_space})")
@@ -170,19 +183,11 @@ def run_streams_batched(
     observations, infos = envs.reset(seed=seeds)
     _call_agent(loaded, seeds, 0, limit, lambda: loaded.reset(seeds))
     split = lambda obs, i: {k: v[i] for k, v in obs.items()}  # noqa: E731
-    per_env_infos = lambda infos: [  # noqa: E731
-        {
-            k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i])
-            for k in infos
-            if not k.startswith("_")
-        }
-        for i in range(len(seeds))
-    ]
-    current = per_env_infos(infos)
+    current = per_env_infos(infos, len(seeds))
     recorders = [TaskRecorder(split(observations, i), current[i]) for i in range(len(seeds))]
     action_space = envs.single_action_space
     for step in range(protocol.steps):
-        public = [_public(info, loaded.privileged) for info in current]
+        public = [public_info(info, loaded.privileged) for info in current]
         actions = _call_agent(loaded, seeds, step, limit, lambda: loaded.agent.act_batch(observations, public))
         actions = np.asarray(actions)
         if actions.shape != (len(seeds),) or not all(action_space.contains(a) for a in actions):
@@ -190,7 +195,7 @@ def run_streams_batched(
                 loaded, seeds, step, f"act_batch returned invalid actions {actions!r} (each in {action_space})"
             )
         observations, _, terminations, truncations, infos = envs.step(actions)
-        current = per_env_infos(infos)
+        current = per_env_infos(infos, len(seeds))
         over = bool(terminations.any() or truncations.any())
         for i, recorder in enumerate(recorders):
             recorder.update(split(observations, i), current[i], over)

@@ -162,9 +162,13 @@ class ExploringExpert:
         """Forget the scene; with ``seed``, also restart the expert's random draws from it."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+        self.steps = 0
+        self.forget()
+
+    def forget(self) -> None:
+        """Wipe the map memory and any plan made from it (the scene and the random draws stay)."""
         self.memory: np.ndarray | None = None  # (n_cells + 1,) UNKNOWN / FREE / WALL; last = off-grid
         self.memory_object: np.ndarray | None = None  # (n_cells,) bit g set: goal g remembered in the cell
-        self.steps = 0
         self._plan_key = None
         self._distance = None
         self._follower = PlanFollower()

@@ -86,3 +86,42 @@ def test_expert_arguments_are_checked():
         ExploringExpert(keep_ratio=1.5)
     with pytest.raises(ValueError, match="unknown_cost"):
         ExploringExpert(unknown_cost=0.5)
+
+
+def _load_agent_file(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "agents" / name
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.make_agent(None)
+
+
+def test_episodic_expert_forgets_at_each_task_start_and_pays_for_it():
+    episodic = _load_agent_file("exploring_expert_episodic.py")
+    env = ConMazeEnv(privileged=True, max_steps=3000)
+    obs, info = env.reset(seed=1000)
+    episodic.reset()
+    task_starts = 0
+    for _ in range(3000):
+        if info["task_step"] == 0:
+            task_starts += 1
+            visible = set(info["privileged"]["visible_cells"].tolist())
+            obs, _, _, truncated, info = env.step(episodic.act(obs, info))
+            # Right after a task start its map holds the current view and nothing older.
+            assert set(np.flatnonzero(episodic.memory[:-1]).tolist()) <= visible
+        else:
+            obs, _, _, truncated, info = env.step(episodic.act(obs, info))
+        if truncated:
+            break
+    assert task_starts > 10
+    steps = {}
+    for name, agent in (("stream", ExploringExpert()), ("episodic", _load_agent_file("exploring_expert_episodic.py"))):
+        records = [
+            r for s in range(4) for r in run_stream(ConMazeEnv(privileged=True, max_steps=2000), agent, 1000 + s)
+        ]
+        assert all(r.success for r in records if not r.cut_off)
+        steps[name] = np.mean([r.steps for r in records if not r.cut_off])
+    assert steps["episodic"] > 1.5 * steps["stream"], steps

@@ -272,6 +272,7 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     model = build_model(kind, "small", encoder, d_model=64, **({"n_head": 4} if kind == "spoc" else {"head_size": 16}))
     model.eval()
     seen = []
+
     def per_step(a):  # (..., H, W, 3) images or (...) ids -> one row per step
         return a.reshape(-1, *a.shape[-3:]) if a.dim() >= 3 else a.reshape(-1)
 
@@ -305,7 +306,9 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     seen.clear(), task_steps_seen.clear()
     config = TrainConfig(data=str(dataset), out="-", model=kind, protocol="stateless", batch_size=1, segment_len=40)
     lengths = [r["length"] for r in manifest["trajectories"]]
-    adapter = ADAPTERS[kind](config, lengths, lambda: [recorded["task_index"]] + [np.zeros(n, int) for n in lengths[1:]])
+    adapter = ADAPTERS[kind](
+        config, lengths, lambda: [recorded["task_index"]] + [np.zeros(n, int) for n in lengths[1:]]
+    )
     adapter.start(model, "cpu")
     store = TrajectoryStore(dataset, manifest["trajectories"], capacity=2)
     segments = sorted((s for row in adapter.plan(0, 0, 1) for s in row if s.trajectory == 0), key=lambda s: s.start)

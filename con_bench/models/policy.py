@@ -76,6 +76,19 @@ class PolicyAgent:
         self.stream_seeds = list(seeds) if seeds is not None else ([seed] if seed is not None else None)
         self.generators = None
 
+    @property
+    def recurrent(self) -> bool:
+        """Whether the context is a recurrent memory state (StateLinFormer) rather than a window."""
+        return hasattr(self.model, "memory_norms")
+
+    def memory_norms(self) -> np.ndarray:
+        """(layers, streams): the norm of each layer's memory state after the last step."""
+        if not self.recurrent:
+            raise TypeError(f"{self.name}: a {self.model.kind} model keeps no recurrent memory state")
+        if self.context is None:
+            raise RuntimeError(f"{self.name}: no step taken yet, so there is no memory state")
+        return self.model.memory_norms(self.context).cpu().numpy()
+
     def act(self, observation, info) -> int:
         batched = {k: np.asarray(v)[None] for k, v in observation.items()}
         return int(self.act_batch(batched, [info])[0])
