@@ -12,7 +12,10 @@ Per-step acting latency (one stream, batch 1, CPU, small presets, median over a 
   (recomputed every step, no KV cache): what a fixed-window model avoids and a memory model does not need.
 
 Training throughput: labelled frames per second of forward + backward + AdamW on the small presets,
-StateLinFormer on 4 x 64-step segments (stateful), SPOC on 4 x 100-step windows.
+StateLinFormer on B x 64-step segments (stateful), SPOC on B x 100-step windows (B = ``--batch``, the
+trainer's default 16). Beside it, in the same run, the image CNN alone (forward + backward on 1024
+frames): the current patch-stem, ReLU, channels-last encoder against the earlier 5x5-stem GELU NCHW
+one it replaced (built here as the baseline), medians of interleaved repeats.
 """
 
 from __future__ import annotations
@@ -75,15 +78,43 @@ def spoc_latency(window_steps: int, context_window: int) -> dict[int, float]:
     return out
 
 
-def training_frames_per_second(kind: str, steps: int) -> float:
+def earlier_cnn() -> torch.nn.Module:
+    """The image CNN before the patch stem: 5x5 then 3x3 stride-2 convolutions, GELU, NCHW."""
+    layers, previous = [], 3
+    for i, width in enumerate((16, 32, 64, 64)):
+        layers += [torch.nn.Conv2d(previous, width, 5 if i == 0 else 3, 2, 2 if i == 0 else 1), torch.nn.GELU()]
+        previous = width
+    return torch.nn.Sequential(*layers, torch.nn.AdaptiveAvgPool2d(4), torch.nn.Flatten(), torch.nn.Linear(1024, 192))
+
+
+def cnn_frames_per_second(repeats: int = 3, frames: int = 1024) -> dict[str, float]:
+    from con_bench.models.encoders import ImageEncoder
+
+    images = torch.randint(0, 256, (frames, 64, 64, 3), dtype=torch.uint8)
+    current = ImageEncoder(EncoderConfig(), 192)
+    earlier = earlier_cnn()
+    runs = {
+        "earlier CNN (5x5 stem, GELU, NCHW)": lambda: earlier(images.permute(0, 3, 1, 2).float().contiguous() / 255),
+        "current CNN (4x4 patch stem, ReLU, channels-last)": lambda: current(images),
+    }
+    times = {name: [] for name in runs}
+    for _ in range(repeats + 1):  # interleaved; the first round warms up
+        for name, forward in runs.items():
+            start = time.perf_counter()
+            forward().sum().backward()
+            times[name].append(time.perf_counter() - start)
+    return {name: frames / statistics.median(t[1:]) for name, t in times.items()}
+
+
+def training_frames_per_second(kind: str, steps: int, batch: int = 16) -> float:
     if kind == "statelinformer":
         model, t_len = statelinformer.StateLinFormer(statelinformer.preset("small")), 64
     else:
         model, t_len = spoc.SpocPolicy(spoc.preset("small")), 100
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
-    images, goals, previous = _inputs(4, t_len)
-    labels = torch.randint(0, 3, (4, t_len))
-    state = model.initial_state(4) if kind == "statelinformer" else None
+    images, goals, previous = _inputs(batch, t_len)
+    labels = torch.randint(0, 3, (batch, t_len))
+    state = model.initial_state(batch) if kind == "statelinformer" else None
     times = []
     for _ in range(steps + 1):
         start = time.perf_counter()
@@ -91,19 +122,20 @@ def training_frames_per_second(kind: str, steps: int) -> float:
             logits, state = model(images, goals, previous, state)
             state = state.detach()
         else:
-            logits = model(images, goals, previous, torch.arange(t_len).repeat(4, 1))
+            logits = model(images, goals, previous, torch.arange(t_len).repeat(batch, 1))
         loss = torch.nn.functional.cross_entropy(logits.reshape(-1, 3), labels.reshape(-1))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         times.append(time.perf_counter() - start)
-    return 4 * t_len / statistics.median(times[1:])  # the first step warms up
+    return batch * t_len / statistics.median(times[1:])  # the first step warms up
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--window", type=int, default=100, help="steps per latency median")
     parser.add_argument("--train-steps", type=int, default=10)
+    parser.add_argument("--batch", type=int, default=16, help="training batch rows (the trainer's default)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--keep-denormals", action="store_true", help="measure without flushing denormal floats")
     args = parser.parse_args()
@@ -124,12 +156,17 @@ def main() -> None:
         cells = "  ".join(f"{latency[c] * 1e3:>9.2f}" for c in CONTEXTS)
         print(f"{name:<{width}}  {cells}  {latency[5000] / latency[100]:>8.2f}")
     print()
-    print("training throughput, labelled frames/s (forward + backward + AdamW, batch 4, CPU)")
+    print(f"training throughput, labelled frames/s (forward + backward + AdamW, batch {args.batch}, CPU)")
     for kind, label in (
         ("statelinformer", "StateLinFormer small, 64-step segments"),
         ("spoc", "SPOC small, 100-step windows"),
     ):
-        print(f"  {label:<40} {training_frames_per_second(kind, args.train_steps):>8,.0f}")
+        print(f"  {label:<50} {training_frames_per_second(kind, args.train_steps, args.batch):>8,.0f}")
+    print("image CNN alone, frames/s (forward + backward, 1024 frames of 64x64)")
+    cnn = cnn_frames_per_second()
+    baseline = next(iter(cnn.values()))
+    for label, fps in cnn.items():
+        print(f"  {label:<50} {fps:>8,.0f}  x{fps / baseline:.2f}")
 
 
 if __name__ == "__main__":

@@ -43,9 +43,11 @@ class TrainConfig:
     model: str = "statelinformer"
     protocol: str = "stateful"
     preset: str = "small"
+    # Chosen on the val split for the reference agents (docs/results.md): the paper's lr 1e-4 at batch
+    # 4 plateaued early on CPU-sized budgets; 1e-3 at batch 16 beat 3e-3 at batch 16.
     segment_len: int = 64
-    batch_size: int = 4
-    lr: float = 1e-4
+    batch_size: int = 16
+    lr: float = 1e-3
     weight_decay: float = 0.01
     epochs: int = 10
     max_frames: int | None = None  # stop after this many labelled frames (all processes together)
