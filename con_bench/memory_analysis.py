@@ -42,9 +42,9 @@ class MemorySettings:
 
 
 def relative_std(norms: np.ndarray) -> np.ndarray:
-    """(T, L, B) norms -> (L, B) RSD over the T steps."""
+    """(T, L, B) norms -> (L, B) RSD over the T steps (0 for a memory that stays all zero)."""
     mean = norms.mean(axis=0)
-    return norms.std(axis=0) / np.where(mean > 0, mean, np.nan)
+    return np.divide(norms.std(axis=0), mean, out=np.zeros_like(mean), where=mean > 0)
 
 
 def load_recurrent_agent(path: Path, env_id: str, protocol: Protocol) -> LoadedAgent:
@@ -83,8 +83,6 @@ def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
     ``memory_norms.png`` under ``out_dir`` and returns the report."""
     from tqdm import tqdm
 
-    from con_bench.splits import SPLITS
-
     if settings.env_id not in OFFICIAL:
         raise ValueError(f"no protocol for env {settings.env_id!r}; known: {sorted(OFFICIAL)}")
     for name in ("n_envs", "steps"):
@@ -95,8 +93,8 @@ def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
     task_max_steps = OFFICIAL[settings.env_id].task_max_steps
     short = Protocol(settings.env_id, settings.split, settings.n_envs, settings.steps, task_max_steps)
     long = Protocol(settings.env_id, settings.split, 1, settings.long_steps, task_max_steps, settings.n_envs)
-    seeds = list(SPLITS[settings.split][: settings.n_envs])
-    long_seed = [SPLITS[settings.split][settings.n_envs]]
+    seeds = short.seeds()  # raises a ValueError naming the split when it has too few scenes
+    long_seed = long.seeds() if settings.long_steps else []
     loaded = [load_recurrent_agent(Path(p), settings.env_id, short) for p in settings.agent_paths]
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -111,8 +109,8 @@ def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
             "agent_file": str(agent.path),
             "agent_sha256": agent.sha256,
             "streams": {"seeds": seeds, "steps": settings.steps},
-            "rsd_per_layer": np.nanmean(rsd, axis=1).tolist(),
-            "rsd": float(np.nanmean(rsd)),
+            "rsd_per_layer": rsd.mean(axis=1).tolist(),
+            "rsd": float(rsd.mean()),
             "rsd_per_layer_and_stream": rsd.tolist(),
         }
         arrays[f"agent{i}_norms"] = norms

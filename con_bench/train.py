@@ -117,25 +117,56 @@ def window_plan(
     seed: int,
     rank: int = 0,
     world: int = 1,
+    group: int = 16,
 ) -> list[list[Segment]]:
-    """SPOC: windows of at most ``window`` steps inside single tasks, shuffled, dealt round-robin."""
-    windows = []
-    for trajectory, task_index in enumerate(task_index_per_trajectory):
-        boundaries = np.flatnonzero(np.diff(task_index)) + 1
-        starts, ends = np.r_[0, boundaries], np.r_[boundaries, len(task_index)]
-        for task_start, task_end in zip(starts, ends):
-            for start in range(task_start, task_end, window):
-                windows.append(Segment(trajectory, int(start), int(min(start + window, task_end)), True))
-    order = np.random.default_rng([seed, epoch]).permutation(len(windows))[rank::world]
+    """SPOC: windows of at most ``window`` steps inside single tasks. Trajectories are shuffled per
+    epoch, split across processes and read ``group`` at a time (a trajectory is costly to decompress,
+    so only a few are held in memory); a group's windows are shuffled, then bucketed by length so the
+    windows of one step are about as long as each other (a batch is padded to its longest window),
+    and the steps are shuffled. Windows left over from a group's last, incomplete step join the next."""
+    rng = np.random.default_rng([seed, epoch])
+    order = rng.permutation(len(task_index_per_trajectory))[rank::world]
     rows: list[list[Segment]] = [[] for _ in range(batch_size)]
-    for i, w in enumerate(order):
-        rows[i % batch_size].append(windows[w])
+    pool: list[Segment] = []
+    for first in range(0, len(order), group):
+        for trajectory in order[first : first + group]:
+            task_index = task_index_per_trajectory[trajectory]
+            boundaries = np.flatnonzero(np.diff(task_index)) + 1
+            for task_start, task_end in zip(np.r_[0, boundaries], np.r_[boundaries, len(task_index)]):
+                for start in range(task_start, task_end, window):
+                    pool.append(Segment(int(trajectory), int(start), int(min(start + window, task_end)), True))
+        pool = [pool[i] for i in rng.permutation(len(pool))]
+        pool.sort(key=lambda w: w.end - w.start)  # stable: equally long windows stay shuffled
+        last_group = first + group >= len(order)
+        n_steps = math.ceil(len(pool) / batch_size) if last_group else len(pool) // batch_size
+        steps = [pool[i * batch_size : (i + 1) * batch_size] for i in range(n_steps)]
+        pool = pool[n_steps * batch_size :]
+        for i in rng.permutation(len(steps)):
+            for row, w in enumerate(steps[i]):
+                rows[row].append(w)
     return rows
 
 
 def plan_steps(adapter: ModelAdapter, epoch: int, world: int) -> int:
     """Optimizer steps in an epoch: the longest row of any process (they must step together)."""
     return max(len(row) for rank in range(world) for row in adapter.plan(epoch, rank, world))
+
+
+def steps_for_budget(adapter: ModelAdapter, epochs: int, world: int, max_frames: int) -> int:
+    """Optimizer steps until ``max_frames`` labelled frames (all processes together) have been trained
+    on. Padding does not count: a trajectory's short last segment, and SPOC's windows in tasks shorter
+    than the window, hold fewer real steps than ``batch_size * segment_len``."""
+    frames, steps = 0, 0
+    for epoch in range(epochs):
+        plans = [adapter.plan(epoch, rank, world) for rank in range(world)]
+        for position in range(max(len(row) for plan in plans for row in plan)):
+            frames += sum(
+                row[position].end - row[position].start for plan in plans for row in plan if position < len(row)
+            )
+            steps += 1
+            if frames >= max_frames:
+                return steps
+    return steps
 
 
 def carry_state(previous: RWKV7State, segments: list[Segment | None], protocol: str) -> RWKV7State:
@@ -211,11 +242,17 @@ class WindowAdapter(ModelAdapter):
 
     def __init__(self, config, lengths, load_task_index):
         super().__init__(config, lengths, load_task_index)
+        from con_bench.models.spoc import preset
+
+        window = preset(config.preset).window
+        if config.segment_len > window:
+            raise ValueError(f"SPOC windows hold at most {window} steps; got --segment-len {config.segment_len}")
         self.task_indices = load_task_index()  # window boundaries need only the task index
 
     def plan(self, epoch, rank, world):
         c = self.config
-        return window_plan(self.task_indices, c.batch_size, c.segment_len, epoch, c.seed, rank, world)
+        # One group of trajectories per batch row: with the rows' leftovers that fits the store's cache.
+        return window_plan(self.task_indices, c.batch_size, c.segment_len, epoch, c.seed, rank, world, c.batch_size)
 
     def forward(self, model, batch, segments):
         return model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
@@ -253,9 +290,10 @@ def task_steps(task_index: np.ndarray) -> np.ndarray:
     return np.arange(len(task_index)) - np.repeat(starts, lengths)
 
 
-def collate(store: TrajectoryStore, segments: list[Segment | None], length: int, no_action: int) -> dict:
-    """Batch tensors (B, length, ...) and a mask of real (not padding) steps."""
+def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: int) -> dict:
+    """Batch tensors (B, T, ...), T the longest segment's length, and a mask of real (not padding) steps."""
     first = next(s for s in segments if s is not None)
+    length = max(s.end - s.start for s in segments if s is not None)
     sample = store.get(first.trajectory)["images"]
     batch = len(segments)
     images = np.zeros((batch, length, *sample.shape[1:]), dtype=np.uint8)
@@ -341,10 +379,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
         )
 
     steps_per_epoch = [plan_steps(adapter, e, world) for e in range(config.epochs)]
-    tokens_per_step = config.batch_size * config.segment_len * world
     total_steps = sum(steps_per_epoch)
     if config.max_frames is not None:
-        total_steps = min(total_steps, math.ceil(config.max_frames / tokens_per_step))
+        total_steps = steps_for_budget(adapter, config.epochs, world, config.max_frames)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
 
@@ -353,8 +390,14 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     latest = out / "latest.pt"
     if resume and latest.exists():
         saved = torch.load(latest, map_location=device, weights_only=False)
-        if saved["config"] != asdict(config) or saved["data_manifest_sha256"] != data_hash:
-            raise ValueError(f"{latest} was written with another config or dataset; start a new --out")
+        differ = sorted(k for k in asdict(config) if saved["config"].get(k) != asdict(config)[k])
+        if differ or saved["data_manifest_sha256"] != data_hash:
+            what = f"another config ({', '.join(differ)} differ)" if differ else "another dataset"
+            raise ValueError(f"{latest} was written with {what}; start a new --out")
+        if saved.get("model_config", core.config.to_dict()) != core.config.to_dict():
+            raise ValueError(
+                f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
+            )
         core.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
         schedule.load_state_dict(saved["schedule"])
@@ -395,6 +438,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 "config": asdict(config),
                 "data_manifest_sha256": data_hash,
                 "model": core.state_dict(),
+                "model_config": core.config.to_dict(),
                 "optimizer": optimizer.state_dict(),
                 "schedule": schedule.state_dict(),
                 "step": step,
@@ -426,7 +470,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 idle = True
             else:
                 idle = False
-            batch = {k: v.to(device) for k, v in collate(store, segments, config.segment_len, no_action).items()}
+            batch = {k: v.to(device) for k, v in collate(store, segments, no_action).items()}
             logits = adapter.forward(model, batch, segments)
             mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
             token_loss = F.cross_entropy(

@@ -119,9 +119,10 @@ def test_episodic_expert_forgets_at_each_task_start_and_pays_for_it():
     assert task_starts > 10
     steps = {}
     for name, agent in (("stream", ExploringExpert()), ("episodic", _load_agent_file("exploring_expert_episodic.py"))):
-        records = [
-            r for s in range(4) for r in run_stream(ConMazeEnv(privileged=True, max_steps=2000), agent, 1000 + s)
-        ]
+        records = []
+        for s in range(4):
+            agent.reset(seed=s)  # its random fallback moves, reproducibly (run_stream's reset keeps them)
+            records += run_stream(ConMazeEnv(privileged=True, max_steps=2000), agent, 1000 + s)
         assert all(r.success for r in records if not r.cut_off)
         steps[name] = np.mean([r.steps for r in records if not r.cut_off])
     assert steps["episodic"] > 1.5 * steps["stream"], steps

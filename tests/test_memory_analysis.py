@@ -51,11 +51,13 @@ def test_the_norms_are_those_of_the_agents_state(tmp_path):
     from con_bench.memory_analysis import load_recurrent_agent, record_norms
     from con_bench.splits import Protocol
 
-    protocol = Protocol("ConMaze-v0", "test", 1, 5, 500)
+    protocol = Protocol("ConMaze-v0", "test", 2, 5, 500)
     loaded = load_recurrent_agent(_agent_dir(tmp_path, "statelinformer"), "ConMaze-v0", protocol)
-    norms = record_norms(loaded, "ConMaze-v0", protocol, [0])
-    wkv = loaded.agent.context.wkv  # the state after the last step
-    np.testing.assert_allclose(norms[-1, :, 0], [float(wkv[layer, 0].norm()) for layer in range(wkv.shape[0])])
+    norms = record_norms(loaded, "ConMaze-v0", protocol, protocol.seeds())
+    wkv = loaded.agent.context.wkv  # the state after the last step, (layers, streams, heads, K, V)
+    by_hand = [[float(wkv[layer, b].norm()) for b in range(2)] for layer in range(wkv.shape[0])]
+    np.testing.assert_allclose(norms[-1], by_hand, rtol=1e-6)
+    assert not np.allclose(norms[-1, :, 0], norms[-1, :, 1])  # two streams, two memories
 
 
 @pytest.mark.parametrize("agent", ["spoc", "agents/random_agent.py"])

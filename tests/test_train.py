@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -46,6 +47,21 @@ def test_segment_plan_reads_every_trajectory_once_in_order():
     ranks = [segment_plan(lengths, 2, 64, 0, 0, rank=r, world=2) for r in range(2)]
     mine = [{s.trajectory for row in plan for s in row} for plan in ranks]
     assert not mine[0] & mine[1] and mine[0] | mine[1] == set(range(5))
+
+
+def test_window_plan_reads_a_few_trajectories_at_a_time_and_buckets_by_length():
+    rng = np.random.default_rng(0)
+    task_indices = [np.repeat(np.arange(40), rng.integers(1, 150, 40))[:1000] for _ in range(12)]
+    rows = window_plan(task_indices, batch_size=4, window=100, epoch=0, seed=0, group=4)
+    windows = [w for row in rows for w in row]
+    expected = sum(len(window_plan([t], 1, 100, 0, 0)[0]) for t in task_indices)
+    assert len(windows) == len(set(windows)) == expected  # every window once
+    steps = [[row[i] for row in rows if i < len(row)] for i in range(max(map(len, rows)))]
+    spread = [len({w.trajectory for w in step}) for step in steps]
+    assert max(spread) <= 4 + 3  # a group, plus leftovers of the previous group
+    lengths = [[w.end - w.start for w in step] for step in steps]
+    padding = sum(len(step) * max(step) - sum(step) for step in lengths)
+    assert padding < 0.1 * sum(map(sum, lengths)), padding  # bucketed: little padding
 
 
 def test_window_plan_stays_inside_tasks():
@@ -173,8 +189,38 @@ def test_a_changed_checkpoint_is_refused_by_its_agent_file(dataset, tmp_path):
         )
 
 
-def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch):
-    base = dict(data=str(dataset), epochs=2, segment_len=40, batch_size=2, lr=1e-3, checkpoint_every=5)
+@pytest.mark.parametrize("model", ["statelinformer", "spoc"])
+def test_frames_budget_counts_labelled_frames_not_padding(dataset, tmp_path, model):
+    protocol = "stateful" if model == "statelinformer" else "stateless"
+    config = TrainConfig(
+        data=str(dataset),
+        out=str(tmp_path / model),
+        model=model,
+        protocol=protocol,
+        segment_len=48,
+        batch_size=2,
+        epochs=3,
+        max_frames=700,
+        log_every=1,
+    )
+    summary = train(config, show_progress=False)
+    frames = [int(line.split(",")[2]) for line in (tmp_path / model / "metrics.csv").read_text().splitlines()[1:]]
+    assert summary["frames"] == frames[-1] >= 700 > frames[-2]  # stops at the first step past the budget
+
+
+@pytest.mark.parametrize("model", ["statelinformer", "spoc"])
+def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, model):
+    protocol = "stateful" if model == "statelinformer" else "stateless"
+    base = dict(
+        data=str(dataset),
+        model=model,
+        protocol=protocol,
+        epochs=2,
+        segment_len=40,
+        batch_size=2,
+        lr=1e-3,
+        checkpoint_every=5,
+    )
     train(TrainConfig(out=str(tmp_path / "straight"), **base), show_progress=False)
 
     real_step, calls = torch.optim.AdamW.step, [0]
@@ -255,7 +301,6 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     step encoder receives (image, goal, previous action; SPOC also the task step) are the same at
     every step, the first step of the stream and of each task included."""
     import gymnasium as gym
-    import numpy as np
 
     from con_bench.datasets import load_trajectory, read_manifest
     from con_bench.models.encoders import encoder_for
@@ -316,7 +361,7 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     masks = []
     with torch.no_grad():
         for segment in segments:
-            batch = collate(store, [segment], config.segment_len, model.encoder.no_action)
+            batch = collate(store, [segment], model.encoder.no_action)
             adapter.forward(model, batch, [segment])
             masks.append(batch["mask"].reshape(-1))
     mask = torch.cat(masks)

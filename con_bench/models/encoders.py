@@ -40,13 +40,14 @@ def encoder_from_dict(data: dict) -> EncoderConfig:
 
 def resolve_preset(presets: dict, name: str, family: str, encoder: EncoderConfig | None, overrides: dict) -> dict:
     """A preset's settings with overrides; ``encoder`` brings the env's goals, actions and frame size
-    while the preset keeps its own CNN widths."""
+    while the preset keeps its own CNN (widths and patch size)."""
     if name not in presets:
         raise ValueError(f"unknown {family} preset {name!r}; choose from {sorted(presets)}")
     settings = {**presets[name], **overrides}
     if encoder is not None:
         base = asdict(settings.get("encoder", EncoderConfig()))
-        settings["encoder"] = EncoderConfig(**{**base, **{k: v for k, v in asdict(encoder).items() if k != "channels"}})
+        from_env = {k: v for k, v in asdict(encoder).items() if k not in ("channels", "patch")}
+        settings["encoder"] = EncoderConfig(**{**base, **from_env})
     return settings
 
 

@@ -1,0 +1,79 @@
+"""The shipped reference agents: each loads its pinned checkpoint, acts, and the stateful one plays
+clearly better than random on a short fixed evaluation."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from con_bench.agent_api import load_agent
+from con_bench.evaluate import EvalSettings, agent_spec, evaluate
+from con_bench.splits import Protocol, official_protocol
+
+AGENTS = Path(__file__).parents[1] / "agents"
+SHIPPED = {
+    "statelinformer.py": ("statelinformer", "stateful"),
+    "statelinformer_stateless.py": ("statelinformer", "stateless"),
+    "spoc.py": ("spoc", "stateless"),
+}
+
+
+@pytest.mark.parametrize("filename", sorted(SHIPPED))
+def test_shipped_agent_loads_its_pinned_checkpoint_and_acts(filename):
+    import torch
+
+    text = (AGENTS / filename).read_text()
+    checkpoint = AGENTS / "checkpoints" / f"{Path(filename).stem}.pt"
+    assert checkpoint.stat().st_size <= 25 * 2**20
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    assert f'CHECKPOINT_SHA256 = "{digest}"' in text
+    payload = torch.load(checkpoint, weights_only=True)
+    kind, protocol = SHIPPED[filename]
+    assert (payload["kind"], payload["protocol"], payload["env_id"]) == (kind, protocol, "ConMaze-v0")
+    card = json.loads(checkpoint.with_suffix(".json").read_text())  # how it was made
+    assert card["checkpoint_sha256"] == digest
+    assert card["data_manifest_sha256"] == payload["data_manifest_sha256"]
+    assert card["train_config"] == payload["train_config"] and card["frames"] == payload["frames"] >= 3_000_000
+    assert card["commands"]
+
+    spec = agent_spec("ConMaze-v0", official_protocol("ConMaze-v0"))
+    loaded = load_agent(AGENTS / filename, spec)
+    assert not loaded.privileged and loaded.batched
+    import gymnasium as gym
+
+    env = gym.make("ConMaze-v0")
+    observation, info = env.reset(seed=5)
+    loaded.reset([5])
+    for _ in range(20):
+        action = loaded.agent.act(observation, info)
+        assert env.action_space.contains(action)
+        observation, _, _, _, info = env.step(action)
+
+
+def test_shipped_agent_refuses_a_changed_checkpoint(tmp_path):
+    import shutil
+
+    from con_bench.agent_api import AgentError
+
+    (tmp_path / "checkpoints").mkdir()
+    shutil.copy(AGENTS / "statelinformer.py", tmp_path / "statelinformer.py")
+    data = bytearray((AGENTS / "checkpoints" / "statelinformer.pt").read_bytes())
+    data[-100] ^= 1
+    (tmp_path / "checkpoints" / "statelinformer.pt").write_bytes(bytes(data))
+    with pytest.raises(AgentError, match="SHA-256"):
+        load_agent(tmp_path / "statelinformer.py", agent_spec("ConMaze-v0", official_protocol("ConMaze-v0")))
+
+
+def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
+    protocol = Protocol("ConMaze-v0", "test", n_envs=2, steps=1000, task_max_steps=500)
+    summaries = {}
+    for name in ("statelinformer.py", "random_agent.py"):
+        results = evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)
+        summaries[name] = results["summary"]
+    trained, random = summaries["statelinformer.py"], summaries["random_agent.py"]
+    # Margins: SR at least 0.3 above random's and SPL at least 3x random's (measured: see docs/results.md).
+    assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.3, (trained, random)
+    assert trained["spl"]["value"] >= 3 * random["spl"]["value"], (trained, random)
+    assert np.isfinite(trained["steps_to_goal"]["value"])
