@@ -5,7 +5,6 @@ import hashlib
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from con_bench.agent_api import load_agent
@@ -73,7 +72,8 @@ def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
         results = evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)
         summaries[name] = results["summary"]
     trained, random = summaries["statelinformer.py"], summaries["random_agent.py"]
-    # Margins: SR at least 0.3 above random's and SPL at least 3x random's (measured: see docs/results.md).
-    assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.3, (trained, random)
+    # Measured: SR 1.000 vs 0.667, steps 153.1 vs 315.0, SPL 0.280 vs 0.041. The stated margins: SR at
+    # least 0.25 above random's, steps to goal under 0.75x random's, SPL at least 3x random's.
+    assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.25, (trained, random)
+    assert trained["steps_to_goal"]["value"] < 0.75 * random["steps_to_goal"]["value"], (trained, random)
     assert trained["spl"]["value"] >= 3 * random["spl"]["value"], (trained, random)
-    assert np.isfinite(trained["steps_to_goal"]["value"])
