@@ -21,7 +21,8 @@ import time
 import numpy as np
 import pybullet
 
-from con_bench.room.env import FAR, ConRoomEnv
+from con_bench.room.core import FAR
+from con_bench.room.env import ConRoomEnv
 from con_bench.room.navigation import HEADING_STEP, MOVE_AHEAD, MOVE_BACK, heading_yaw, move_target
 from con_bench.room.scene import HouseScene
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from con_bench.planning import NavGraph, PrivilegedScene, distances_to, greedy_action, pose_search
+from con_bench.planning import CellSteering, NavGraph, PrivilegedScene, distances_to, greedy_action, pose_search
 
 UNKNOWN, FREE, WALL = 0, 1, 2
 
@@ -171,8 +171,7 @@ class ExploringExpert:
         self.memory_object: np.ndarray | None = None  # (n_cells,) bit g set: goal g remembered in the cell
         self._plan_key = None
         self._distance = None
-        self._follower = PlanFollower()
-        self._plan_end: tuple | None = None  # where the followed plan ends (continuous-pose envs)
+        self._blocked_moves: tuple | None = None  # (x, y), headings whose move ahead collided there
 
     def noise(self) -> float:
         fraction = min(1.0, self.steps / self.noise_decay_steps)
@@ -215,18 +214,17 @@ class ExploringExpert:
         nav = scene.nav_graph
         state = priv["pose"]
         goal_cells = np.flatnonzero(objects & (1 << goal))
-        if len(goal_cells):
-            targets = scene.target_states(goal, goal_cells)
-            if targets[state]:
-                if nav.stop_action is not None:
-                    return nav.stop_action
-                # At a pose the lattice counts as found but the env did not: step off and retry.
-                return _random_move(self.rng, nav)
-        else:
-            targets = (belief[:-1] == UNKNOWN)[nav.state_cell]
+        targets = scene.target_states(goal, goal_cells) if len(goal_cells) else None
+        if targets is not None and targets[state]:
+            if nav.stop_action is not None:
+                return nav.stop_action
+            # At a pose the lattice counts as found but the env did not: step off and retry.
+            return _random_move(self.rng, nav)
         if scene.dynamics is not None:
-            action = self._follow_search(scene, priv, goal, len(goal_cells) > 0, belief, targets)
+            action = self._steer(scene, priv, belief, targets)
         else:
+            if targets is None:
+                targets = (belief[:-1] == UNKNOWN)[nav.state_cell]
             self._update_distance(nav, belief, targets)
             action = greedy_action(nav.free_next_state, self._distance, state, nav.move_actions, self._step_cost)
         if action is None:  # nothing left to explore and the goal not in memory: wander
@@ -244,22 +242,34 @@ class ExploringExpert:
             self._distance = distances_to(nav.free_next_state, targets, self._step_cost)
             self._plan_key = key
 
-    def _follow_search(self, scene, priv, goal, goal_known, belief, targets) -> int | None:
-        """Continuous-pose envs: follow a committed exact-dynamics plan; search again when the
-        goal or whether it is known changes, the plan is spent, or its frontier cell got seen."""
-        nav, pose, dynamics = scene.nav_graph, priv["exact_pose"], scene.dynamics
-        key = (goal, goal_known)
-        if self._follower.actions:
-            frontier_left = belief[nav.state_cell[dynamics.state_of(self._plan_end)]] == UNKNOWN
-            if goal_known or frontier_left:
-                action = self._follower.next_action(dynamics, pose, key)
-                if action is not None:
-                    return action
-        self._update_distance(nav, belief, targets)
-        path = pose_search(
-            dynamics, pose, self._distance, targets, nav.move_actions, self._step_cost, max_expansions=2000
-        )
-        self._plan_end = pose
-        for action in path or []:
-            self._plan_end = dynamics.step(self._plan_end, action)
-        return self._follower.adopt(dynamics, pose, path, key)
+    def _steer(self, scene: PrivilegedScene, priv: dict, belief: np.ndarray, targets: np.ndarray | None) -> int | None:
+        """Continuous-pose envs: steer by a distance field over cells (``CellSteering``) to the
+        cells from which the goal counts as found, or to the nearest unexplored cell."""
+        dynamics, nav = scene.dynamics, scene.nav_graph
+        steering = getattr(self, "_steering", None)
+        if steering is None or steering.dynamics is not dynamics:
+            steering = self._steering = CellSteering(dynamics)
+        pose, heading = priv["exact_pose"], priv["exact_pose"][2]
+        cells = belief[:-1]
+        if targets is None:
+            target_cells = cells == UNKNOWN
+        else:
+            target_cells = np.zeros(len(cells), dtype=bool)
+            target_cells[nav.state_cell[targets]] = True
+            cell = nav.state_cell[priv["pose"]]
+            if target_cells[cell]:  # in a cell that finds the goal: face it
+                good = np.flatnonzero(targets[cell * steering.headings : (cell + 1) * steering.headings])
+                turns = steering._turn_steps[(good - heading) % steering.headings]
+                return steering.turn_towards(heading, int(good[np.argmin(turns)]))
+        key = (cells.tobytes(), target_cells.tobytes())
+        if key != self._plan_key:
+            self._distance = steering.distances(self._cost_of_belief[cells], target_cells)
+            self._plan_key = key
+        if self._blocked_moves is None or self._blocked_moves[0] != pose[:2]:
+            self._blocked_moves = (pose[:2], set())
+        avoid = self._blocked_moves[1]
+        while True:
+            action = steering.action(pose, self._distance, cells != WALL, avoid)
+            if action != dynamics.move_ahead or dynamics.step(pose, action) != pose:
+                return action
+            avoid.add(heading)  # the move ahead collides here: pick the next best heading

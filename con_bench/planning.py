@@ -43,11 +43,20 @@ class NavGraph:
 
 
 class PoseDynamics(Protocol):
-    """An env's exact motion model, for envs whose poses are continuous (ConRoom)."""
+    """An env's exact motion model, for envs whose poses (x, y, heading index) are continuous
+    (ConRoom), with the grid geometry that ``CellSteering`` steers by."""
+
+    move_ahead: int  # the action that moves along the heading
+    heading_step: Mapping[int, int]  # turn action -> change of heading index
+    num_headings: int  # heading index h points at yaw(h)
+    cell_size: float  # metres per grid cell; cell = row * columns + column, row from y, column from x
+    grid_shape: tuple[int, int]  # (rows, columns)
 
     def step(self, pose: tuple, action: int) -> tuple: ...  # the pose an action leads to, collisions included
 
     def state_of(self, pose: tuple) -> int: ...  # the lattice state holding a pose
+
+    def yaw(self, heading: int) -> float: ...  # radians
 
 
 @dataclass(frozen=True)
@@ -212,3 +221,104 @@ def greedy_action(
         if value < best_value:
             best, best_value = a, value
     return best
+
+
+class CellSteering:
+    """Steers continuous poses by a distance field over grid cells (8-connected), for planners that
+    must decide every step (the exploring expert): a Dijkstra over a few thousand cells instead of
+    the pose lattice's hundreds of thousands of states. ``distances`` gives the field; ``action``
+    turns towards, or moves along, the heading whose point two moves ahead is cheapest to finish
+    from, counting the turns to reach that heading."""
+
+    LOOKAHEAD_MOVES = 2
+
+    def __init__(self, dynamics: PoseDynamics):
+        self.dynamics = dynamics
+        rows, cols = dynamics.grid_shape
+        self.rows, self.cols = rows, cols
+        cell = np.arange(rows * cols)
+        r, c = cell // cols, cell % cols
+        src, dst, length, side_a, side_b = [], [], [], [], []
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                if dr == dc == 0:
+                    continue
+                ok = (r + dr >= 0) & (r + dr < rows) & (c + dc >= 0) & (c + dc < cols)
+                src.append(cell[ok])
+                dst.append((r[ok] + dr) * cols + c[ok] + dc)
+                length.append(np.full(ok.sum(), np.hypot(dr, dc)))
+                # A diagonal step passes both side cells: it is open only when both are.
+                side_a.append(r[ok] * cols + c[ok] + dc)
+                side_b.append((r[ok] + dr) * cols + c[ok])
+        self._src, self._dst = np.concatenate(src), np.concatenate(dst)
+        self._length = np.concatenate(length)
+        self._sides = np.stack([np.concatenate(side_a), np.concatenate(side_b)])
+        n = self.headings = dynamics.num_headings
+        yaw = np.array([dynamics.yaw(h) for h in range(n)])
+        self._direction = np.stack([np.cos(yaw), np.sin(yaw)], 1)
+        self._turn_steps = self._turn_table(n, dynamics.heading_step)
+
+    @staticmethod
+    def _turn_table(n: int, heading_step: Mapping[int, int]) -> np.ndarray:
+        """(n,) fewest turn actions that change the heading by d (mod n)."""
+        steps = np.full(n, -1)
+        steps[0], frontier = 0, [0]
+        while frontier:
+            nxt = []
+            for d in frontier:
+                for delta in heading_step.values():
+                    e = (d + delta) % n
+                    if steps[e] < 0:
+                        steps[e] = steps[d] + 1
+                        nxt.append(e)
+            frontier = nxt
+        return steps
+
+    def distances(self, cell_cost: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(cells,) cost from each cell to the nearest target cell; entering a cell costs its
+        ``cell_cost`` (inf: never) times the step length in cells."""
+        cost = cell_cost[self._dst] * self._length
+        diagonal = self._length > 1
+        blocked_side = ~np.isfinite(cell_cost[self._sides]).all(0)
+        keep = np.isfinite(cost) & ~(diagonal & blocked_side)
+        n = self.rows * self.cols
+        # Edges reversed (dst -> src): the search runs out from the targets.
+        reverse = csr_matrix((cost[keep], (self._dst[keep], self._src[keep])), shape=(n, n))
+        target_cells = np.flatnonzero(targets)
+        if not len(target_cells):
+            return np.full(n, np.inf)
+        return dijkstra(reverse, directed=True, indices=target_cells, min_only=True)
+
+    def action(self, pose: tuple, field: np.ndarray, passable: np.ndarray, avoid: set | None = None) -> int | None:
+        """The action that starts the cheapest way from ``pose`` along ``field``; None when no
+        heading leads anywhere finite. ``passable`` (cells,) bool marks the cells a lookahead may
+        cross; headings in ``avoid`` (blocked moves seen at this pose) are skipped."""
+        x, y, heading = pose
+        dyn = self.dynamics
+        size = dyn.cell_size
+        ahead = np.arange(1, self.LOOKAHEAD_MOVES + 1) * size  # the lattice moves one cell per step
+        points = np.array([x, y]) + ahead[None, :, None] * self._direction[:, None, :]  # (H, moves, 2)
+        col = np.floor(points[..., 0] / size).astype(np.int64)
+        row = np.floor(points[..., 1] / size).astype(np.int64)
+        inside = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
+        cells = np.where(inside, row * self.cols + col, 0)
+        open_way = (inside & passable[cells]).all(1)
+        value = np.where(open_way, field[cells[:, -1]], np.inf)
+        if avoid:
+            value[list(avoid)] = np.inf
+        turns = self._turn_steps[(np.arange(self.headings) - heading) % self.headings]
+        total = value + turns + self.LOOKAHEAD_MOVES
+        best = int(np.argmin(total))
+        if not np.isfinite(total[best]):
+            return None
+        if best == heading:
+            return dyn.move_ahead
+        return self.turn_towards(heading, best)
+
+    def turn_towards(self, heading: int, target: int) -> int:
+        """The first turn action of a shortest turn sequence from ``heading`` to ``target``."""
+        need = self._turn_steps[(target - heading) % self.headings]
+        for action, delta in self.dynamics.heading_step.items():
+            if self._turn_steps[(target - heading - delta) % self.headings] == need - 1:
+                return action
+        raise AssertionError("the turn table has no first step")  # every heading is reachable by turns

@@ -56,8 +56,7 @@ def _telling_room_pose(env: ConRoomEnv, rng: np.random.Generator) -> tuple[float
     for cell in rng.choice(free, size=min(150, len(free)), replace=False):
         x, y = lattice.centres[cell]
         pose = (float(x), float(y), int(rng.integers(60)))
-        env.x, env.y, env.heading = pose
-        env._render()
+        env.set_pose(*pose)
         seen = int((env.instance_pixels() >= env.min_visible_pixels).sum())
         if seen > best_seen:
             best, best_seen = pose, seen

@@ -10,9 +10,11 @@ from gymnasium.utils.env_checker import check_env
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.experts import OracleExpert
 from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
+from con_bench.room.collision import HouseCollision
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.layout import generate_house
 from con_bench.room.navigation import MOVE_AHEAD, MOVE_BACK, STOP, TURN_LEFT, TURN_RIGHT_SMALL, footprint_distance
+from con_bench.room.scene import HouseScene
 from con_bench.task_stream import PUBLIC_INFO_KEYS
 from tests.room_houses import two_rooms_no_door
 
@@ -67,9 +69,9 @@ def test_generated_houses_are_sound(seed):
     env = ConRoomEnv()
     env.reset(seed=seed)
     layout = env.layout
-    assert 1 <= len(layout.rooms) <= 5
+    assert 3 <= len(layout.rooms) <= 8
     # Every room is reachable from the start.
-    reachable = env._reachable_cells(env.state).reshape(env.lattice.depth, env.lattice.width)
+    reachable = env.house.reachable_cells(env.state).reshape(env.lattice.depth, env.lattice.width)
     for room in layout.rooms:
         x0, y0, x1, y1 = room.cells
         assert reachable[y0:y1, x0:x1].any(), f"room {room} unreachable"
@@ -90,9 +92,69 @@ def test_generated_houses_are_sound(seed):
                 t.box[5] == item.position[2] and t.footprint[0] <= f[0] and f[2] <= t.footprint[2] for t in on_floor
             )
     # The agent starts in free space and every goal it can be given has a finite shortest path.
-    assert not env._scene.collides(env.x, env.y)
+    assert not env.house.collision.collides(env.x, env.y)
     for goal in env.scene_goals:
         assert env.goal_distance[goal][env.state] < np.iinfo(np.int32).max
+    env.close()
+
+
+def test_house_statistics_over_test_seeds():
+    """ProcTHOR-sized houses: 3-8 rooms (mostly 4-6) of about 15-35 m2, 60-250 m2 in all, and 1-2
+    instances of a category (chairs up to 4)."""
+    rooms, room_areas, house_areas, instances = [], [], [], []
+    for seed in range(2_000_000, 2_000_032):
+        layout = generate_house(np.random.default_rng(seed))
+        rooms.append(len(layout.rooms))
+        room_areas += [(r.bounds[2] - r.bounds[0]) * (r.bounds[3] - r.bounds[1]) for r in layout.rooms]
+        house_areas.append(layout.size[0] * layout.size[1])
+        counts = np.bincount([item.category for item in layout.items], minlength=NUM_CATEGORIES)
+        chair = CATEGORIES.index("chair")
+        assert counts[chair] <= 4 and np.delete(counts, chair).max() <= 2, counts
+        instances += [c for g, c in enumerate(counts) if c and g != chair]
+    assert min(rooms) >= 3 and max(rooms) <= 8 and 4.0 <= np.mean(rooms) <= 6.0, rooms
+    assert np.mean((np.array(rooms) >= 4) & (np.array(rooms) <= 6)) >= 0.5
+    assert 60 <= min(house_areas) and max(house_areas) <= 250, house_areas
+    room_areas = np.array(room_areas)
+    assert room_areas.min() >= 10 and room_areas.max() <= 45
+    assert np.mean((room_areas >= 15) & (room_areas <= 35)) >= 0.85
+    assert 1.2 <= np.mean(instances) <= 1.8, np.mean(instances)
+
+
+def test_collisions_agree_with_pybullet():
+    """The env's 2D collision tests against pybullet's cylinder on points around every item."""
+    agree = total = 0
+    for seed in range(3):
+        layout = generate_house(np.random.default_rng(seed))
+        scene, collision = HouseScene(layout), HouseCollision(layout)
+        rng = np.random.default_rng(seed)
+        points = []
+        for item in layout.items:
+            x0, y0, x1, y1 = item.footprint
+            points.append(np.column_stack([rng.uniform(x0 - 0.3, x1 + 0.3, 40), rng.uniform(y0 - 0.3, y1 + 0.3, 40)]))
+        points = np.concatenate(points)
+        ours = collision.collides_many(points)
+        theirs = np.array([scene.collides(x, y) for x, y in points])
+        scene.close()
+        agree += int((ours == theirs).sum())
+        total += len(points)
+        assert ours.any() and not ours.all()
+    assert agree / total >= 0.995, agree / total
+
+
+def test_an_old_privileged_scene_never_sees_the_next_house():
+    env = ConRoomEnv(privileged=True)
+    _, info = env.reset(seed=1)
+    scene = info["privileged"]["scene"]
+    pose = info["privileged"]["exact_pose"]
+    moves = [scene.dynamics.step(pose, a) for a in range(6)]
+    blocked, layout = scene.blocked_cells.copy(), scene.layout
+    env.reset(seed=2)
+    assert env.layout is not layout and scene.layout is layout
+    assert [scene.dynamics.step(pose, a) for a in range(6)] == moves
+    assert np.array_equal(scene.blocked_cells, blocked)
+    assert all(not isinstance(v, ConRoomEnv) for v in vars(scene.dynamics).values())
+    with pytest.raises(ValueError):
+        scene.blocked_cells[0] = True  # read-only
     env.close()
 
 
@@ -160,7 +222,8 @@ def test_unreachable_instances_are_never_goals():
     env = ConRoomEnv()
     env.reset(seed=0, options={"layout": two_rooms_no_door(), "pose": (2.0, 1.4, 15)})
     # Both trays share a category; only the reachable one has success poses.
-    assert len(env._instance_states[TRAY_BEHIND_WALL]) == 0 and len(env._instance_states[TRAY_NEAR]) > 0
+    states = env.house.instance_states
+    assert len(states[TRAY_BEHIND_WALL]) == 0 and len(states[TRAY_NEAR]) > 0
     assert set(CATEGORIES[g] for g in env.scene_goals) == {"plant", "chair", "tray"}
     env.close()
 
@@ -194,7 +257,7 @@ def test_two_hundred_envs_leak_no_connections_or_memory():
         env.reset(seed=seed)
         for _ in range(5):
             env.step(0)
-        client = env._scene.client
+        client = env.house.scene.client
         env.close()
         assert not pybullet.isConnected(client)
 

@@ -21,9 +21,9 @@ def test_depth_and_instance_mask_match_tinyrenderer(seed):
         fast.step(action)
         tiny.step(action)
         assert (fast.x, fast.y, fast.heading) == (tiny.x, tiny.y, tiny.heading)
-        agree = fast._ids == tiny._ids
+        agree = fast.instance_ids == tiny.instance_ids
         assert agree.mean() >= 0.97, agree.mean()
-        relative = np.abs(fast._depth - tiny._depth)[agree] / tiny._depth[agree]
+        relative = np.abs(fast.depth_image - tiny.depth_image)[agree] / tiny.depth_image[agree]
         assert np.median(relative) < 0.01 and np.percentile(relative, 90) < 0.03
         big = tiny.instance_pixels() >= 200  # instances the success rule would count
         assert np.allclose(fast.instance_pixels()[big], tiny.instance_pixels()[big], rtol=0.2)
@@ -39,7 +39,7 @@ def test_depth_of_a_wall_straight_ahead():
     h, w = obs["depth"].shape
     centre = obs["depth"][h // 2 - 1 : h // 2 + 1, w // 2 - 1 : w // 2 + 1]
     assert centre == pytest.approx(expected, rel=0.01)
-    assert (env._ids[h // 2, w // 2]) == 0  # structure, not an item
+    assert (env.instance_ids[h // 2, w // 2]) == 0  # structure, not an item
     env.close()
 
 
@@ -61,8 +61,8 @@ def test_egl_renderer_matches_tinyrenderer_where_it_loads():
         pytest.skip(f"pybullet's EGL plugin is not available here: {error}")
     tiny = ConRoomEnv(renderer="tiny")
     tiny.reset(seed=0)
-    assert (egl._ids == tiny._ids).mean() >= 0.97
-    agree = egl._ids == tiny._ids
-    assert np.median(np.abs(egl._depth - tiny._depth)[agree] / tiny._depth[agree]) < 0.01
+    assert (egl.instance_ids == tiny.instance_ids).mean() >= 0.97
+    agree = egl.instance_ids == tiny.instance_ids
+    assert np.median(np.abs(egl.depth_image - tiny.depth_image)[agree] / tiny.depth_image[agree]) < 0.01
     egl.close()
     tiny.close()

@@ -29,8 +29,15 @@ GRID = 0.2  # m per floor-plan cell
 WALL_THICKNESS = 0.1
 WALL_HEIGHT = 2.5
 DOOR_CELLS = 5  # doorway width in cells (1.0 m between wall centrelines)
-MIN_ROOM_CELLS = 13  # shortest room side (2.6 m)
-ROOM_AREA = (14.0, 24.0)  # m^2 per room, uniform (typical bedrooms to living rooms)
+MIN_ROOM_CELLS = 15  # shortest room side (3.0 m)
+ROOM_COUNTS = (3, 4, 5, 6, 7, 8)
+ROOM_COUNT_WEIGHTS = (0.10, 0.20, 0.25, 0.20, 0.15, 0.10)  # most houses have 4-6 rooms
+ROOM_AREA = (16.0, 30.0)  # m^2 per room, uniform, before the outline is split
+HOUSE_AREA = (60.0, 250.0)  # m^2, the outline's area is clipped to this
+SPLIT_RANGE = (0.35, 0.65)  # a split cuts a room at this fraction of its long side (even rooms)
+EXTRA_DOOR_PROBABILITY = 0.15  # doors beyond the spanning tree: a few loops, most rooms one way in
+MAX_INSTANCES = (1, 2)  # a house holds at most 1 or 2 (equally likely) instances of a category ...
+MAX_CHAIRS = 4  # ... except chairs
 CLEARANCE = 0.3  # radius for which free floor must stay connected (the agent is 0.2 m)
 CHECK_RESOLUTION = 0.1  # m per cell of the connectivity check
 NUM_HEADINGS = 60  # the agent turns in 6 degree steps
@@ -140,12 +147,12 @@ def _split_rooms(rng: np.random.Generator, width: int, depth: int, n_rooms: int)
         room = max(splittable, key=lambda r: (r[2] - r[0]) * (r[3] - r[1]))
         rooms.remove(room)
         x0, y0, x1, y1 = room
-        if x1 - x0 >= y1 - y0:
-            cut = int(rng.integers(x0 + MIN_ROOM_CELLS, x1 - MIN_ROOM_CELLS + 1))
-            rooms += [(x0, y0, cut, y1), (cut, y0, x1, y1)]
-        else:
-            cut = int(rng.integers(y0 + MIN_ROOM_CELLS, y1 - MIN_ROOM_CELLS + 1))
-            rooms += [(x0, y0, x1, cut), (x0, cut, x1, y1)]
+        along_x = x1 - x0 >= y1 - y0
+        low, high = (x0, x1) if along_x else (y0, y1)
+        first = max(low + MIN_ROOM_CELLS, low + int(np.ceil(SPLIT_RANGE[0] * (high - low))))
+        last = min(high - MIN_ROOM_CELLS, low + int(SPLIT_RANGE[1] * (high - low)))
+        cut = int(rng.integers(first, max(first, last) + 1))
+        rooms += [(x0, y0, cut, y1), (cut, y0, x1, y1)] if along_x else [(x0, y0, x1, cut), (x0, cut, x1, y1)]
     return sorted(rooms, key=lambda r: -(r[2] - r[0]) * (r[3] - r[1]))
 
 
@@ -184,7 +191,7 @@ def _doors(rng: np.random.Generator, rooms) -> list[tuple[int, int, bool, int, i
     for k in order:
         a, b, vertical, line, start, end = edges[k]
         joins = root(a) != root(b)
-        if joins or rng.random() < 0.25:
+        if joins or rng.random() < EXTRA_DOOR_PROBABILITY:
             parent[root(a)] = root(b)
             doors.append((a, b, vertical, line, int(rng.integers(start + 1, end - DOOR_CELLS))))
     return doors
@@ -344,12 +351,15 @@ def _place_object(rng, name: str, room_index: int, room: Room, tables: list[Item
 
 # -- the house ----------------------------------------------------------------------------------
 def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> HouseLayout:
-    """A furnished house of ``num_rooms`` rooms (1-5 at random when None; fewer when the outline
-    cannot be split that often)."""
-    n_rooms = int(rng.integers(1, 6)) if num_rooms is None else int(num_rooms)
-    if not 1 <= n_rooms <= 5:
-        raise ValueError(f"num_rooms must be in 1..5, got {num_rooms}")
-    area = n_rooms * rng.uniform(*ROOM_AREA)
+    """A furnished house of ``num_rooms`` rooms (3-8 at random when None, weighted toward 4-6;
+    fewer when the outline cannot be split that often)."""
+    if num_rooms is None:
+        n_rooms = int(rng.choice(ROOM_COUNTS, p=ROOM_COUNT_WEIGHTS))
+    else:
+        n_rooms = int(num_rooms)
+        if not 1 <= n_rooms <= max(ROOM_COUNTS):
+            raise ValueError(f"num_rooms must be in 1..{max(ROOM_COUNTS)}, got {num_rooms}")
+    area = float(np.clip(rng.uniform(*ROOM_AREA, size=n_rooms).sum(), *HOUSE_AREA))
     aspect = rng.uniform(0.75, 1.33)
     width = max(MIN_ROOM_CELLS + 4, int(round(np.sqrt(area * aspect) / GRID)))
     depth = max(MIN_ROOM_CELLS + 4, int(round(np.sqrt(area / aspect) / GRID)))
@@ -358,6 +368,8 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
     kinds = [ROOM_TYPE_ID["living room"]]
     others = [ROOM_TYPE_ID[k] for k in ("kitchen", "bedroom", "bathroom", "office")]
     kinds += [int(k) for k in rng.permutation(others)[: len(cells) - 1]]
+    repeats = [ROOM_TYPE_ID[k] for k in ("bedroom", "bedroom", "bathroom", "office")]
+    kinds += [int(rng.choice(repeats)) for _ in range(len(cells) - len(kinds))]
     if len(cells) == 1:
         kinds = [int(rng.choice([ROOM_TYPE_ID["living room"], ROOM_TYPE_ID["bedroom"], ROOM_TYPE_ID["office"]]))]
     rooms = []
@@ -390,21 +402,32 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
     }
     items: list[Item] = []
     furniture_by_name = {f.name: f for f in FURNITURE}
+    count = dict.fromkeys(CATEGORY_ID, 0)
+    cap = {name: int(rng.choice(MAX_INSTANCES)) for name in CATEGORY_ID}
+    cap["chair"] = MAX_CHAIRS
+
+    def room_for(name: str) -> bool:
+        return count[name] < cap[name]
+
     for i, room in enumerate(rooms):
         rtype = ROOM_TYPES[room.kind]
         tables = []
         for name, probability in rtype.furniture:
-            if rng.random() < probability:
+            if rng.random() < probability and room_for(name):
                 item = _place_furniture(rng, furniture_by_name[name], i, room, state)
                 if item is not None:
                     items.append(item)
+                    count[name] += 1
                     if furniture_by_name[name].top_height is not None:
                         tables.append(item)
         for _ in range(int(rng.integers(rtype.min_objects, rtype.max_objects + 1))):
             name = rtype.objects[rng.integers(len(rtype.objects))]
+            if not room_for(name):
+                continue
             item = _place_object(rng, name, i, room, tables, state)
             if item is not None:
                 items.append(item)
+                count[name] += 1
 
     texture_seed = int(rng.integers(2**63))
     return HouseLayout((width, depth), tuple(rooms), tuple(walls), tuple(doors), tuple(items), texture_seed)

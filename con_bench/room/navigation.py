@@ -4,7 +4,7 @@ poses from which each goal instance counts as found.
 The agent's position is continuous but its heading is always a multiple of 6 degrees. The lattice
 quantises position to the 0.2 m floor-plan grid (``GRID``) and keeps all 60 headings: a state is
 ``cell * 60 + heading``. A cell is blocked when the agent's cylinder at its centre collides
-(pybullet decides); the real agent may stand in a blocked cell near its edge, so moves out of
+(``HouseCollision`` decides); the real agent may stand in a blocked cell near its edge, so moves out of
 blocked cells are allowed. From a cell centre, "move ahead" and "move back" lead to the cell holding the
 point 0.2 m away along the heading (staying put if that cell is blocked or off the grid), turns
 change the heading by 1 or 5 steps, and every action costs 1. ``shortest_path_length`` is the
@@ -18,8 +18,8 @@ import math
 
 import numpy as np
 
+from con_bench.room.collision import HouseCollision
 from con_bench.room.layout import GRID, NUM_HEADINGS, HouseLayout
-from con_bench.room.scene import HouseScene
 
 MOVE_AHEAD, MOVE_BACK, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL, STOP = range(7)
 ACTION_NAMES = (
@@ -49,13 +49,13 @@ def move_target(x: float, y: float, heading: int, action: int) -> tuple[float, f
 class Lattice:
     """Cells and states of one house."""
 
-    def __init__(self, layout: HouseLayout, scene: HouseScene, num_actions: int):
+    def __init__(self, layout: HouseLayout, collision: HouseCollision, num_actions: int):
         self.width, self.depth = layout.size_cells
         self.num_cells = self.width * self.depth
         self.num_actions = num_actions
         cell = np.arange(self.num_cells)
         self.centres = np.stack([(cell % self.width + 0.5) * GRID, (cell // self.width + 0.5) * GRID], 1)
-        self.blocked = np.array([scene.collides(x, y) for x, y in self.centres])
+        self.blocked = collision.collides_many(self.centres)
         self.state_cell, self.free_next_state, self.entered_cell = self._free_graph()
         self.next_state = self.free_next_state.copy()
         moves = [MOVE_AHEAD, MOVE_BACK]

@@ -40,9 +40,10 @@ class Camera:
     def basis(self, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World directions of the camera's forward, right and up axes at heading ``yaw``."""
         pitch = math.radians(self.pitch_degrees)
-        forward = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
-        right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-        return forward, right, np.cross(right, forward)
+        cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+        forward = np.array([cp * cy, cp * sy, sp])
+        right = np.array([sy, -cy, 0.0])
+        return forward, right, np.array([-cy * sp, -sy * sp, cp])  # up = right x forward
 
 
 @dataclass(frozen=True)

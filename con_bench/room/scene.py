@@ -1,10 +1,12 @@
-"""One ConRoom house in pybullet, the authority on its geometry, and the same house for the rasteriser.
+"""One ConRoom house in pybullet, and the same house for the rasteriser.
 
 ``HouseScene`` builds the house from a ``HouseLayout`` in its own headless pybullet client: one
-static body per wall box, per furniture primitive and per small-object mesh. The agent is a
-cylinder of radius ``AGENT_RADIUS`` whose collisions pybullet answers, and line-of-sight queries
-are pybullet ray casts. The rasteriser gets the same primitives and meshes as triangles, with the
-floor as a texture it reads per pixel. ``close()`` releases the pybullet client.
+static body per wall box, per furniture primitive and per small-object mesh. pybullet answers the
+line-of-sight queries (ray casts) and draws the house for its own renderers; ``collides`` asks it
+about the agent's cylinder (the env's collisions are the exact 2D tests of ``collision.py``, which
+agree with it; the naive benchmark scene and the tests use this one). The rasteriser gets the
+same primitives and meshes as triangles, with the floor as a texture it reads per pixel.
+``close()`` releases the pybullet client.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 import pybullet
 
 from con_bench.room.catalog import BOX, CATEGORIES, CYLINDER, FURNITURE, MESH_OBJECTS, ROOM_TYPES, SPHERE
+from con_bench.room.collision import AGENT_BODY, AGENT_RADIUS
 from con_bench.room.layout import (
     WALL_HEIGHT,
     HouseLayout,
@@ -25,8 +28,6 @@ from con_bench.room.layout import (
 from con_bench.room.meshes import box_triangles, object_mesh, pybullet_data_path
 from con_bench.room.raster import RasterScene, build_raster_scene
 
-AGENT_RADIUS = 0.2
-AGENT_BODY = (0.03, 1.7)  # the collision cylinder spans these heights (m): it clears the floor
 TEXEL = 0.025  # floor texture resolution (m)
 CEILING_RGB = (236, 236, 232)
 OUTSIDE_RGB = (60, 62, 66)
