@@ -10,6 +10,10 @@ by getCameraImage with default settings (TinyRenderer, segmentation mask on), wi
 collision check and a pixel count per step. ``--renderers`` adds ConRoom's own pybullet paths
 ("tiny": TinyRenderer with shadows off; "egl": the EGL plugin, where a GPU driver loads it).
 Every figure is the median over --repeats houses; ratios are to the naive figure of the same run.
+
+The last figure is ``con-bench generate``'s rate per process: one trajectory of --label-steps steps
+from ``datasets.generate_trajectory`` (the privileged env, the noisy behaviour explorer and the label
+explorer both acting every step, the trajectory compressed at the end), beside the env's own rate.
 """
 
 from __future__ import annotations
@@ -17,10 +21,12 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 import pybullet
 
+from con_bench.datasets import GenerateSettings, generate_trajectory
 from con_bench.room.core import FAR
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.navigation import HEADING_STEP, MOVE_AHEAD, MOVE_BACK, heading_yaw, move_target
@@ -67,12 +73,20 @@ def naive_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> f
         scene.close()
 
 
+def labelled_steps_per_second(steps: int, seed: int) -> float:
+    settings = GenerateSettings(env_id="ConRoom-v0", out_dir=Path("unused"), n_envs=1, traj_len=steps)
+    start = time.perf_counter()
+    generate_trajectory(settings, 0, seed)
+    return steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=5, help="houses (seeds) per figure")
     parser.add_argument("--steps", type=int, default=1000, help="ConRoom steps per house")
     parser.add_argument("--naive-steps", type=int, default=100, help="naive-scene steps per house")
     parser.add_argument("--renderers", nargs="*", default=["tiny", "egl"], choices=["tiny", "egl"])
+    parser.add_argument("--label-steps", type=int, default=1000, help="steps of the labelled trajectory (0: skip)")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     seeds = [int(s) for s in rng.integers(1 << 30, size=args.repeats)]
@@ -99,6 +113,12 @@ def main() -> None:
     for name, fig in rows:
         print(f"{name:58s} {fig:9.1f} {fig / naive:8.1f}x")
     print(f"ConRoom reset (house generation, pybullet scene, lattice, success poses): {reset_ms:.0f} ms median")
+    if args.label_steps:
+        labelled = statistics.median(labelled_steps_per_second(args.label_steps, s) for s in seeds[:3])
+        print(
+            f"con-bench generate, one process: {labelled:.1f} labelled steps/s (median of 3 trajectories of "
+            f"{args.label_steps} steps), {labelled / conroom:.2f}x the env's own {conroom:.1f} steps/s"
+        )
 
 
 if __name__ == "__main__":

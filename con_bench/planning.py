@@ -230,7 +230,7 @@ class CellSteering:
     turns towards, or moves along, the heading whose point two moves ahead is cheapest to finish
     from, counting the turns to reach that heading."""
 
-    LOOKAHEAD_MOVES = 2
+    LOOKAHEAD_MOVES = 4  # measured: 2 -> 61 steps a task, 3 -> 47, 4 -> 46, 5 -> 48 (two test houses)
 
     def __init__(self, dynamics: PoseDynamics):
         self.dynamics = dynamics

@@ -45,10 +45,14 @@ MOVE_ACTIONS = (MOVE_AHEAD, MOVE_BACK, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, T
 
 
 class GoalDistances:
-    """Lattice distances to success for each goal category, computed when first asked for."""
+    """Lattice distances to success for each goal category (in actions, rounded), computed when
+    first asked for."""
 
-    def __init__(self, next_state: np.ndarray, goal_states: dict[int, np.ndarray], stop_cost: int):
-        self._next_state = next_state
+    def __init__(
+        self, next_state: np.ndarray, step_cost: np.ndarray, goal_states: dict[int, np.ndarray], stop_cost: int
+    ):
+        self._next_state = read_only(next_state)  # read-only: its reversed graph is cached between goals
+        self._step_cost = step_cost
         self._goal_states = goal_states
         self._stop_cost = stop_cost
         self._cache: dict[int, np.ndarray] = {}
@@ -61,9 +65,9 @@ class GoalDistances:
             if states is not None and len(states):
                 mask = np.zeros(len(self._next_state), dtype=bool)
                 mask[states] = True
-                dist = distances_to(self._next_state, mask)
+                dist = distances_to(self._next_state, mask, self._step_cost)
                 finite = np.isfinite(dist)
-                table[finite] = dist[finite].astype(np.int32) + self._stop_cost
+                table[finite] = np.rint(dist[finite]).astype(np.int32) + self._stop_cost
             table.flags.writeable = False
             self._cache[goal] = table
         return self._cache[goal]
@@ -196,7 +200,9 @@ class House:
                 goal_states.setdefault(item.category, []).append(states)
         self._goal_states = {g: np.unique(np.concatenate(s)) for g, s in goal_states.items()}
         self.scene_goals = np.array(sorted(self._goal_states), dtype=np.int64)
-        self.goal_distance = GoalDistances(self.lattice.next_state, self._goal_states, stop_cost)
+        self.goal_distance = GoalDistances(
+            self.lattice.next_state, self.lattice.step_cost, self._goal_states, stop_cost
+        )
         self._goal_cells = [np.unique(self._goal_states[g] // NUM_HEADINGS) for g in self.scene_goals]
 
     def floor_distances(self, x: float, y: float) -> np.ndarray:

@@ -7,9 +7,10 @@ quantises position to the 0.2 m floor-plan grid (``GRID``) and keeps all 60 head
 (``HouseCollision`` decides); the real agent may stand in a blocked cell near its edge, so moves out of
 blocked cells are allowed. From a cell centre, "move ahead" and "move back" lead to the cell holding the
 point 0.2 m away along the heading (staying put if that cell is blocked or off the grid), turns
-change the heading by 1 or 5 steps, and every action costs 1. ``shortest_path_length`` is the
-lattice distance from the task's start state; the env moves the real, continuous pose, so an
-agent can sometimes beat it by a step or two.
+change the heading by 1 or 5 steps. Every action costs 1, except a move the lattice rounds into a
+diagonal cell (0.28 m away): it costs sqrt(2), the real moves of 0.2 m that distance takes.
+``shortest_path_length`` is the lattice distance from the task's start state, rounded to whole
+actions; the env moves the real, continuous pose, so an agent can sometimes beat it by a step or two.
 """
 
 from __future__ import annotations
@@ -63,6 +64,14 @@ class Lattice:
         stuck = (entered < 0) | self.blocked[np.maximum(entered, 0)]
         states = np.arange(len(self.state_cell))
         self.next_state[:, moves] = np.where(stuck, states[:, None], self.free_next_state[:, moves])
+        # A move that the lattice rounds into a diagonal cell covers 0.28 m, which takes the real
+        # agent sqrt(2) moves of 0.2 m: it costs that much, so lattice distances stay achievable.
+        self.step_cost = np.ones(self.next_state.shape)
+        target = np.maximum(entered, 0)
+        diagonal = (target % self.width != self.state_cell[:, None] % self.width) & (
+            target // self.width != self.state_cell[:, None] // self.width
+        )
+        self.step_cost[:, moves] = np.where(diagonal & ~stuck, np.sqrt(2.0), 1.0)
 
     def cell_of(self, x: float, y: float) -> int:
         """The cell holding point (x, y); -1 off the grid."""
