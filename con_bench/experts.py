@@ -16,51 +16,75 @@ from __future__ import annotations
 
 import numpy as np
 
-from con_bench.planning import CellSteering, NavGraph, PrivilegedScene, distances_to, greedy_action, pose_search
+from con_bench.planning import CellSteering, NavGraph, PrivilegedScene, distances_to, greedy_action
 
 UNKNOWN, FREE, WALL = 0, 1, 2
-
-
-class PlanFollower:
-    """Commits to a ``pose_search`` plan and follows it while the pose goes as planned (the dynamics
-    are deterministic, so it does unless the expert itself deviates): searching afresh every step
-    from an approximate heuristic can flip between two plans forever."""
-
-    def __init__(self):
-        self.clear()
-
-    def clear(self) -> None:
-        self.actions: list[int] = []
-        self.expected: tuple | None = None
-        self.key = None
-
-    def next_action(self, dynamics, pose: tuple, key) -> int | None:
-        """The plan's next action, or None when the plan is spent, made for another ``key``, or
-        the pose is not where the plan expected."""
-        if not self.actions or key != self.key or pose != self.expected:
-            return None
-        action = self.actions.pop(0)
-        self.expected = dynamics.step(pose, action)
-        return action
-
-    def adopt(self, dynamics, pose: tuple, actions: list[int] | None, key) -> int | None:
-        self.actions, self.expected, self.key = list(actions or []), pose, key
-        return self.next_action(dynamics, pose, key)
-
-    @property
-    def spent_at(self) -> tuple | None:
-        """The pose where the last plan ran out, if it did."""
-        return self.expected if not self.actions else None
 
 
 def _random_move(rng: np.random.Generator, nav: NavGraph) -> int:
     return nav.move_actions[rng.integers(len(nav.move_actions))]
 
 
+class FieldSteerer:
+    """Continuous-pose envs (ConRoom): steers by a distance field over grid cells
+    (``CellSteering``) to the cells holding target states, then turns to a target heading. Both
+    experts use it: the oracle over the true map, the explorer over what it believes. A move that
+    collides is remembered at that position, and the next best heading taken."""
+
+    def __init__(self):
+        self._steering: CellSteering | None = None
+        self._key = None
+        self._field: np.ndarray | None = None
+        self._blocked_moves: tuple | None = None  # (x, y), headings whose move ahead collided there
+
+    def act(
+        self,
+        scene: PrivilegedScene,
+        priv: dict,
+        cell_cost: np.ndarray,
+        target_cells: np.ndarray,
+        targets: np.ndarray | None,
+    ) -> int | None:
+        """``cell_cost`` (cells,): the cost of entering each cell (inf: never); ``target_cells``
+        (cells,) bool; ``targets`` (S,) bool: the target states (None: reaching a cell is enough).
+        None when no target is reachable."""
+        dynamics = scene.dynamics
+        if self._steering is None or self._steering.dynamics is not dynamics:
+            self._steering = CellSteering(dynamics)
+        steering = self._steering
+        pose = priv["exact_pose"]
+        heading = pose[2]
+        if targets is not None:
+            cell = scene.nav_graph.state_cell[priv["pose"]]
+            if target_cells[cell]:  # in a cell that finds the goal: face it
+                good = np.flatnonzero(targets[cell * steering.headings : (cell + 1) * steering.headings])
+                return steering.turn_towards(heading, int(good[np.argmin(steering.turns(heading, good))]))
+        key = (cell_cost.tobytes(), target_cells.tobytes())
+        if key != self._key:
+            self._field = steering.distances(cell_cost, target_cells)
+            self._key = key
+        if self._blocked_moves is None or self._blocked_moves[0] != pose[:2]:
+            self._blocked_moves = (pose[:2], set())
+        avoid = self._blocked_moves[1]
+        while True:
+            action = steering.action(pose, self._field, np.isfinite(cell_cost), avoid)
+            if action != dynamics.move_ahead or dynamics.step(pose, action) != pose:
+                return action
+            avoid.add(heading)  # the move ahead collides here: pick the next best heading
+
+
+def cells_of(nav: NavGraph, states: np.ndarray) -> np.ndarray:
+    """(cells,) bool: the cells holding any of the (S,) bool ``states``."""
+    cells = np.zeros(nav.num_cells, dtype=bool)
+    cells[nav.state_cell[states]] = True
+    return cells
+
+
 class OracleExpert:
-    """Follows an exact shortest path on the env's lattice. Where the lattice approximates
-    continuous poses (ConRoom) it follows an exact-dynamics search guided by the lattice distances;
-    a pose the lattice counts as found but the env does not is excluded for the rest of the task."""
+    """Follows a shortest path over the whole scene. On a lattice that is the env's motion (ConMaze)
+    it descends the exact goal distances; where poses are continuous (ConRoom) it steers by the true
+    map with ``FieldSteerer`` to the states the lattice counts as finding the goal, stepping off and
+    back where the real pose there does not find it."""
 
     privileged = True
 
@@ -71,9 +95,8 @@ class OracleExpert:
     def reset(self, seed: int | None = None) -> None:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        self._follower = PlanFollower()
-        self._failed: set[int] = set()
-        self._heuristic: tuple | None = None
+        self._steerer = FieldSteerer()
+        self._targets: tuple | None = None  # (goal distance table, target states, target cells, cell costs)
 
     def act(self, observation: dict, info: dict) -> int:
         priv = info["privileged"]
@@ -81,33 +104,23 @@ class OracleExpert:
         nav = scene.nav_graph
         state = priv["pose"]
         distance = scene.goal_distance[observation["goal"]]
+        final = 0 if nav.stop_action is None else 1  # the distance left at a state that finds the goal
         if nav.stop_action is not None and distance[state] == 1:
             return nav.stop_action  # standing at the goal: one action (stop) left
         if scene.dynamics is not None:
-            return self._follow_search(scene, priv, distance, (info["task_index"], int(observation["goal"])))
+            if self._targets is None or self._targets[0] is not distance:
+                targets = distance == final
+                cost = np.where(scene.blocked_cells, np.inf, 1.0)
+                self._targets = (distance, targets, cells_of(nav, targets), cost)
+            _, targets, target_cells, cost = self._targets
+            if targets[state]:  # the lattice counts this pose as found, the env did not: step off
+                return _random_move(self.rng, nav)
+            action = self._steerer.act(scene, priv, cost, target_cells, targets)
+            return _random_move(self.rng, nav) if action is None else action
         action = greedy_action(nav.next_state, distance, state, nav.move_actions)
         if action is None:
             raise RuntimeError(f"goal {observation['goal']} is unreachable from state {state}")
         return action
-
-    def _follow_search(self, scene: PrivilegedScene, priv: dict, distance: np.ndarray, task) -> int:
-        pose, dynamics = priv["exact_pose"], scene.dynamics
-        action = self._follower.next_action(dynamics, pose, task)
-        if action is not None:
-            return action
-        if task != self._follower.key:
-            self._failed = set()
-        elif self._follower.spent_at == pose:
-            self._failed.add(priv["pose"])
-        if self._heuristic is None or self._heuristic[0] is not distance:
-            unreachable = distance == np.iinfo(distance.dtype).max
-            self._heuristic = (distance, np.where(unreachable, np.inf, distance.astype(np.float64)))
-        heuristic = self._heuristic[1]
-        targets = heuristic == (0 if scene.nav_graph.stop_action is None else 1)
-        targets[list(self._failed)] = False
-        path = pose_search(dynamics, pose, heuristic, targets, scene.nav_graph.move_actions)
-        action = self._follower.adopt(dynamics, pose, path, task)
-        return _random_move(self.rng, scene.nav_graph) if action is None else action
 
 
 class ExploringExpert:
@@ -171,7 +184,7 @@ class ExploringExpert:
         self.memory_object: np.ndarray | None = None  # (n_cells,) bit g set: goal g remembered in the cell
         self._plan_key = None
         self._distance = None
-        self._blocked_moves: tuple | None = None  # (x, y), headings whose move ahead collided there
+        self._steerer = FieldSteerer()
 
     def noise(self) -> float:
         fraction = min(1.0, self.steps / self.noise_decay_steps)
@@ -243,33 +256,8 @@ class ExploringExpert:
             self._plan_key = key
 
     def _steer(self, scene: PrivilegedScene, priv: dict, belief: np.ndarray, targets: np.ndarray | None) -> int | None:
-        """Continuous-pose envs: steer by a distance field over cells (``CellSteering``) to the
-        cells from which the goal counts as found, or to the nearest unexplored cell."""
-        dynamics, nav = scene.dynamics, scene.nav_graph
-        steering = getattr(self, "_steering", None)
-        if steering is None or steering.dynamics is not dynamics:
-            steering = self._steering = CellSteering(dynamics)
-        pose, heading = priv["exact_pose"], priv["exact_pose"][2]
+        """Continuous-pose envs: steer over the believed map to the cells from which the goal counts
+        as found, or to the nearest unexplored cell."""
         cells = belief[:-1]
-        if targets is None:
-            target_cells = cells == UNKNOWN
-        else:
-            target_cells = np.zeros(len(cells), dtype=bool)
-            target_cells[nav.state_cell[targets]] = True
-            cell = nav.state_cell[priv["pose"]]
-            if target_cells[cell]:  # in a cell that finds the goal: face it
-                good = np.flatnonzero(targets[cell * steering.headings : (cell + 1) * steering.headings])
-                turns = steering._turn_steps[(good - heading) % steering.headings]
-                return steering.turn_towards(heading, int(good[np.argmin(turns)]))
-        key = (cells.tobytes(), target_cells.tobytes())
-        if key != self._plan_key:
-            self._distance = steering.distances(self._cost_of_belief[cells], target_cells)
-            self._plan_key = key
-        if self._blocked_moves is None or self._blocked_moves[0] != pose[:2]:
-            self._blocked_moves = (pose[:2], set())
-        avoid = self._blocked_moves[1]
-        while True:
-            action = steering.action(pose, self._distance, cells != WALL, avoid)
-            if action != dynamics.move_ahead or dynamics.step(pose, action) != pose:
-                return action
-            avoid.add(heading)  # the move ahead collides here: pick the next best heading
+        target_cells = cells == UNKNOWN if targets is None else cells_of(scene.nav_graph, targets)
+        return self._steerer.act(scene, priv, self._cost_of_belief[cells], target_cells, targets)

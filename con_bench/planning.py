@@ -7,14 +7,13 @@ believes about each cell. Distances are reverse multi-source Dijkstra (scipy's C
 exploring expert replans whenever its map changes, which is most steps while exploring).
 
 Where the env's poses are continuous (ConRoom: free positions, 6 degree headings) the lattice is an
-approximation of the motion, so planners there run ``pose_search`` over the env's exact dynamics,
-with the lattice distances as the A* heuristic.
+approximation of the motion: planners there steer the exact pose by a distance field over grid
+cells (``CellSteering``), a search a hundred times smaller than the lattice's, which the exploring
+expert can afford every step as its map changes.
 """
 
 from __future__ import annotations
 
-import heapq
-import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -73,7 +72,7 @@ class PrivilegedScene:
     # standing in the cell (ConMaze). ConRoom counts instances in reach and in view.
     success_states: Mapping[tuple[int, int], np.ndarray] | None = None
     # The exact motion model where poses are continuous and the lattice approximates them (ConRoom);
-    # planners then search it (pose_search) from ``info["privileged"]["exact_pose"]``.
+    # planners then steer by it (CellSteering) from ``info["privileged"]["exact_pose"]``.
     dynamics: PoseDynamics | None = None
 
     def target_states(self, goal: int, cells: np.ndarray) -> np.ndarray:
@@ -157,52 +156,6 @@ def distances_to(next_state: np.ndarray, targets: np.ndarray, step_cost: np.ndar
     return out.reshape(np.shape(targets))
 
 
-def pose_search(
-    dynamics: PoseDynamics,
-    start: tuple,
-    heuristic: np.ndarray,
-    targets: np.ndarray,
-    actions: tuple[int, ...],
-    step_cost: np.ndarray | None = None,
-    max_expansions: int = 5000,
-) -> list[int] | None:
-    """A* over the exact pose dynamics ("hybrid A*"): poses are expanded with the env's own motion
-    model and pruned by lattice state, guided by a lattice distance ``heuristic`` (S,). Returns the
-    actions to the first pose whose lattice state is in ``targets`` ((S,) bool), [] when already
-    there, None when none is found within ``max_expansions``."""
-    tie = itertools.count()
-    root = dynamics.state_of(start)
-    if not np.isfinite(heuristic[root]):
-        return None
-    frontier = [(float(heuristic[root]), 0.0, next(tie), start, root, None)]
-    parent: dict[int, tuple[int | None, int | None]] = {}
-    closed: set[int] = set()
-    while frontier and len(closed) < max_expansions:
-        _, cost, _, pose, state, via = heapq.heappop(frontier)
-        if state in closed:
-            continue
-        closed.add(state)
-        parent[state] = via
-        if targets[state]:
-            path = []
-            while parent[state] is not None:
-                state, action = parent[state]
-                path.append(action)
-            return path[::-1]
-        for action in actions:
-            nxt = dynamics.step(pose, action)
-            if nxt == pose:
-                continue
-            nxt_state = dynamics.state_of(nxt)
-            step = 1.0 if step_cost is None else float(step_cost[state, action])
-            h = heuristic[nxt_state]
-            if nxt_state in closed or not np.isfinite(step) or not np.isfinite(h):
-                continue
-            g = cost + step
-            heapq.heappush(frontier, (g + float(h), -g, next(tie), nxt, nxt_state, (state, action)))
-    return None
-
-
 def greedy_action(
     next_state: np.ndarray,
     distance: np.ndarray,
@@ -250,9 +203,16 @@ class CellSteering:
                 # A diagonal step passes both side cells: it is open only when both are.
                 side_a.append(r[ok] * cols + c[ok] + dc)
                 side_b.append((r[ok] + dr) * cols + c[ok])
-        self._src, self._dst = np.concatenate(src), np.concatenate(dst)
-        self._length = np.concatenate(length)
-        self._sides = np.stack([np.concatenate(side_a), np.concatenate(side_b)])
+        src, dst = np.concatenate(src), np.concatenate(dst)
+        # Edges reversed (dst -> src: the search runs out from the targets), in CSR order once, so
+        # that each search only fills in the costs.
+        order = np.lexsort((src, dst))
+        self._dst = dst[order]
+        self._length = np.concatenate(length)[order]
+        self._sides = np.stack([np.concatenate(side_a), np.concatenate(side_b)])[:, order]
+        self._diagonal = self._length > 1
+        self._indices = src[order]
+        self._indptr = np.searchsorted(self._dst, np.arange(rows * cols + 1))
         n = self.headings = dynamics.num_headings
         yaw = np.array([dynamics.yaw(h) for h in range(n)])
         self._direction = np.stack([np.cos(yaw), np.sin(yaw)], 1)
@@ -278,12 +238,10 @@ class CellSteering:
         """(cells,) cost from each cell to the nearest target cell; entering a cell costs its
         ``cell_cost`` (inf: never) times the step length in cells."""
         cost = cell_cost[self._dst] * self._length
-        diagonal = self._length > 1
         blocked_side = ~np.isfinite(cell_cost[self._sides]).all(0)
-        keep = np.isfinite(cost) & ~(diagonal & blocked_side)
+        cost[self._diagonal & blocked_side] = np.inf  # inf edges stay in the graph and never help
         n = self.rows * self.cols
-        # Edges reversed (dst -> src): the search runs out from the targets.
-        reverse = csr_matrix((cost[keep], (self._dst[keep], self._src[keep])), shape=(n, n))
+        reverse = csr_matrix((cost, self._indices, self._indptr), shape=(n, n))
         target_cells = np.flatnonzero(targets)
         if not len(target_cells):
             return np.full(n, np.inf)
@@ -306,7 +264,7 @@ class CellSteering:
         value = np.where(open_way, field[cells[:, -1]], np.inf)
         if avoid:
             value[list(avoid)] = np.inf
-        turns = self._turn_steps[(np.arange(self.headings) - heading) % self.headings]
+        turns = self.turns(heading, np.arange(self.headings))
         total = value + turns + self.LOOKAHEAD_MOVES
         best = int(np.argmin(total))
         if not np.isfinite(total[best]):
@@ -314,6 +272,10 @@ class CellSteering:
         if best == heading:
             return dyn.move_ahead
         return self.turn_towards(heading, best)
+
+    def turns(self, heading: int, targets: np.ndarray) -> np.ndarray:
+        """Fewest turn actions from ``heading`` to each heading in ``targets``."""
+        return self._turn_steps[(np.asarray(targets) - heading) % self.headings]
 
     def turn_towards(self, heading: int, target: int) -> int:
         """The first turn action of a shortest turn sequence from ``heading`` to ``target``."""

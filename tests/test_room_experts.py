@@ -1,10 +1,15 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from con_bench.agent_api import load_agent
+from con_bench.evaluate import agent_spec
 from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.rollout import run_stream
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.navigation import STOP
+from con_bench.splits import official_protocol
 
 
 def _records(make_agent, seeds, steps, **env_kwargs):
@@ -67,3 +72,24 @@ def test_exploring_expert_only_knows_what_it_has_seen():
         assert set(np.flatnonzero(expert.memory_object).tolist()) <= seen
     assert len(seen) < env.lattice.num_cells
     env.close()
+
+
+@pytest.mark.slow
+def test_a_random_walker_rarely_finds_a_goal():
+    """A regression guard on the houses' difficulty: the random walker's success over a few test
+    houses stays under the 15% the benchmark is built for (0.0 on the official 16 houses)."""
+    spec = agent_spec("ConRoom-v0", official_protocol("ConRoom-v0"))
+    loaded = load_agent(Path(__file__).parents[1] / "agents" / "random_agent.py", spec)
+    outcomes = []
+    for seed in (2_000_000, 2_000_001, 2_000_002):
+        env = ConRoomEnv(max_steps=3000)
+        observation, info = env.reset(seed=seed)
+        loaded.reset([seed])
+        truncated = False
+        while not truncated:
+            observation, _, _, truncated, info = env.step(loaded.agent.act(observation, info))
+            if info["task_success"] or info["task_timeout"]:
+                outcomes.append(info["task_success"])
+        env.close()
+    assert len(outcomes) >= 6
+    assert np.mean(outcomes) <= 0.15, np.mean(outcomes)

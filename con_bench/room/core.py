@@ -33,7 +33,7 @@ from con_bench.room.navigation import (
     heading_yaw,
     move_target,
 )
-from con_bench.room.raster import Camera, Rasteriser
+from con_bench.room.raster import Camera, Rasteriser, id_counts
 from con_bench.room.scene import HouseScene, floor_texture, raster_scene
 
 UNREACHABLE = np.iinfo(np.int32).max
@@ -123,7 +123,7 @@ class House:
         num_actions: 6, or 7 with the stop action.
         success_distance: metres from the camera's floor point to an instance's footprint.
         min_visible_pixels: pixels of the instance mask an instance needs to count as seen.
-        renderer: "raster" (built in) or one of pybullet's ("tiny", "egl").
+        renderer: one of ``RENDERERS``: "raster" (built in) or pybullet's "tiny" or "egl".
     """
 
     def __init__(
@@ -136,8 +136,6 @@ class House:
         renderer: str = "raster",
         rasteriser: Rasteriser | None = None,
     ):
-        if renderer not in RENDERERS:
-            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
         self.layout = layout
         self.camera = camera
         self.num_actions = num_actions
@@ -315,7 +313,7 @@ class House:
 
     def instance_pixels(self, ids: np.ndarray) -> np.ndarray:
         """(num_items,) pixels of each instance in an id image."""
-        return np.bincount(ids.ravel(), minlength=len(self.layout.items) + 1)[1:]
+        return id_counts(ids, len(self.layout.items) + 1)[1:]
 
     def instances_found(self, x: float, y: float, ids: np.ndarray) -> np.ndarray:
         """(num_items,) bool: each instance is near enough to (x, y) and covers enough of the view

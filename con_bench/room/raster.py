@@ -6,8 +6,8 @@ so every triangle's colour is computed once when the house is built; a frame the
 that intersects each pixel's ray with the floor (or ceiling) plane and reads the floor texture, and
 one rasterisation of the wall and item triangles whose bounding spheres are in view. The same pass
 writes the depth (metres along the view axis) and the instance-id buffer that success checks read.
-pybullet stays the authority on the scene's geometry; tests/test_room_render.py checks this
-renderer's depth and instance masks against TinyRenderer's.
+It draws the same primitives and meshes as the pybullet scene; tests/test_room_render.py checks its
+depth and instance masks against pybullet's TinyRenderer.
 """
 
 from __future__ import annotations
@@ -140,6 +140,16 @@ class Rasteriser:
             self.ids,
         )
         return self.rgb, self.depth, self.ids
+
+
+@numba.njit(cache=True)
+def id_counts(ids: np.ndarray, n: int) -> np.ndarray:
+    """(n,) pixels of each id 0..n-1 in an id image (np.bincount converts the image to intp first: half the speed)."""
+    counts = np.zeros(n, dtype=np.int64)
+    flat = ids.ravel()
+    for k in range(flat.size):
+        counts[flat[k]] += 1
+    return counts
 
 
 @numba.njit(cache=True)
