@@ -11,14 +11,16 @@ collision check and a pixel count per step. ``--renderers`` adds ConRoom's own p
 ("tiny": TinyRenderer with shadows off; "egl": the EGL plugin, where a GPU driver loads it).
 Every figure is the median over --repeats houses; ratios are to the naive figure of the same run.
 
-The last figure is ``con-bench generate``'s rate per process: one trajectory of --label-steps steps
-from ``datasets.generate_trajectory`` (the privileged env, the noisy behaviour explorer and the label
-explorer both acting every step, the trajectory compressed at the end), beside the env's own rate.
+The last figures are ``con-bench generate``'s per process: labelled steps/s of one trajectory of
+--label-steps steps (``datasets.record_trajectory``: the privileged env, the noisy behaviour explorer
+and the label explorer all stepping), beside the env's own rate, and the seconds that the
+trajectory's .npz compression (``np.savez_compressed``, as ``generate`` writes it) adds.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import statistics
 import time
 from pathlib import Path
@@ -26,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from con_bench.datasets import GenerateSettings, generate_trajectory
+from con_bench.datasets import GenerateSettings, record_trajectory
 from con_bench.room.core import FAR
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.navigation import HEADING_STEP, MOVE_AHEAD, MOVE_BACK, heading_yaw, move_target
@@ -73,11 +75,15 @@ def naive_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> f
         scene.close()
 
 
-def labelled_steps_per_second(steps: int, seed: int) -> float:
+def labelled_steps_per_second(steps: int, seed: int) -> tuple[float, float]:
+    """(labelled steps/s, compression seconds) of one ConRoom trajectory."""
     settings = GenerateSettings(env_id="ConRoom-v0", out_dir=Path("unused"), n_envs=1, traj_len=steps)
     start = time.perf_counter()
-    generate_trajectory(settings, 0, seed)
-    return steps / (time.perf_counter() - start)
+    arrays, _ = record_trajectory(settings, seed)
+    rate = steps / (time.perf_counter() - start)
+    start = time.perf_counter()
+    np.savez_compressed(io.BytesIO(), **arrays)
+    return rate, time.perf_counter() - start
 
 
 def main() -> None:
@@ -114,10 +120,13 @@ def main() -> None:
         print(f"{name:58s} {fig:9.1f} {fig / naive:8.1f}x")
     print(f"ConRoom reset (house generation, pybullet scene, lattice, success poses): {reset_ms:.0f} ms median")
     if args.label_steps:
-        labelled = statistics.median(labelled_steps_per_second(args.label_steps, s) for s in seeds[:3])
+        labelled = [labelled_steps_per_second(args.label_steps, s) for s in seeds[:3]]
+        rate = statistics.median(r[0] for r in labelled)
+        compress = statistics.median(r[1] for r in labelled)
         print(
-            f"con-bench generate, one process: {labelled:.1f} labelled steps/s (median of 3 trajectories of "
-            f"{args.label_steps} steps), {labelled / conroom:.2f}x the env's own {conroom:.1f} steps/s"
+            f"con-bench generate, one process, median of 3 trajectories of {args.label_steps} steps: "
+            f"{rate:.1f} labelled steps/s ({rate / conroom:.2f}x the env's own {conroom:.1f} steps/s), "
+            f"then {compress:.1f} s to compress the trajectory ({args.label_steps / compress:.0f} frames/s)"
         )
 
 

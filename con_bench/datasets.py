@@ -75,6 +75,33 @@ def _env_kwargs(settings: GenerateSettings) -> dict:
 
 def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tuple[bytes, dict]:
     """One trajectory as compressed .npz bytes, and its manifest record."""
+    arrays, behaviour = record_trajectory(settings, seed)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    data = buffer.getvalue()
+    t_len = settings.traj_len
+    record = {
+        "index": index,
+        "file": f"traj_{index:06d}.npz",
+        "seed": seed,
+        "length": t_len,
+        "tasks": int(arrays["task_index"][-1]) + 1,
+        "successes": int(arrays["task_success"].sum()),
+        "behaviour": {
+            "keep_ratio": behaviour.keep_ratio,
+            "noise_start": behaviour.noise_start,
+            "noise_end": behaviour.noise_end,
+            "noise_decay_steps": behaviour.noise_decay_steps,
+        },
+        "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
+        "sha256": hashlib.sha256(data).hexdigest(),
+    }
+    return data, record
+
+
+def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, np.ndarray], ExploringExpert]:
+    """Run the behaviour policy for ``settings.traj_len`` steps of the scene ``seed``, with the
+    label policy's action at every step: the trajectory's arrays, and the behaviour policy."""
     env = gym.make(settings.env_id, **_env_kwargs(settings))
     rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
     behaviour = ExploringExpert.behaviour(rng)
@@ -104,26 +131,7 @@ def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tu
         arrays["task_success"][t] = info["task_success"]
         arrays["task_timeout"][t] = info["task_timeout"]
     env.close()
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    data = buffer.getvalue()
-    record = {
-        "index": index,
-        "file": f"traj_{index:06d}.npz",
-        "seed": seed,
-        "length": t_len,
-        "tasks": int(arrays["task_index"][-1]) + 1,
-        "successes": int(arrays["task_success"].sum()),
-        "behaviour": {
-            "keep_ratio": behaviour.keep_ratio,
-            "noise_start": behaviour.noise_start,
-            "noise_end": behaviour.noise_end,
-            "noise_decay_steps": behaviour.noise_decay_steps,
-        },
-        "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
-        "sha256": hashlib.sha256(data).hexdigest(),
-    }
-    return data, record
+    return arrays, behaviour
 
 
 def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
