@@ -4,8 +4,9 @@ Both experts are privileged agents: they read ``info["privileged"]``, so the env
 ``privileged=True``. They follow the agent interface of ``con-bench evaluate``: ``reset()`` at the
 start of each stream, then ``act(observation, info)`` every step.
 
-- ``OracleExpert`` knows the whole scene and follows an exact shortest path: its steps per task
-  equal the task's ``shortest_path_length``.
+- ``OracleExpert`` knows the whole scene and follows a shortest path: on ConMaze its steps per task
+  equal the task's ``shortest_path_length``; on ConRoom, whose lattice idealises the continuous
+  motion, it steers the real pose by the true map (``FieldSteerer``).
 - ``ExploringExpert`` knows only what its camera has shown it (``visible_cells``): it goes straight
   to the goal when it remembers where the goal is, and otherwise to the nearest unexplored cell,
   with unknown cells costing extra. ``keep_ratio`` and the random-action noise schedule make it the
