@@ -39,7 +39,7 @@ def _env_image_kwargs(args: argparse.Namespace) -> dict:
 
 def _rollout(args: argparse.Namespace) -> int:
     env = gym.make(args.env, max_steps=args.steps, privileged=True, **_env_image_kwargs(args))
-    agent = EXPERTS[args.agent]()
+    agent = EXPERTS[args.agent](seed=args.seed)  # seeded: the same command prints the same tasks
     with tqdm(
         total=args.steps, desc=f"{args.agent} on {args.env} seed {args.seed}", unit="step", file=sys.stderr
     ) as bar:
@@ -198,7 +198,6 @@ def _submit(args: argparse.Namespace) -> int:
 
 def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
     from con_bench.leaderboard import rank
-    from con_bench.splits import OFFICIAL
 
     blocks = []
     for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):

@@ -19,7 +19,7 @@ from pathlib import Path
 import jsonschema
 
 from con_bench.results import load_results, read_json, write_bytes_atomic, write_json_atomic
-from con_bench.scoring import score
+from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.splits import official_protocol
 
 SCHEMA_VERSION = 1
@@ -50,7 +50,8 @@ def check_results(results: dict, origin: str) -> None:
     if not results["complete"] or results.get("error"):
         raise LeaderboardError(f"{origin}: the run is incomplete ({results.get('error') or 'streams missing'})")
     _check_streams(results, origin, official.steps, official.task_max_steps)
-    rescored = score(results["tasks"], results["seeds"], official.steps, results["curves"].get("context_bin", 500))
+    context_bin = results["curves"].get("context_bin", DEFAULT_CONTEXT_BIN)
+    rescored = score(results["tasks"], results["seeds"], official.steps, context_bin)
     for part in ("summary", "curves"):
         if rescored[part] != results[part]:
             field = _first_difference(rescored[part], results[part], part)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from con_bench.scoring import REVISIT_GROUPS
+
 CONTEXT_PLOTS = (
     ("success_rate", "success rate", "success_vs_context.png"),
     ("steps_to_goal", "steps to goal", "steps_vs_context.png"),
@@ -70,7 +72,7 @@ def plot_runs(runs: list[dict], out_dir: str | Path) -> list[Path]:
     for results in runs:
         groups = results["curves"]["by_prior_visits"]
         _line_with_band(ax, [g["prior_visits"] for g in groups], groups, "steps_to_goal", _label(results))
-    ax.set_xticks(range(5), ["0", "1", "2", "3", "4+"])
+    ax.set_xticks(range(REVISIT_GROUPS), [*map(str, range(REVISIT_GROUPS - 1)), f"{REVISIT_GROUPS - 1}+"])
     ax.set_xlabel("earlier successful visits to the same goal in the stream")
     ax.set_ylabel("steps to goal")
     ax.set_title(f"revisit gain — {envs}")

@@ -11,6 +11,26 @@ def test_rollout_prints_tasks_and_summary(capsys):
     assert "tasks finished" in out and "success rate" in out
 
 
+def test_rollout_is_reproducible(capsys, monkeypatch):
+    """The expert's own random draws are seeded from --seed, so the same command prints the same tasks."""
+    import con_bench.cli as cli
+    from con_bench.experts import ExploringExpert
+
+    seeds = []
+
+    class Recording(ExploringExpert):
+        def __init__(self, seed=None):
+            seeds.append(seed)
+            super().__init__(noise_start=0.5, noise_end=0.5, seed=seed)  # noisy: every run draws
+
+    monkeypatch.setitem(cli.EXPERTS, "exploring", Recording)
+    outputs = []
+    for _ in range(2):
+        assert main(["rollout", "--steps", "300", "--seed", "3"]) == 0
+        outputs.append(capsys.readouterr().out)
+    assert seeds == [3, 3] and outputs[0] == outputs[1]
+
+
 def test_rollout_with_the_oracle_is_perfect(capsys):
     assert main(["rollout", "--agent", "oracle", "--steps", "400"]) == 0
     assert "success rate 1.000" in capsys.readouterr().out

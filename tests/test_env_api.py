@@ -113,3 +113,17 @@ def test_vector_env_via_make_vec():
         envs.step(np.full(8, 5))
     with pytest.raises(ValueError, match="8 integers"):
         envs.step(np.zeros(3, dtype=int))
+
+
+def test_an_old_privileged_scene_never_sees_the_next_maze():
+    env = ConMazeEnv(privileged=True)
+    _, info = env.reset(seed=1)
+    scene = info["privileged"]["scene"]
+    next_state, distances = scene.nav_graph.next_state.copy(), scene.goal_distance.copy()
+    layout = scene.layout
+    for seed in range(2, 6):  # the next mazes reuse the env's buffers
+        env.reset(seed=seed)
+    assert scene.layout is layout
+    assert np.array_equal(scene.nav_graph.next_state, next_state)
+    assert np.array_equal(scene.goal_distance, distances)
+    assert not scene.goal_distance.flags.writeable and not scene.nav_graph.next_state.flags.writeable

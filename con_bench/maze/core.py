@@ -160,7 +160,7 @@ class ConMazeCore:
         layout = self.layouts[b]
         nav = NavGraph(
             state_cell=read_only(self.state_cell),
-            next_state=read_only(self.next_pose[b]),
+            next_state=read_only(self.next_pose[b].copy()),  # copies: the slot is reused by the next maze
             free_next_state=read_only(self.free_next_pose),
             entered_cell=read_only(self.entered_cell),
             move_actions=(MOVE_FORWARD, TURN_LEFT, TURN_RIGHT),
@@ -168,7 +168,7 @@ class ConMazeCore:
         )
         return PrivilegedScene(
             nav_graph=nav,
-            goal_distance=read_only(self.goal_distance[b]),
+            goal_distance=read_only(self.goal_distance[b].copy()),
             blocked_cells=read_only(layout.walls.ravel()),
             object_cells={int(g): (int(c),) for g, c in zip(layout.landmark_ids, layout.landmark_cells)},
             layout=layout,

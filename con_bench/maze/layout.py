@@ -178,7 +178,7 @@ def _draw_appearance(rng: np.random.Generator) -> tuple[str, np.ndarray, np.ndar
     else:  # diagonal
         mask = ((u + v) // 3) % 2 == 0
     texture = np.where(mask[..., None], accent, base)
-    # A little fixed-seed grain so plain walls still show motion parallax.
+    # Per-texel grain from the maze's own generator, so that plain walls still show motion as the view moves.
     texture = texture * rng.uniform(0.9, 1.1, size=(t, t, 1))
     texture = np.clip(texture, 0, 255).astype(np.uint8)
     floor_rgb = _hsv_to_rgb8(float(rng.uniform()), rng.uniform(0.05, 0.3), rng.uniform(0.3, 0.5))

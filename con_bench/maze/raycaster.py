@@ -3,8 +3,8 @@
 One call renders N views at once (any mix of mazes and poses): a DDA ray march per image column
 finds the wall hit, walls are textured and shaded by side and distance, and landmarks are drawn as
 billboard sprites clipped against the per-column wall depth, so walls occlude them. Everything is
-numpy over all rays of all views together; the env caches each rendered pose (see core.py), so this
-runs once per newly visited pose, not once per step.
+numpy over all rays of all views together; the env renders every pose on a free cell once, when
+the maze is loaded (see core.py), so a step never calls it.
 
 Coordinates are (row, col) in cell units; a cell's centre is (r + 0.5, c + 0.5).
 """

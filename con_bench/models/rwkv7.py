@@ -1,7 +1,8 @@
 """RWKV-7 ("Goose") in pure PyTorch: time mix, channel mix, and the blocks that stack them.
 
-Faithful to BlinkDL's reference formulation (shared/REFERENCE.md §5). Per layer and head, the WKV
-state H is a (K x V) matrix (key rows, value columns, the layout flash-linear-attention uses):
+Faithful to BlinkDL's reference formulation (the RWKV-7 "Goose" paper and its reference code).
+Per layer and head, the WKV state H is a (K x V) matrix (key rows, value columns, the layout
+flash-linear-attention uses):
 
     H_t = diag(d_t) H_{t-1} + b_t (a_t^T H_{t-1}) + k_t v_t^T,    y_t = H_t^T r_t
 
