@@ -31,7 +31,7 @@ import pybullet
 from con_bench.datasets import GenerateSettings, record_trajectory
 from con_bench.room.core import FAR
 from con_bench.room.env import ConRoomEnv
-from con_bench.room.navigation import HEADING_STEP, MOVE_AHEAD, MOVE_BACK, heading_yaw, move_target
+from con_bench.room.navigation import HEADING_STEP, MOVE_BACKWARD, MOVE_FORWARD, heading_yaw, move_target
 from con_bench.room.scene import HouseScene
 
 
@@ -57,7 +57,7 @@ def naive_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> f
         start = time.perf_counter()
         for a in actions:
             a = int(a)
-            if a in (MOVE_AHEAD, MOVE_BACK):
+            if a in (MOVE_FORWARD, MOVE_BACKWARD):
                 nx, ny = move_target(x, y, heading, a)
                 if not scene.collides(nx, ny):
                     x, y = nx, ny

@@ -36,7 +36,7 @@ class FieldSteerer:
         self._steering: CellSteering | None = None
         self._key = None
         self._field: np.ndarray | None = None
-        self._blocked_moves: tuple | None = None  # (x, y), headings whose move ahead collided there
+        self._blocked_moves: tuple | None = None  # (x, y), headings whose move forward collided there
 
     def act(
         self,
@@ -69,9 +69,9 @@ class FieldSteerer:
         avoid = self._blocked_moves[1]
         while True:
             action = steering.action(pose, self._field, np.isfinite(cell_cost), avoid)
-            if action != dynamics.move_ahead or dynamics.step(pose, action) != pose:
+            if action != dynamics.move_forward or dynamics.step(pose, action) != pose:
                 return action
-            avoid.add(heading)  # the move ahead collides here: pick the next best heading
+            avoid.add(heading)  # the move forward collides here: pick the next best heading
 
 
 def cells_of(nav: NavGraph, states: np.ndarray) -> np.ndarray:

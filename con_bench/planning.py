@@ -45,7 +45,7 @@ class PoseDynamics(Protocol):
     """An env's exact motion model, for envs whose poses (x, y, heading index) are continuous
     (ConRoom), with the grid geometry that ``CellSteering`` steers by."""
 
-    move_ahead: int  # the action that moves along the heading
+    move_forward: int  # the action that moves along the heading
     heading_step: Mapping[int, int]  # turn action -> change of heading index
     num_headings: int  # heading index h points at yaw(h)
     cell_size: float  # metres per grid cell; cell = row * columns + column, row from y, column from x
@@ -86,6 +86,18 @@ class PrivilegedScene:
             if states is not None:
                 mask[states] = True
         return mask
+
+
+UNREACHABLE = np.iinfo(np.int32).max  # goal-distance tables: no path
+
+
+def goal_distance_table(distance: np.ndarray, stop_cost: int) -> np.ndarray:
+    """int32 actions to success from float ``distance`` (``distances_to``): rounded to whole
+    actions, plus ``stop_cost`` (1 where the env requires a stop action), UNREACHABLE where inf."""
+    table = np.full(np.shape(distance), UNREACHABLE, dtype=np.int32)
+    finite = np.isfinite(distance)
+    table[finite] = np.rint(distance[finite]).astype(np.int32) + stop_cost
+    return table
 
 
 def read_only(array: np.ndarray) -> np.ndarray:
@@ -270,7 +282,7 @@ class CellSteering:
         if not np.isfinite(total[best]):
             return None
         if best == heading:
-            return dyn.move_ahead
+            return dyn.move_forward
         return self.turn_towards(heading, best)
 
     def turns(self, heading: int, targets: np.ndarray) -> np.ndarray:

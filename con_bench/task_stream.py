@@ -13,6 +13,7 @@ Envs decide what counts as reaching a goal; the stream only counts.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +78,29 @@ class TaskStreams:
         self.task_index[b] += 1
         self.task_step[b] = 0
         return int(self.goal[b])
+
+    def info(self, goal_text: Sequence[str], success: np.ndarray, timeout: np.ndarray, b: int | None = None) -> dict:
+        """The public info dict (``PUBLIC_INFO_KEYS``): of stream ``b`` as Python scalars, or of all
+        streams as (B,) arrays when ``b`` is None. ``goal_text`` is indexed by goal id."""
+        if b is None:
+            return {
+                "goal_text": np.asarray(goal_text, dtype=object)[self.goal],
+                "task_index": self.task_index.copy(),
+                "task_step": self.task_step.copy(),
+                "task_success": success,
+                "task_timeout": timeout,
+                "shortest_path_length": self.shortest_path_length.copy(),
+                "stream_step": self.step_count.copy(),
+            }
+        return {
+            "goal_text": goal_text[self.goal[b]],
+            "task_index": int(self.task_index[b]),
+            "task_step": int(self.task_step[b]),
+            "task_success": bool(success[b]),
+            "task_timeout": bool(timeout[b]),
+            "shortest_path_length": int(self.shortest_path_length[b]),
+            "stream_step": int(self.step_count[b]),
+        }
 
     def step(self, reached: np.ndarray, stepped: np.ndarray | None = None) -> StreamStep:
         """Count one step of the streams selected by the bool mask ``stepped`` (all when None);

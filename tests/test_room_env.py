@@ -13,7 +13,7 @@ from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
 from con_bench.room.collision import HouseCollision
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.layout import generate_house
-from con_bench.room.navigation import MOVE_AHEAD, MOVE_BACK, STOP, TURN_LEFT, TURN_RIGHT_SMALL, footprint_distance
+from con_bench.room.navigation import MOVE_BACKWARD, MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT_SMALL, footprint_distance
 from con_bench.room.scene import HouseScene
 from con_bench.task_stream import PUBLIC_INFO_KEYS
 from tests.room_houses import two_rooms_no_door
@@ -168,15 +168,15 @@ def test_houses_use_the_whole_vocabulary():
 def test_collisions_leave_the_agent_in_place():
     env = ConRoomEnv()
     env.reset(seed=0, options={"layout": two_rooms_no_door(), "pose": (3.6, 2.0, 0)})
-    env.step(MOVE_AHEAD)  # 3.8: the cylinder (r = 0.2) would cut the wall face at 3.95
+    env.step(MOVE_FORWARD)  # 3.8: the cylinder (r = 0.2) would cut the wall face at 3.95
     assert (env.x, env.y) == (3.6, 2.0)
-    env.step(MOVE_BACK)
+    env.step(MOVE_BACKWARD)
     assert env.x == pytest.approx(3.4) and env.y == pytest.approx(2.0)
     env.step(TURN_LEFT)
     assert env.heading == 5
     env.step(TURN_RIGHT_SMALL)
     assert env.heading == 4
-    env.step(MOVE_AHEAD)  # at 24 degrees
+    env.step(MOVE_FORWARD)  # at 24 degrees
     assert env.x == pytest.approx(3.4 + 0.2 * np.cos(np.radians(24)))
     assert env.y == pytest.approx(2.0 + 0.2 * np.sin(np.radians(24)))
     env.close()

@@ -26,13 +26,12 @@ from con_bench.maze.layout import (
     generate_layout,
 )
 from con_bench.maze.raycaster import MazeRenderer
-from con_bench.planning import NavGraph, PrivilegedScene, distances_to, read_only
+from con_bench.planning import UNREACHABLE, NavGraph, PrivilegedScene, distances_to, goal_distance_table, read_only
 from con_bench.task_stream import StreamStep, TaskStreams
 
 ACTION_NAMES = ("move_forward", "turn_left", "turn_right", "stop")
 MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, STOP = range(4)
 GOAL_TEXT = tuple(f"go to the {lm.name}" for lm in LANDMARKS)
-UNREACHABLE = np.iinfo(np.int32).max
 
 NUM_CELLS = GRID_SIZE * GRID_SIZE
 NUM_POSES = NUM_CELLS * NUM_HEADINGS
@@ -127,12 +126,8 @@ class ConMazeCore:
         self.next_pose[b, :, MOVE_FORWARD] = np.where(blocked, np.arange(NUM_POSES), forward)
         targets = self.state_cell[None, :] == layout.landmark_cells[:, None]
         dist = distances_to(self.next_pose[b], targets)  # (L, P)
-        reachable = np.isfinite(dist)
-        stop_cost = 1 if self.require_stop else 0
-        table = np.full(dist.shape, UNREACHABLE, dtype=np.int32)
-        table[reachable] = dist[reachable].astype(np.int32) + stop_cost
         self.goal_distance[b] = UNREACHABLE
-        self.goal_distance[b, layout.landmark_ids] = table
+        self.goal_distance[b, layout.landmark_ids] = goal_distance_table(dist, 1 if self.require_stop else 0)
 
     def _render_all_views(self, indices: np.ndarray) -> None:
         """Render every pose on a free cell of the given mazes, in chunks that bound the memory."""

@@ -7,24 +7,16 @@ documented in docs/envs.md.
 
 from __future__ import annotations
 
-from typing import Any
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector.utils import batch_space
 
+from con_bench.env_contract import check_render_mode, image_shape, invalid_action_error
 from con_bench.maze.core import ACTION_NAMES, GOAL_TEXT, ConMazeCore
 from con_bench.maze.layout import NUM_LANDMARKS
 from con_bench.task_stream import PUBLIC_INFO_KEYS  # noqa: F401  (re-exported)
-
-
-def _image_shape(image_size: int | tuple[int, int]) -> tuple[int, int]:
-    if isinstance(image_size, (int, np.integer)):
-        return int(image_size), int(image_size)
-    height, width = image_size
-    return int(height), int(width)
 
 
 def _observation_space(height: int, width: int) -> spaces.Dict:
@@ -46,16 +38,10 @@ def _build_core(
     require_stop: bool = False,
     privileged: bool = False,
 ) -> ConMazeCore:
-    if render_mode is not None and render_mode != "rgb_array":
-        raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+    check_render_mode(render_mode)
     return ConMazeCore(
-        num_mazes, _image_shape(image_size), fov_degrees, task_max_steps, max_steps, require_stop, privileged
+        num_mazes, image_shape(image_size), fov_degrees, task_max_steps, max_steps, require_stop, privileged
     )
-
-
-def invalid_action_error(action: Any, num_actions: int) -> ValueError:
-    names = ", ".join(f"{i}={name}" for i, name in enumerate(ACTION_NAMES[:num_actions]))
-    return ValueError(f"invalid action {action!r} for ConMaze action space Discrete({num_actions}) ({names})")
 
 
 class ConMazeEnv(gym.Env):
@@ -108,7 +94,7 @@ class ConMazeEnv(gym.Env):
         if self._core.layouts[0] is None:
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
-            raise invalid_action_error(action, self._core.num_actions)
+            raise invalid_action_error("ConMaze", action, self.action_names)
         self._action[0] = int(action)
         outcome = self._core.step(self._action, [self.np_random])
         info = self._info(outcome.task_success, outcome.task_timeout)
@@ -130,16 +116,7 @@ class ConMazeEnv(gym.Env):
         return {"image": self._core.images(self._all)[0], "goal": int(self._core.streams.goal[0])}
 
     def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict:
-        streams = self._core.streams
-        info = {
-            "goal_text": GOAL_TEXT[streams.goal[0]],
-            "task_index": int(streams.task_index[0]),
-            "task_step": int(streams.task_step[0]),
-            "task_success": bool(success[0]),
-            "task_timeout": bool(timeout[0]),
-            "shortest_path_length": int(streams.shortest_path_length[0]),
-            "stream_step": int(streams.step_count[0]),
-        }
+        info = self._core.streams.info(GOAL_TEXT, success, timeout, b=0)
         if self.privileged:
             info["privileged"] = self._core.privileged(0)
         return info
@@ -171,7 +148,6 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         self._rngs: list[np.random.Generator] = []
         self._all = np.arange(num_envs)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
-        self._goal_text = np.array(GOAL_TEXT, dtype=object)
 
     @property
     def core(self) -> ConMazeCore:
@@ -203,7 +179,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         bad &= ~self._needs_reset
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise invalid_action_error(actions[i], self._core.num_actions)
+            raise invalid_action_error("ConMaze", actions[i], self.action_names)
 
         resetting = self._needs_reset.copy()
         if resetting.any():
@@ -229,16 +205,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         return {"image": self._core.images(self._all), "goal": self._core.streams.goal.copy()}
 
     def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict:
-        streams = self._core.streams
-        info = {
-            "goal_text": self._goal_text[streams.goal],
-            "task_index": streams.task_index.copy(),
-            "task_step": streams.task_step.copy(),
-            "task_success": success,
-            "task_timeout": timeout,
-            "shortest_path_length": streams.shortest_path_length.copy(),
-            "stream_step": streams.step_count.copy(),
-        }
+        info = self._core.streams.info(GOAL_TEXT, success, timeout)
         if self.privileged:
             info["privileged"] = np.empty(self.num_envs, dtype=object)
             for b in range(self.num_envs):

@@ -16,13 +16,13 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order
 
-from con_bench.planning import CellSteering, NavGraph, PrivilegedScene, distances_to, read_only
+from con_bench.planning import CellSteering, NavGraph, PrivilegedScene, distances_to, goal_distance_table, read_only
 from con_bench.room.collision import HouseCollision
 from con_bench.room.layout import GRID, NUM_HEADINGS, HouseLayout
 from con_bench.room.navigation import (
     HEADING_STEP,
-    MOVE_AHEAD,
-    MOVE_BACK,
+    MOVE_BACKWARD,
+    MOVE_FORWARD,
     STOP,
     TURN_LEFT,
     TURN_LEFT_SMALL,
@@ -36,12 +36,11 @@ from con_bench.room.navigation import (
 from con_bench.room.raster import Camera, Rasteriser, id_counts
 from con_bench.room.scene import HouseScene, floor_texture, raster_scene
 
-UNREACHABLE = np.iinfo(np.int32).max
 RENDERERS = ("raster", "tiny", "egl")
 PLAN_MARGIN = 0.1  # planners aim this much inside the success distance: the real pose is off-centre
 FAR = 30.0  # metres: depth beyond this is clipped
 VIEW_MARGIN = 0.05  # a success pose must show the instance this far (share of the frame) inside the border
-MOVE_ACTIONS = (MOVE_AHEAD, MOVE_BACK, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL)
+MOVE_ACTIONS = (MOVE_FORWARD, MOVE_BACKWARD, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL)
 
 
 class GoalDistances:
@@ -60,14 +59,12 @@ class GoalDistances:
     def __getitem__(self, goal: int) -> np.ndarray:
         goal = int(goal)
         if goal not in self._cache:
-            table = np.full(len(self._next_state), UNREACHABLE, dtype=np.int32)
+            mask = np.zeros(len(self._next_state), dtype=bool)
             states = self._goal_states.get(goal)
-            if states is not None and len(states):
-                mask = np.zeros(len(self._next_state), dtype=bool)
+            if states is not None:
                 mask[states] = True
-                dist = distances_to(self._next_state, mask, self._step_cost)
-                finite = np.isfinite(dist)
-                table[finite] = np.rint(dist[finite]).astype(np.int32) + self._stop_cost
+            dist = distances_to(self._next_state, mask, self._step_cost)  # inf everywhere without states
+            table = goal_distance_table(dist, self._stop_cost)
             table.flags.writeable = False
             self._cache[goal] = table
         return self._cache[goal]
@@ -77,7 +74,7 @@ class RoomDynamics:
     """ConRoom's exact motion model over poses (x, y, heading index), and the grid geometry that
     planners need to steer by it. Self-contained: it holds one house's collision shapes."""
 
-    move_ahead = MOVE_AHEAD
+    move_forward = MOVE_FORWARD
     heading_step = HEADING_STEP  # turn action -> change of heading index
     num_headings = NUM_HEADINGS
     cell_size = GRID
@@ -89,7 +86,7 @@ class RoomDynamics:
     def step(self, pose: tuple, action: int) -> tuple:
         """The pose ``action`` leads to; a move that would collide leaves the agent in place."""
         x, y, heading = pose
-        if action in (MOVE_AHEAD, MOVE_BACK):
+        if action in (MOVE_FORWARD, MOVE_BACKWARD):
             nx, ny = move_target(x, y, heading, action)
             if self.cell_of(nx, ny) < 0 or self.collision.collides(nx, ny):
                 return pose

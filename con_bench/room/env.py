@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from con_bench.env_contract import check_render_mode, image_shape, invalid_action_error
 from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
 from con_bench.room.core import FAR, RENDERERS, House
 from con_bench.room.layout import NUM_HEADINGS, ROOM_COUNTS, HouseLayout, generate_house
@@ -70,13 +71,12 @@ class ConRoomEnv(gym.Env):
         min_visible_fraction: float = 0.001,
         min_goal_distance: float = 4.0,
     ):
-        if render_mode is not None and render_mode != "rgb_array":
-            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        check_render_mode(render_mode)
         if renderer not in RENDERERS:
             raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
         if num_rooms is not None and not 1 <= num_rooms <= max(ROOM_COUNTS):
             raise ValueError(f"num_rooms must be in 1..{max(ROOM_COUNTS)} or None, got {num_rooms}")
-        height, width = (int(image_size), int(image_size)) if np.isscalar(image_size) else map(int, image_size)
+        height, width = image_shape(image_size)
         self.render_mode = render_mode
         self.camera = Camera(width, height, vertical_fov_degrees, camera_height, camera_pitch_degrees)
         self.depth = depth
@@ -127,7 +127,8 @@ class ConRoomEnv(gym.Env):
         self._render()
         self.streams.restart(0)
         self._begin_task()
-        return self._observation(), self._info(False, False)
+        none = np.zeros(1, dtype=bool)
+        return self._observation(), self._info(none, none)
 
     def _load_house(self, layout: HouseLayout, options: dict) -> None:
         """Build ``layout``'s house and draw the start pose (or take ``options["pose"]``)."""
@@ -189,10 +190,7 @@ class ConRoomEnv(gym.Env):
         if self.house is None:
             raise RuntimeError("call reset() before step()")
         if not self.action_space.contains(action):
-            names = ", ".join(f"{i}={name}" for i, name in enumerate(self.action_names))
-            raise ValueError(
-                f"invalid action {action!r} for ConRoom action space Discrete({self.num_actions}) ({names})"
-            )
+            raise invalid_action_error("ConRoom", action, self.action_names)
         action = int(action)
         self.x, self.y, self.heading = self.house.dynamics.step((self.x, self.y, self.heading), action)
         self._render()
@@ -202,7 +200,7 @@ class ConRoomEnv(gym.Env):
         outcome = self.streams.step(np.array([reached]))
         if outcome.task_ended[0]:
             self._begin_task()
-        info = self._info(bool(outcome.task_success[0]), bool(outcome.task_timeout[0]))
+        info = self._info(outcome.task_success, outcome.task_timeout)
         return self._observation(), float(outcome.task_success[0]), False, bool(outcome.truncated[0]), info
 
     def _render(self) -> None:
@@ -266,17 +264,8 @@ class ConRoomEnv(gym.Env):
         """Cells the camera sees now (see ``House.visible_cells``)."""
         return self.house.visible_cells(self.x, self.y, self.heading, self.depth_image, stride)
 
-    def _info(self, success: bool, timeout: bool) -> dict[str, Any]:
-        s = self.streams
-        info = {
-            "goal_text": GOAL_TEXT[s.goal[0]],
-            "task_index": int(s.task_index[0]),
-            "task_step": int(s.task_step[0]),
-            "task_success": success,
-            "task_timeout": timeout,
-            "shortest_path_length": int(s.shortest_path_length[0]),
-            "stream_step": int(s.step_count[0]),
-        }
+    def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict[str, Any]:
+        info = self.streams.info(GOAL_TEXT, success, timeout, b=0)
         if self.privileged:
             lat = self.house.lattice
             cell = lat.cell_of(self.x, self.y)

@@ -5,7 +5,7 @@ The agent's position is continuous but its heading is always a multiple of 6 deg
 quantises position to the 0.2 m floor-plan grid (``GRID``) and keeps all 60 headings: a state is
 ``cell * 60 + heading``. A cell is blocked when the agent's cylinder at its centre collides
 (``HouseCollision`` decides); the real agent may stand in a blocked cell near its edge, so moves out of
-blocked cells are allowed. From a cell centre, "move ahead" and "move back" lead to the cell holding the
+blocked cells are allowed. From a cell centre, "move_forward" and "move_backward" lead to the cell holding the
 point 0.2 m away along the heading (staying put if that cell is blocked or off the grid), turns
 change the heading by 1 or 5 steps. Every action costs 1, except a move the lattice rounds into a
 diagonal cell (0.28 m away): it costs sqrt(2), the real moves of 0.2 m that distance takes.
@@ -22,14 +22,14 @@ import numpy as np
 from con_bench.room.collision import HouseCollision
 from con_bench.room.layout import GRID, NUM_HEADINGS, HouseLayout
 
-MOVE_AHEAD, MOVE_BACK, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL, STOP = range(7)
-ACTION_NAMES = (
-    "move_ahead",
-    "move_back",
-    "rotate_left",
-    "rotate_right",
-    "rotate_left_small",
-    "rotate_right_small",
+MOVE_FORWARD, MOVE_BACKWARD, TURN_LEFT, TURN_RIGHT, TURN_LEFT_SMALL, TURN_RIGHT_SMALL, STOP = range(7)
+ACTION_NAMES = (  # ConMaze's scheme: move_*, turn_*, stop
+    "move_forward",
+    "move_backward",
+    "turn_left",
+    "turn_right",
+    "turn_left_small",
+    "turn_right_small",
     "stop",
 )
 MOVE_DISTANCE = 0.2
@@ -42,7 +42,7 @@ def heading_yaw(heading: int) -> float:
 
 
 def move_target(x: float, y: float, heading: int, action: int) -> tuple[float, float]:
-    sign = 1.0 if action == MOVE_AHEAD else -1.0
+    sign = 1.0 if action == MOVE_FORWARD else -1.0
     yaw = heading_yaw(heading)
     return x + sign * MOVE_DISTANCE * math.cos(yaw), y + sign * MOVE_DISTANCE * math.sin(yaw)
 
@@ -59,7 +59,7 @@ class Lattice:
         self.blocked = collision.collides_many(self.centres)
         self.state_cell, self.free_next_state, self.entered_cell = self._free_graph()
         self.next_state = self.free_next_state.copy()
-        moves = [MOVE_AHEAD, MOVE_BACK]
+        moves = [MOVE_FORWARD, MOVE_BACKWARD]
         entered = self.entered_cell[:, moves]
         stuck = (entered < 0) | self.blocked[np.maximum(entered, 0)]
         states = np.arange(len(self.state_cell))
@@ -89,7 +89,7 @@ class Lattice:
         yaw = heading * HEADING_RADIANS
         next_state = np.repeat(states[:, None], self.num_actions, axis=1)
         entered = np.full((len(states), self.num_actions), -1, dtype=np.int64)
-        for action, sign in ((MOVE_AHEAD, 1.0), (MOVE_BACK, -1.0)):
+        for action, sign in ((MOVE_FORWARD, 1.0), (MOVE_BACKWARD, -1.0)):
             x = self.centres[cell, 0] + sign * MOVE_DISTANCE * np.cos(yaw)
             y = self.centres[cell, 1] + sign * MOVE_DISTANCE * np.sin(yaw)
             col, row = np.floor(x / GRID).astype(np.int64), np.floor(y / GRID).astype(np.int64)
