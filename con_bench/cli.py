@@ -7,19 +7,18 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 from tqdm import tqdm
 
 import con_bench
 from con_bench.agent_api import AgentError
 from con_bench.experts import ExploringExpert, OracleExpert
+from con_bench.report import context_table, results_table, revisit_table, rollout_summary, task_table
 from con_bench.results import ResultsError, load_results
-from con_bench.rollout import TaskRecord, run_stream
-from con_bench.scoring import DEFAULT_CONTEXT_BIN, METRICS
+from con_bench.rollout import run_stream
+from con_bench.scoring import DEFAULT_CONTEXT_BIN
 from con_bench.splits import OFFICIAL, SPLITS, Protocol
 
 EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
-METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 
 
 def image_size_arg(text: str) -> int | tuple[int, int]:
@@ -45,86 +44,9 @@ def _rollout(args: argparse.Namespace) -> int:
     ) as bar:
         records = run_stream(env, agent, args.seed, on_step=lambda: bar.update(1))
     env.close()
-    print(_task_table(records))
-    print(_rollout_summary(records))
+    print(task_table(records))
+    print(rollout_summary(records))
     return 0
-
-
-def _task_table(records: list[TaskRecord]) -> str:
-    lines = [f"{'task':>4}  {'goal':<26} {'start':>6} {'steps':>5} {'shortest':>8}  result"]
-    for r in records:
-        result = "cut off" if r.cut_off else ("success" if r.success else "timeout")
-        lines.append(
-            f"{r.task_index:>4}  {r.goal_text:<26} {r.start_step:>6} {r.steps:>5} {r.shortest_path_length:>8}  {result}"
-        )
-    return "\n".join(lines)
-
-
-def _rollout_summary(records: list[TaskRecord]) -> str:
-    done = [r for r in records if not r.cut_off]
-    if not done:
-        return "no task finished"
-    success = np.array([r.success for r in done])
-    steps = np.array([r.steps for r in done])
-    spl = np.array([r.success * r.shortest_path_length / max(r.shortest_path_length, r.steps) for r in done])
-    first, later = steps[:1].mean(), steps[9:].mean() if len(steps) > 9 else float("nan")
-    return (
-        f"{len(done)} tasks finished ({len(records) - len(done)} cut off): success rate {success.mean():.3f}, "
-        f"mean steps {steps.mean():.1f}, SPL {spl.mean():.3f}; steps on task 0: {first:.0f}, on tasks 9+: {later:.1f}"
-    )
-
-
-def _figure(entry: dict, digits: int) -> str:
-    if entry["value"] is None:
-        return "—"
-    low, high = entry["ci"]
-    return f"{entry['value']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
-
-
-def results_table(runs: list[dict]) -> str:
-    """One row per run: the summary metrics with their 95% CIs."""
-    rows = [["agent", "env", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "tasks", "notes"]]
-    for r in runs:
-        s = r["summary"]
-        notes = []
-        if r["agent"]["privileged"]:
-            notes.append("privileged")
-        if not r["complete"]:
-            notes.append(f"incomplete ({len(r['finished_seeds'])}/{len(r['seeds'])} envs)")
-        if not r["official_protocol"]:
-            notes.append("unofficial protocol")
-        rows.append(
-            [
-                r["agent"]["name"],
-                r["env"]["id"],
-                _figure(s["success_rate"], 3),
-                _figure(s["steps_to_goal"], 1),
-                _figure(s["spl"], 3),
-                f"{s['tasks']} (+{s['cut_off_tasks']} cut off)",
-                ", ".join(notes),
-            ]
-        )
-    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-def context_table(results: dict) -> str:
-    lines = [f"by context length ({results['curves']['context_bin']}-step bins of task start):"]
-    for b in results["curves"]["by_context"]:
-        cells = "  ".join(f"{METRIC_LABELS[m]} {_figure(b[m], 3 if m != 'steps_to_goal' else 1)}" for m in METRICS)
-        lines.append(f"  {b['start']:>5}-{b['end']:<5} {b['tasks']:>5} tasks  {cells}")
-    return "\n".join(lines)
-
-
-def revisit_table(results: dict) -> str:
-    lines = ["by earlier successful visits to the same goal (revisit gain):"]
-    for g in results["curves"]["by_prior_visits"]:
-        label = f"{g['prior_visits']}{'+' if g['or_more'] else ''}"
-        cells = "  ".join(f"{METRIC_LABELS[m]} {_figure(g[m], 3 if m != 'steps_to_goal' else 1)}" for m in METRICS)
-        lines.append(f"  {label:>11} {g['tasks']:>5} tasks  {cells}")
-    return "\n".join(lines)
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -183,7 +105,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _submit(args: argparse.Namespace) -> int:
-    from con_bench.leaderboard import Leaderboard, LeaderboardError
+    from con_bench.leaderboard import Leaderboard, LeaderboardError, leaderboard_table
 
     board = Leaderboard(args.leaderboard)
     try:
@@ -196,53 +118,8 @@ def _submit(args: argparse.Namespace) -> int:
     return 0
 
 
-def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
-    from con_bench.leaderboard import rank
-
-    blocks = []
-    for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):
-        mine = [e for e in entries if e["env_id"] == env]
-        protocol = OFFICIAL.get(env)
-        title = (
-            env
-            if protocol is None
-            else (
-                f"{env}: {protocol.n_envs} test envs x {protocol.steps} steps, "
-                f"tasks capped at {protocol.task_max_steps}"
-            )
-        )
-        lines = [title]
-        for heading, group in (
-            ("ranked", [e for e in mine if not e["privileged"]]),
-            ("reference bounds (privileged, not ranked)", [e for e in mine if e["privileged"]]),
-        ):
-            if not group:
-                continue
-            rows = [["#", "agent", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]]
-            for i, e in enumerate(rank(group), start=1):
-                s = e["summary"]
-                rows.append(
-                    [
-                        str(i) if not e["privileged"] else "-",
-                        e["name"],
-                        _figure(s["success_rate"], 3),
-                        _figure(s["steps_to_goal"], 1),
-                        _figure(s["spl"], 3),
-                        e["date"],
-                        ", ".join(e["authors"]),
-                    ]
-                )
-            widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
-            lines.append(f"  {heading}:")
-            lines.extend("    " + "  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows)
-        if len(lines) == 1:
-            lines.append("  no entries")
-        blocks.append("\n".join(lines))
-    return "\n\n".join(blocks) if blocks else "the leaderboard is empty"
-
-
 def _leaderboard(args: argparse.Namespace) -> int:
-    from con_bench.leaderboard import Leaderboard, LeaderboardError
+    from con_bench.leaderboard import Leaderboard, LeaderboardError, leaderboard_table
 
     board = Leaderboard(args.leaderboard)
     try:

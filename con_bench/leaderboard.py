@@ -18,9 +18,10 @@ from pathlib import Path
 
 import jsonschema
 
+from con_bench.report import aligned, figure
 from con_bench.results import load_results, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.splits import official_protocol
+from con_bench.splits import OFFICIAL, official_protocol
 
 SCHEMA_VERSION = 1
 DEFAULT_DIR = Path("leaderboard")
@@ -208,3 +209,45 @@ def _describe_schema_error(path: Path, data: dict, error: jsonschema.ValidationE
 
 
 __all__ = ["Leaderboard", "LeaderboardError", "check_results", "make_entry", "rank"]
+
+
+def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
+    blocks = []
+    for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):
+        mine = [e for e in entries if e["env_id"] == env]
+        protocol = OFFICIAL.get(env)  # None for an env without an official protocol
+        title = (
+            env
+            if protocol is None
+            else (
+                f"{env}: {protocol.n_envs} test envs x {protocol.steps} steps, "
+                f"tasks capped at {protocol.task_max_steps}"
+            )
+        )
+        lines = [title]
+        for heading, group in (
+            ("ranked", [e for e in mine if not e["privileged"]]),
+            ("reference bounds (privileged, not ranked)", [e for e in mine if e["privileged"]]),
+        ):
+            if not group:
+                continue
+            rows = [["#", "agent", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]]
+            for i, e in enumerate(rank(group), start=1):
+                s = e["summary"]
+                rows.append(
+                    [
+                        str(i) if not e["privileged"] else "-",
+                        e["name"],
+                        figure(s["success_rate"], 3),
+                        figure(s["steps_to_goal"], 1),
+                        figure(s["spl"], 3),
+                        e["date"],
+                        ", ".join(e["authors"]),
+                    ]
+                )
+            lines.append(f"  {heading}:")
+            lines.extend(aligned(rows, indent="    "))
+        if len(lines) == 1:
+            lines.append("  no entries")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) if blocks else "the leaderboard is empty"
