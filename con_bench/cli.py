@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -15,7 +16,6 @@ from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.report import context_table, results_table, revisit_table, rollout_summary, task_table
 from con_bench.results import ResultsError, load_results
 from con_bench.rollout import run_stream
-from con_bench.scoring import DEFAULT_CONTEXT_BIN
 from con_bench.splits import OFFICIAL, SPLITS, Protocol
 
 EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
@@ -255,7 +255,16 @@ def _analyze_memory(args: argparse.Namespace) -> int:
     return 0
 
 
+def default(settings: type, name: str):
+    """A settings dataclass's default for field ``name``: argparse repeats no default."""
+    return next(f.default for f in dataclasses.fields(settings) if f.name == name)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from con_bench.datasets import LABEL_POLICIES, GenerateSettings
+    from con_bench.evaluate import EvalSettings
+    from con_bench.memory_analysis import MemorySettings
+
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -268,11 +277,25 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--steps", type=int, help="steps per environment stream (default: official)")
     evaluate.add_argument("--task-max-steps", type=int, help="step cap per task (default: official)")
     evaluate.add_argument("--seed-offset", type=int, default=0, help="skip this many seeds of the split")
-    evaluate.add_argument("--workers", type=int, default=1, help="processes running streams in parallel")
+    evaluate.add_argument(
+        "--workers", type=int, default=default(EvalSettings, "workers"), help="processes running streams in parallel"
+    )
     evaluate.add_argument("--out", help="output folder (default runs/AGENT-ENV); re-running resumes")
-    evaluate.add_argument("--step-time-limit", type=float, default=10.0, help="seconds per agent call (0: none)")
-    evaluate.add_argument("--context-bin", type=int, default=DEFAULT_CONTEXT_BIN, help="steps per context-length bin")
-    evaluate.add_argument("--batch-size", type=int, default=16, help="streams per act_batch call (batched agents)")
+    evaluate.add_argument(
+        "--step-time-limit",
+        type=float,
+        default=default(EvalSettings, "step_time_limit"),
+        help="seconds per agent call (0: none)",
+    )
+    evaluate.add_argument(
+        "--context-bin", type=int, default=default(EvalSettings, "context_bin"), help="steps per context-length bin"
+    )
+    evaluate.add_argument(
+        "--batch-size",
+        type=int,
+        default=default(EvalSettings, "batch_size"),
+        help="streams per act_batch call (batched agents)",
+    )
     evaluate.set_defaults(run=_evaluate)
 
     compare = commands.add_parser("compare", help="tabulate and plot several results.json files together")
@@ -299,11 +322,13 @@ def build_parser() -> argparse.ArgumentParser:
     gen = commands.add_parser("generate", help="write an imitation dataset of cross-episode trajectories (train split)")
     gen.add_argument("--env", default="ConMaze-v0")
     gen.add_argument("--n-envs", type=int, required=True, help="trajectories, one per train scene")
-    gen.add_argument("--traj-len", type=int, default=2000)
+    gen.add_argument("--traj-len", type=int, default=default(GenerateSettings, "traj_len"))
     gen.add_argument("--out", required=True)
-    gen.add_argument("--label-policy", choices=("explorer", "oracle"), default="explorer")
-    gen.add_argument("--workers", type=int, default=1)
-    gen.add_argument("--seed-offset", type=int, default=0, help="skip this many train scenes")
+    gen.add_argument("--label-policy", choices=LABEL_POLICIES, default=default(GenerateSettings, "label_policy"))
+    gen.add_argument("--workers", type=int, default=default(GenerateSettings, "workers"))
+    gen.add_argument(
+        "--seed-offset", type=int, default=default(GenerateSettings, "seed_offset"), help="skip this many train scenes"
+    )
     gen.add_argument("--image-size", type=image_size_arg, help="N or HxW (default: the env's own)")
     gen.set_defaults(run=_generate)
 
@@ -329,11 +354,16 @@ def build_parser() -> argparse.ArgumentParser:
         "analyze-memory", help="record the memory-state norm of recurrent agents along long streams (RSD per layer)"
     )
     memory.add_argument("agents", nargs="+", help="agent files with a recurrent memory (e.g. StateLinFormer)")
-    memory.add_argument("--env", default="ConMaze-v0")
-    memory.add_argument("--split", choices=sorted(SPLITS), default="test")
-    memory.add_argument("--n-envs", type=int, default=4, help="streams per agent")
-    memory.add_argument("--steps", type=int, default=5000, help="steps per stream")
-    memory.add_argument("--long-steps", type=int, default=20000, help="one further stream this long (0: none)")
+    memory.add_argument("--env", default=default(MemorySettings, "env_id"))
+    memory.add_argument("--split", choices=sorted(SPLITS), default=default(MemorySettings, "split"))
+    memory.add_argument("--n-envs", type=int, default=default(MemorySettings, "n_envs"), help="streams per agent")
+    memory.add_argument("--steps", type=int, default=default(MemorySettings, "steps"), help="steps per stream")
+    memory.add_argument(
+        "--long-steps",
+        type=int,
+        default=default(MemorySettings, "long_steps"),
+        help="one further stream this long (0: none)",
+    )
     memory.add_argument("--out", help="output folder (default runs/memory-ENV)")
     memory.set_defaults(run=_analyze_memory)
 
