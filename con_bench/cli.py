@@ -185,13 +185,16 @@ def _train(args: argparse.Namespace) -> int:
         print(f"con-bench train needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
         return 2
 
+    if args.old_protocol is not None:
+        print("con-bench train: --protocol is deprecated; use --memory-mode", file=sys.stderr)
+        args.memory_mode = args.memory_mode or args.old_protocol
     flags = {
         k: getattr(args, k)
         for k in (
             "data",
             "out",
             "model",
-            "protocol",
+            "memory_mode",
             "preset",
             "segment_len",
             "batch_size",
@@ -209,8 +212,8 @@ def _train(args: argparse.Namespace) -> int:
             if args.config
             else TrainConfig(**{k: v for k, v in flags.items() if v is not None})
         )
-        if config.model == "spoc" and args.protocol is None:
-            config.protocol = "stateless"
+        if config.model == "spoc" and args.memory_mode is None:
+            config.memory_mode = "stateless"
         if not config.data or not config.out:
             raise ValueError("--data and --out are required (flags or config file)")
         summary = train(config, resume=args.resume)
@@ -337,7 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--data")
     tr.add_argument("--out")
     tr.add_argument("--model", choices=("statelinformer", "spoc"))
-    tr.add_argument("--protocol", choices=("stateful", "stateless"))
+    tr.add_argument(
+        "--memory-mode",
+        choices=("stateful", "stateless"),
+        help="stateful: a segment starts from the previous segment's memory; stateless: from zero",
+    )
+    tr.add_argument("--protocol", dest="old_protocol", choices=("stateful", "stateless"), help=argparse.SUPPRESS)
     tr.add_argument("--preset", choices=("small", "paper"))
     tr.add_argument("--segment-len", type=int, help="steps per training segment (SPOC: window length, at most 100)")
     tr.add_argument("--batch-size", type=int)

@@ -2,7 +2,7 @@
 
 StateLinFormer trains on segments of long cross-episode trajectories. Each of the ``batch_size`` rows
 of a batch works through its own queue of trajectories, one ``segment_len`` segment per optimizer
-step. The two protocols differ only in the memory a segment starts from:
+step. The two memory modes (``memory_mode``) differ only in the memory a segment starts from:
 
 - ``stateful``: the detached final state of a row's segment b is the initial state of its segment
   b+1 (the paper's M_T^(b) -> M_0^(b+1)), across optimizer steps; a row's state is re-initialised
@@ -23,6 +23,7 @@ import json
 import math
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -41,7 +42,7 @@ class TrainConfig:
     data: str = ""
     out: str = ""
     model: str = "statelinformer"
-    protocol: str = "stateful"
+    memory_mode: str = "stateful"  # or "stateless": whether a segment starts from the previous one's memory
     preset: str = "small"
     # Chosen on the val split for the reference agents (docs/results.md): the paper's lr 1e-4 at batch
     # 4 plateaued early on CPU-sized budgets; 1e-3 at batch 16 beat 3e-3 at batch 16.
@@ -61,10 +62,10 @@ class TrainConfig:
         if self.model not in ADAPTERS:
             raise ValueError(f"unknown model {self.model!r}; choose from {sorted(ADAPTERS)}")
         adapter = ADAPTERS[self.model]
-        if self.protocol not in adapter.protocols:
+        if self.memory_mode not in adapter.memory_modes:
             raise ValueError(
-                f"protocol {self.protocol!r} is not available for {self.model}{adapter.protocol_note}; "
-                f"use {adapter.protocols}"
+                f"memory mode {self.memory_mode!r} is not available for {self.model}{adapter.memory_mode_note}; "
+                f"use {adapter.memory_modes}"
             )
         for name in ("segment_len", "batch_size", "epochs", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
@@ -74,12 +75,22 @@ class TrainConfig:
 
     @classmethod
     def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
-        data = json.loads(Path(path).read_text())
+        data = upgrade_config(json.loads(Path(path).read_text()), f"config file {path}")
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"config file {path}: unknown keys {sorted(unknown)}")
         return cls(**{**data, **{k: v for k, v in overrides.items() if v is not None}})
+
+
+def upgrade_config(data: dict, origin: str) -> dict:
+    """A config dict from before ``protocol`` was renamed ``memory_mode`` (the word "protocol" is
+    the evaluation's), with the new name and a deprecation message."""
+    if "protocol" in data and "memory_mode" not in data:
+        # FutureWarning: shown to users by default, unlike DeprecationWarning.
+        warnings.warn(f"{origin}: 'protocol' is deprecated, read as 'memory_mode'", FutureWarning, stacklevel=3)
+        data = {("memory_mode" if k == "protocol" else k): v for k, v in data.items()}
+    return data
 
 
 # -- what each row trains on ------------------------------------------------------------------------
@@ -169,9 +180,9 @@ def steps_for_budget(adapter: ModelAdapter, epochs: int, world: int, max_frames:
     return steps
 
 
-def carry_state(previous: RWKV7State, segments: list[Segment | None], protocol: str) -> RWKV7State:
+def carry_state(previous: RWKV7State, segments: list[Segment | None], memory_mode: str) -> RWKV7State:
     """The memory each row's next segment starts from (see the module docstring)."""
-    if protocol == "stateless":
+    if memory_mode == "stateless":
         return previous.reset_rows(torch.ones(len(segments), dtype=torch.bool))
     fresh = torch.tensor([s is None or s.new_trajectory for s in segments])
     return previous.reset_rows(fresh)
@@ -183,8 +194,8 @@ class ModelAdapter:
     reads, how a batch goes through the model, and the memory (if any) carried between steps. A new
     model is one new subclass in ``ADAPTERS``."""
 
-    protocols: tuple[str, ...] = ()
-    protocol_note = ""  # why a protocol is missing, for the error message
+    memory_modes: tuple[str, ...] = ()
+    memory_mode_note = ""  # why a memory mode is missing, for the error message
 
     def __init__(self, config: TrainConfig, lengths: list[int], load_task_index):
         self.config = config
@@ -211,7 +222,7 @@ class RecurrentAdapter(ModelAdapter):
     """StateLinFormer: rows read whole trajectories segment after segment; the RWKV state is carried
     between a row's segments (stateful) or zeroed for each one (stateless)."""
 
-    protocols = ("stateful", "stateless")
+    memory_modes = ("stateful", "stateless")
 
     def plan(self, epoch, rank, world):
         c = self.config
@@ -222,7 +233,10 @@ class RecurrentAdapter(ModelAdapter):
 
     def forward(self, model, batch, segments):
         logits, final = model(
-            batch["images"], batch["goals"], batch["previous"], carry_state(self.state, segments, self.config.protocol)
+            batch["images"],
+            batch["goals"],
+            batch["previous"],
+            carry_state(self.state, segments, self.config.memory_mode),
         )
         self.state = final.detach()
         return logits
@@ -237,8 +251,8 @@ class RecurrentAdapter(ModelAdapter):
 class WindowAdapter(ModelAdapter):
     """SPOC: windows of at most ``segment_len`` steps inside single tasks, no memory between them."""
 
-    protocols = ("stateless",)
-    protocol_note = " (SPOC has no recurrent memory: it trains on windows inside single tasks)"
+    memory_modes = ("stateless",)
+    memory_mode_note = " (SPOC has no recurrent memory: it trains on windows inside single tasks)"
 
     def __init__(self, config, lengths, load_task_index):
         super().__init__(config, lengths, load_task_index)
@@ -390,7 +404,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     latest = out / "latest.pt"
     if resume and latest.exists():
         saved = torch.load(latest, map_location=device, weights_only=False)
-        differ = sorted(k for k in asdict(config) if saved["config"].get(k) != asdict(config)[k])
+        saved_config = upgrade_config(saved["config"], str(latest))
+        differ = sorted(k for k in asdict(config) if saved_config.get(k) != asdict(config)[k])
         if differ or saved["data_manifest_sha256"] != data_hash:
             what = f"another config ({', '.join(differ)} differ)" if differ else "another dataset"
             raise ValueError(f"{latest} was written with {what}; start a new --out")
@@ -424,7 +439,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
         if rank != 0:
             return
         meta = dict(
-            protocol=config.protocol,
+            memory_mode=config.memory_mode,
             steps=step,
             frames=frames,
             data_manifest_sha256=data_hash,
@@ -432,7 +447,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
             train_config=asdict(config),
         )
         _save_atomic(checkpoint_payload(core, **meta), out / "model.pt")
-        write_agent_file(out, f"{config.model}-{config.protocol}")
+        write_agent_file(out, f"{config.model}-{config.memory_mode}")
         _save_atomic(
             {
                 "config": asdict(config),
@@ -455,7 +470,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
         total=total_steps,
         initial=step,
         unit="step",
-        desc=f"{config.model} {config.protocol}",
+        desc=f"{config.model} {config.memory_mode}",
         disable=not show_progress or rank != 0,
     )
     window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
@@ -525,7 +540,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
         summary["in_sync"] = _check_in_sync(core, out, rank, world)
         torch.distributed.destroy_process_group()
     if rank == 0:
-        plot_training_curve(metrics_path, out / "training_curve.png", f"{config.model} ({config.protocol})")
+        plot_training_curve(metrics_path, out / "training_curve.png", f"{config.model} ({config.memory_mode})")
         if writer is not None:
             writer.close()
     return summary

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from con_bench.cli import main
 from con_bench.datasets import GenerateSettings, generate
 from con_bench.evaluate import EvalSettings, evaluate
 from con_bench.models.policy import load_model
@@ -109,7 +110,7 @@ def test_the_training_loop_hands_each_row_its_own_previous_state(dataset, tmp_pa
         config = TrainConfig(
             data=str(dataset),
             out=str(tmp_path / protocol),
-            protocol=protocol,
+            memory_mode=protocol,
             epochs=2,
             segment_len=40,
             batch_size=2,
@@ -151,13 +152,21 @@ def test_checkpoint_round_trips_to_an_agent_that_evaluate_runs(dataset, tmp_path
         out = tmp_path / model
         train(
             TrainConfig(
-                data=str(dataset), out=str(out), model=model, protocol=protocol, epochs=1, segment_len=40, batch_size=2
+                data=str(dataset),
+                out=str(out),
+                model=model,
+                memory_mode=protocol,
+                epochs=1,
+                segment_len=40,
+                batch_size=2,
             ),
             show_progress=False,
         )
         loaded, payload = load_model(out / "model.pt")
         assert (
-            payload["kind"] == model and payload["protocol"] == protocol and len(payload["data_manifest_sha256"]) == 64
+            payload["kind"] == model
+            and payload["memory_mode"] == protocol
+            and len(payload["data_manifest_sha256"]) == 64
         )
         results = evaluate(
             EvalSettings(
@@ -196,7 +205,7 @@ def test_frames_budget_counts_labelled_frames_not_padding(dataset, tmp_path, mod
         data=str(dataset),
         out=str(tmp_path / model),
         model=model,
-        protocol=protocol,
+        memory_mode=protocol,
         segment_len=48,
         batch_size=2,
         epochs=3,
@@ -214,7 +223,7 @@ def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, 
     base = dict(
         data=str(dataset),
         model=model,
-        protocol=protocol,
+        memory_mode=protocol,
         epochs=2,
         segment_len=40,
         batch_size=2,
@@ -244,9 +253,19 @@ def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, 
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
 
 
+def test_the_old_protocol_name_still_works_with_a_deprecation_message(tmp_path, capsys):
+    (tmp_path / "c.json").write_text(json.dumps({"protocol": "stateless", "data": "d", "out": "o"}))
+    with pytest.warns(FutureWarning, match="'protocol' is deprecated"):
+        assert TrainConfig.from_file(tmp_path / "c.json").memory_mode == "stateless"
+    # The old flag: parsed into memory_mode, with a message (the run then fails on the missing data).
+    argv = ["train", "--protocol", "stateless", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert "--protocol is deprecated; use --memory-mode" in capsys.readouterr().err
+
+
 def test_bad_configs_are_refused(tmp_path):
     with pytest.raises(ValueError, match="not available for spoc"):
-        TrainConfig(data="x", out="y", model="spoc", protocol="stateful").check()
+        TrainConfig(data="x", out="y", model="spoc", memory_mode="stateful").check()
     (tmp_path / "c.json").write_text(json.dumps({"segment_len": 8, "typo": 1}))
     with pytest.raises(ValueError, match="unknown keys"):
         TrainConfig.from_file(tmp_path / "c.json")
@@ -349,7 +368,7 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
 
     # Training: the same trajectory as the trainer's adapter plans and collates it.
     seen.clear(), task_steps_seen.clear()
-    config = TrainConfig(data=str(dataset), out="-", model=kind, protocol="stateless", batch_size=1, segment_len=40)
+    config = TrainConfig(data=str(dataset), out="-", model=kind, memory_mode="stateless", batch_size=1, segment_len=40)
     lengths = [r["length"] for r in manifest["trajectories"]]
     adapter = ADAPTERS[kind](
         config, lengths, lambda: [recorded["task_index"]] + [np.zeros(n, int) for n in lengths[1:]]

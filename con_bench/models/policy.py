@@ -1,7 +1,7 @@
 """Checkpoints and the one agent wrapper every trained model uses.
 
 A checkpoint is a ``torch.save`` dict: ``kind`` ("statelinformer" or "spoc"), ``config`` (the model
-config as a dict), ``state_dict``, and training metadata (protocol, steps, frames, the data manifest's
+config as a dict), ``state_dict``, and training metadata (memory mode, steps, frames, the data manifest's
 SHA-256). ``PolicyAgent`` turns any such model into a con-bench agent: it keeps one context per
 stream (StateLinFormer's RWKV state across the whole stream; SPOC's window, cleared at each task),
 feeds back its previous action, and steps all streams of a worker at once through ``act_batch``.
@@ -141,5 +141,6 @@ def make_agent_from_checkpoint(
                 f"checkpoint {path} knows {encoder.num_goals} goals; "
                 f"{spec.env_id} has {spec.observation_space['goal'].n}"
             )
-    label = name or f"{payload['kind']}-{payload.get('protocol', 'unknown')}"
+    # Checkpoints written before the rename call the memory mode "protocol".
+    label = name or f"{payload['kind']}-{payload.get('memory_mode', payload.get('protocol', 'unknown'))}"
     return PolicyAgent(model, label, device)
