@@ -6,18 +6,17 @@ import numpy as np
 class RandomAgent:
     name = "random"
 
-    def __init__(self, num_actions: int):
-        self.num_actions = num_actions
+    def __init__(self, actions: list[int]):
+        self.actions = actions
         self.rng = np.random.default_rng(0)
 
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
 
     def act(self, observation, info) -> int:
-        return int(self.rng.integers(self.num_actions))
+        return self.actions[self.rng.integers(len(self.actions))]
 
 
 def make_agent(spec):
-    # Never the stop action: a random stop would only waste steps.
-    moves = [i for i, name in enumerate(spec.action_names) if name != "stop"]
-    return RandomAgent(len(moves))
+    # Every action but stop, wherever stop sits: a random stop would only waste steps.
+    return RandomAgent([i for i, name in enumerate(spec.action_names) if name != "stop"])
