@@ -16,7 +16,7 @@ import functools
 import numpy as np
 
 from con_bench.room.catalog import BOX, CATEGORIES, CYLINDER, FURNITURE
-from con_bench.room.layout import WALL_HEIGHT, HouseLayout, yaw_matrix
+from con_bench.room.layout import HouseLayout, yaw_matrix
 from con_bench.room.meshes import object_mesh
 
 AGENT_RADIUS = 0.2
@@ -103,7 +103,6 @@ class HouseCollision:
         self.discs = np.array(discs, dtype=np.float64).reshape(-1, 3)
         low, high = self.vertices.min(1), self.vertices.max(1)
         self.polygon_bounds = np.concatenate([low, high], axis=1)  # (P, 4)
-        self.height = WALL_HEIGHT
         for array in (self.vertices, self.edges, self.discs, self.polygon_bounds):
             array.flags.writeable = False
 

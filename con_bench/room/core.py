@@ -9,8 +9,6 @@ self-contained read-only snapshot that stays valid for its house after the env h
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import csr_matrix
@@ -30,6 +28,7 @@ from con_bench.room.navigation import (
     TURN_RIGHT_SMALL,
     Lattice,
     footprint_distance,
+    grid_cell,
     heading_yaw,
     move_target,
 )
@@ -98,10 +97,7 @@ class RoomDynamics:
     def cell_of(self, x: float, y: float) -> int:
         """The cell holding point (x, y); -1 off the grid."""
         depth, width = self.grid_shape
-        col, row = math.floor(x / GRID), math.floor(y / GRID)
-        if 0 <= col < width and 0 <= row < depth:
-            return row * width + col
-        return -1
+        return grid_cell(x, y, width, depth)
 
     def state_of(self, pose: tuple) -> int:
         return self.cell_of(pose[0], pose[1]) * NUM_HEADINGS + int(pose[2])

@@ -47,6 +47,14 @@ def move_target(x: float, y: float, heading: int, action: int) -> tuple[float, f
     return x + sign * MOVE_DISTANCE * math.cos(yaw), y + sign * MOVE_DISTANCE * math.sin(yaw)
 
 
+def grid_cell(x: float, y: float, width: int, depth: int) -> int:
+    """The cell holding point (x, y) on a grid of ``width`` x ``depth`` cells; -1 off the grid."""
+    col, row = math.floor(x / GRID), math.floor(y / GRID)
+    if 0 <= col < width and 0 <= row < depth:
+        return row * width + col
+    return -1
+
+
 class Lattice:
     """Cells and states of one house."""
 
@@ -75,10 +83,7 @@ class Lattice:
 
     def cell_of(self, x: float, y: float) -> int:
         """The cell holding point (x, y); -1 off the grid."""
-        col, row = math.floor(x / GRID), math.floor(y / GRID)
-        if 0 <= col < self.width and 0 <= row < self.depth:
-            return row * self.width + col
-        return -1
+        return grid_cell(x, y, self.width, self.depth)
 
     def state_of(self, x: float, y: float, heading: int) -> int:
         return self.cell_of(x, y) * NUM_HEADINGS + heading
