@@ -15,8 +15,8 @@ from con_bench.agent_api import AgentError
 from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.report import context_table, results_table, revisit_table, rollout_summary, task_table
 from con_bench.results import ResultsError, load_results
-from con_bench.rollout import run_stream
 from con_bench.splits import OFFICIAL, SPLITS, Protocol
+from con_bench.streams import run_stream
 
 EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
 

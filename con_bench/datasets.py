@@ -44,6 +44,7 @@ import con_bench  # noqa: F401  (registers the envs)
 from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.splits import split_seeds
+from con_bench.streams import run_streams
 
 DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
@@ -106,11 +107,10 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
     rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
     behaviour = ExploringExpert.behaviour(rng)
     label = ExploringExpert(keep_ratio=1.0) if settings.label_policy == "explorer" else OracleExpert()
-    observation, info = env.reset(seed=seed)
     behaviour.reset(seed=seed)
     label.reset(seed=seed)
     t_len = settings.traj_len
-    h, w = observation["image"].shape[:2]
+    h, w = env.observation_space["image"].shape[:2]
     arrays = {
         "images": np.empty((t_len, h, w, 3), dtype=np.uint8),
         "goals": np.empty(t_len, dtype=np.int16),
@@ -120,16 +120,21 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
         "task_success": np.empty(t_len, dtype=bool),
         "task_timeout": np.empty(t_len, dtype=bool),
     }
-    for t in range(t_len):
+
+    def act(t: int, observation: dict, info: dict) -> int:
         arrays["images"][t] = observation["image"]
         arrays["goals"][t] = observation["goal"]
         arrays["task_index"][t] = info["task_index"]
         arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
         action = behaviour.act(observation, info)
         arrays["behaviour_actions"][t] = action
-        observation, _, _, _, info = env.step(action)
+        return action
+
+    def after(t: int, action: int, info: dict) -> None:
         arrays["task_success"][t] = info["task_success"]
         arrays["task_timeout"][t] = info["task_timeout"]
+
+    run_streams(env, [seed], act, steps=t_len, on_step=after)
     env.close()
     return arrays, behaviour
 

@@ -26,10 +26,10 @@ import numpy as np
 import con_bench
 from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent
 from con_bench.results import RESULTS_FORMAT, RESULTS_FORMAT_VERSION, Journal, ResultsError, write_json_atomic
-from con_bench.rollout import TaskRecorder
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.splits import OFFICIAL, Protocol
-from con_bench.task_stream import PUBLIC_INFO_KEYS
+from con_bench.streams import run_streams
+from con_bench.task_stream import public_info
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
 PROGRESS_EVERY = 50  # steps between progress reports from worker processes
@@ -101,26 +101,6 @@ def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:
     return spec
 
 
-def per_env_infos(infos: dict, num_envs: int) -> list[dict]:
-    """A vector env's info (a dict of arrays) as one plain info dict per env."""
-    return [
-        {
-            k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i])
-            for k in infos
-            if not k.startswith("_")
-        }
-        for i in range(num_envs)
-    ]
-
-
-def public_info(info: dict, privileged: bool) -> dict:
-    """What an agent is shown of one env's info: the public keys (and the ground truth if privileged)."""
-    out = {key: info[key] for key in PUBLIC_INFO_KEYS}
-    if privileged:
-        out["privileged"] = info["privileged"]
-    return out
-
-
 def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) -> _StreamFailure:
     where = f"env seed {seeds}" if isinstance(seeds, int) else f"env seeds {seeds[0]}-{seeds[-1]} (batched)"
     return _StreamFailure(f"agent {loaded.path} failed on {where} at stream step {step}: {what}")
@@ -144,66 +124,43 @@ def _call_agent(loaded: LoadedAgent, seed: int | list[int], step: int, limit: fl
         raise _failure(loaded, seed, step, _describe(error, loaded)) from error
 
 
-def run_stream_guarded(
-    loaded: LoadedAgent,
-    env: gym.Env,
-    protocol: Protocol,
-    seed: int,
-    limit: float | None,
-    progress: Callable[[int], None],
-) -> list[dict]:
-    """One stream: the agent sees public info only, and a bad action, a raise or a hang stops it."""
-    observation, info = env.reset(seed=seed)
-    _call_agent(loaded, seed, 0, limit, lambda: loaded.reset([seed]))
-    recorder = TaskRecorder(observation, info)
-    action_space = env.action_space
-    for step in range(protocol.steps):
-        public = public_info(info, loaded.privileged)
-        action = _call_agent(loaded, seed, step, limit, lambda: loaded.agent.act(observation, public))
-        if not action_space.contains(action):
-            raise _failure(loaded, seed, step, f"returned invalid action {action!r} (action space {action_space})")
-        observation, _, terminated, truncated, info = env.step(action)
-        recorder.update(observation, info, terminated or truncated)
-        progress(1)
-        if terminated or truncated:
-            break
-    return [{"env_seed": seed, **r.to_dict()} for r in recorder.records]
+class GuardedAgent:
+    """The evaluator's ``act`` for ``streams.run_streams``: the agent sees public info only, and a
+    raise, a hang past the time limit or an invalid action stops the run with a message naming the
+    agent file, the stream(s) and the step."""
 
+    def __init__(self, loaded: LoadedAgent, seeds: list[int], limit: float | None, action_space: gym.Space):
+        self.loaded, self.limit, self.action_space = loaded, limit, action_space
+        self.seeds = list(seeds)
+        self.where = seeds[0] if len(seeds) == 1 and not loaded.batched else self.seeds
 
-def run_streams_batched(
-    loaded: LoadedAgent,
-    env_id: str,
-    protocol: Protocol,
-    seeds: list[int],
-    limit: float | None,
-    progress: Callable[[int], None],
-) -> dict[int, list[dict]]:
-    """B streams in lockstep through the env's vector form and the agent's act_batch."""
-    envs = make_eval_env(env_id, protocol, loaded.privileged, num_envs=len(seeds))
-    observations, infos = envs.reset(seed=seeds)
-    _call_agent(loaded, seeds, 0, limit, lambda: loaded.reset(seeds))
-    split = lambda obs, i: {k: v[i] for k, v in obs.items()}  # noqa: E731
-    current = per_env_infos(infos, len(seeds))
-    recorders = [TaskRecorder(split(observations, i), current[i]) for i in range(len(seeds))]
-    action_space = envs.single_action_space
-    for step in range(protocol.steps):
-        public = [public_info(info, loaded.privileged) for info in current]
-        actions = _call_agent(loaded, seeds, step, limit, lambda: loaded.agent.act_batch(observations, public))
+    def start(self) -> None:
+        """Start the agent's stream(s), under the same guard as its steps."""
+        _call_agent(self.loaded, self.where, 0, self.limit, lambda: self.loaded.reset(self.seeds))
+
+    def __call__(self, step: int, observations: dict, infos):
+        loaded, privileged = self.loaded, self.loaded.privileged
+        if not loaded.batched:
+            public = public_info(infos, privileged)
+            action = _call_agent(loaded, self.where, step, self.limit, lambda: loaded.agent.act(observations, public))
+            if not self.action_space.contains(action):
+                raise _failure(
+                    loaded, self.where, step, f"returned invalid action {action!r} (action space {self.action_space})"
+                )
+            return action
+        public = [public_info(info, privileged) for info in infos]
+        actions = _call_agent(
+            loaded, self.where, step, self.limit, lambda: loaded.agent.act_batch(observations, public)
+        )
         actions = np.asarray(actions)
-        if actions.shape != (len(seeds),) or not all(action_space.contains(a) for a in actions):
+        if actions.shape != (len(infos),) or not all(self.action_space.contains(a) for a in actions):
             raise _failure(
-                loaded, seeds, step, f"act_batch returned invalid actions {actions!r} (each in {action_space})"
+                loaded,
+                self.where,
+                step,
+                f"act_batch returned invalid actions {actions!r} (each in {self.action_space})",
             )
-        observations, _, terminations, truncations, infos = envs.step(actions)
-        current = per_env_infos(infos, len(seeds))
-        over = bool(terminations.any() or truncations.any())
-        for i, recorder in enumerate(recorders):
-            recorder.update(split(observations, i), current[i], over)
-        progress(len(seeds))
-        if over:
-            break
-    envs.close()
-    return {seed: [{"env_seed": seed, **r.to_dict()} for r in recorders[i].records] for i, seed in enumerate(seeds)}
+        return actions
 
 
 class _Runner:
@@ -216,11 +173,25 @@ class _Runner:
         self._env = None
 
     def run(self, seeds: list[int], progress: Callable[[int], None]) -> dict[int, list[dict]]:
+        """Streams of ``seeds``: together through the env's vector form for a batched agent (B streams
+        in lockstep), else one after another."""
         if self.loaded.batched:
-            return run_streams_batched(self.loaded, self.env_id, self.protocol, seeds, self.limit, progress)
-        if self._env is None:
-            self._env = make_eval_env(self.env_id, self.protocol, self.loaded.privileged)
-        return {s: run_stream_guarded(self.loaded, self._env, self.protocol, s, self.limit, progress) for s in seeds}
+            env = make_eval_env(self.env_id, self.protocol, self.loaded.privileged, num_envs=len(seeds))
+            groups = [seeds]
+        else:
+            if self._env is None:
+                self._env = make_eval_env(self.env_id, self.protocol, self.loaded.privileged)
+            env, groups = self._env, [[s] for s in seeds]
+        done = {}
+        for group in groups:
+            space = env.single_action_space if self.loaded.batched else env.action_space
+            act = GuardedAgent(self.loaded, group, self.limit, space)
+            act.start()
+            streams = run_streams(env, group, act, self.protocol.steps, lambda *_: progress(len(act.seeds)))
+            done.update({seed: [r.to_dict() for r in records] for seed, records in zip(group, streams)})
+        if self.loaded.batched:
+            env.close()
+        return done
 
 
 _worker: dict = {}

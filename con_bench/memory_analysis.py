@@ -25,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from con_bench.agent_api import AgentError, LoadedAgent, load_agent
-from con_bench.evaluate import agent_spec, make_eval_env, per_env_infos, public_info
+from con_bench.evaluate import agent_spec, make_eval_env
 from con_bench.results import write_bytes_atomic
 from con_bench.splits import OFFICIAL, Protocol
+from con_bench.streams import run_streams
+from con_bench.task_stream import public_info
 
 
 @dataclass
@@ -64,16 +66,15 @@ def load_recurrent_agent(path: Path, env_id: str, protocol: Protocol) -> LoadedA
 def record_norms(loaded: LoadedAgent, env_id: str, protocol: Protocol, seeds: list[int], progress=None) -> np.ndarray:
     """Run ``seeds`` in lockstep for ``protocol.steps`` steps; (T, L, B) memory norms after each step."""
     envs = make_eval_env(env_id, protocol, privileged=False, num_envs=len(seeds))
-    observations, infos = envs.reset(seed=seeds)
     loaded.reset(seeds)
     norms = []
-    for _ in range(protocol.steps):
-        public = [public_info(info, privileged=False) for info in per_env_infos(infos, len(seeds))]
-        actions = np.asarray(loaded.agent.act_batch(observations, public))
+
+    def act(step: int, observations: dict, infos: list[dict]) -> np.ndarray:
+        actions = np.asarray(loaded.agent.act_batch(observations, [public_info(i, privileged=False) for i in infos]))
         norms.append(np.asarray(loaded.agent.memory_norms(), dtype=np.float64))
-        observations, _, _, _, infos = envs.step(actions)
-        if progress is not None:
-            progress(len(seeds))
+        return actions
+
+    run_streams(envs, seeds, act, protocol.steps, None if progress is None else lambda *_: progress(len(seeds)))
     envs.close()
     return np.stack(norms)
 

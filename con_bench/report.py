@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from con_bench.rollout import TaskRecord
 from con_bench.scoring import METRICS, task_spl
+from con_bench.streams import TaskRecord
 
 METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 

@@ -17,20 +17,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from con_bench.streams import TASK_FIELDS
+
 RESULTS_FORMAT = "con-bench-results"
 RESULTS_FORMAT_VERSION = 1
-TASK_FIELDS = (
-    "env_seed",
-    "task_index",
-    "goal",
-    "goal_text",
-    "start_step",
-    "steps",
-    "success",
-    "timeout",
-    "shortest_path_length",
-    "cut_off",
-)
 
 
 class ResultsError(ValueError):

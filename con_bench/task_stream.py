@@ -30,6 +30,14 @@ PUBLIC_INFO_KEYS = (
 )
 
 
+def public_info(info: dict, privileged: bool) -> dict:
+    """What an agent is shown of one stream's info: the public keys (and the ground truth if privileged)."""
+    out = {key: info[key] for key in PUBLIC_INFO_KEYS}
+    if privileged:
+        out["privileged"] = info["privileged"]
+    return out
+
+
 @dataclass(frozen=True)
 class StreamStep:
     """What one step did to each stream, (B,) arrays."""

@@ -3,7 +3,7 @@ import pytest
 
 from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.maze import ConMazeEnv
-from con_bench.rollout import run_stream
+from con_bench.streams import run_stream
 
 
 @pytest.mark.parametrize("require_stop", [False, True])

@@ -6,10 +6,10 @@ import pytest
 from con_bench.agent_api import load_agent
 from con_bench.evaluate import agent_spec
 from con_bench.experts import ExploringExpert, OracleExpert
-from con_bench.rollout import run_stream
 from con_bench.room.env import ConRoomEnv
 from con_bench.room.navigation import STOP
 from con_bench.splits import official_protocol
+from con_bench.streams import run_stream
 
 
 def _records(make_agent, seeds, steps, **env_kwargs):
