@@ -3,9 +3,11 @@
 An agent file is a Python file defining ``make_agent(spec)``. It returns an object with
 
 - ``reset()`` — called once at the start of each environment stream (not at each task: memory
-  across tasks is the point). If it accepts a ``seed`` keyword, the evaluator passes the stream's
-  env seed (a batched agent accepting ``seeds`` gets every stream's seed of its group), so a
-  stochastic agent can be reproducible however streams are spread over workers;
+  across tasks is the point). If it accepts a ``seed`` keyword, the evaluator passes a seed for the
+  agent's own randomness derived from the stream (``integrity.agent_seed``: SHA-256 of a fixed tag
+  and the env seed), never the env seed itself (a batched agent accepting ``seeds`` gets one per
+  stream of its group), so a stochastic agent is reproducible however streams are spread over
+  workers, and cannot rebuild the scene from its seed;
 - ``act(observation, info) -> action`` — every step;
 - optionally ``act_batch(observations, infos) -> actions`` — steps B streams at once: ``observations``
   is a dict of batched arrays (as a Gymnasium vector env returns them), ``infos`` a list of B info
@@ -28,6 +30,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from con_bench.integrity import agent_seed
 from con_bench.splits import Protocol
 from con_bench.task_stream import PUBLIC_INFO_KEYS
 
@@ -58,12 +61,13 @@ class LoadedAgent:
     batched: bool
     reset_parameters: frozenset[str]
 
-    def reset(self, seeds: list[int]) -> None:
-        """Start the streams of ``seeds`` (one, or a batched agent's group)."""
+    def reset(self, env_seeds: list[int]) -> None:
+        """Start the streams on scenes ``env_seeds`` (one, or a batched agent's group); the agent
+        gets the derived seeds, not the scenes'."""
         if "seeds" in self.reset_parameters:
-            self.agent.reset(seeds=list(seeds))
+            self.agent.reset(seeds=[agent_seed(s) for s in env_seeds])
         elif "seed" in self.reset_parameters:
-            self.agent.reset(seed=seeds[0])
+            self.agent.reset(seed=agent_seed(env_seeds[0]))
         else:
             self.agent.reset()
 

@@ -7,18 +7,14 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import gymnasium as gym
 from tqdm import tqdm
 
 import con_bench
 from con_bench.agent_api import AgentError
-from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.report import context_table, results_table, revisit_table, rollout_summary, task_table
-from con_bench.results import ResultsError, load_results
+from con_bench.results import ResultsError, load_results, write_json_atomic
+from con_bench.rollout import EXPERTS
 from con_bench.splits import OFFICIAL, SPLITS, Protocol
-from con_bench.streams import run_stream
-
-EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
 
 
 def image_size_arg(text: str) -> int | tuple[int, int]:
@@ -37,15 +33,34 @@ def _env_image_kwargs(args: argparse.Namespace) -> dict:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    env = gym.make(args.env, max_steps=args.steps, privileged=True, **_env_image_kwargs(args))
-    agent = EXPERTS[args.agent](seed=args.seed)  # seeded: the same command prints the same tasks
-    with tqdm(
-        total=args.steps, desc=f"{args.agent} on {args.env} seed {args.seed}", unit="step", file=sys.stderr
-    ) as bar:
-        records = run_stream(env, agent, args.seed, on_step=lambda: bar.update(1))
-    env.close()
+    from con_bench.evaluate import AgentFailure
+    from con_bench.rollout import rollout_agent, rollout_expert
+    from con_bench.video import VideoError, check_video_path
+
+    who = Path(args.agent_file).name if args.agent_file else args.agent
+    try:
+        if args.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {args.steps}")
+        if args.agent_file and args.image_size is not None:
+            raise ValueError("--image-size is for the experts; an agent file gets the env's own view")
+        video = check_video_path(args.video) if args.video else None
+        with tqdm(total=args.steps, desc=f"{who} on {args.env} seed {args.seed}", unit="step", file=sys.stderr) as bar:
+            if args.agent_file:
+                records = rollout_agent(Path(args.agent_file), args.env, args.seed, args.steps, video, bar.update)
+            else:
+                records = rollout_expert(
+                    args.agent, args.env, args.seed, args.steps, video, bar.update, _env_image_kwargs(args)
+                )
+    except (AgentError, AgentFailure, VideoError, ValueError) as error:
+        print(f"con-bench rollout: {error}", file=sys.stderr)
+        if args.video and Path(args.video).exists():
+            print(f"video of the steps so far: {args.video}", file=sys.stderr)
+        return 2
     print(task_table(records))
     print(rollout_summary(records))
+    if video is not None:
+        written = video if video.exists() else video.with_suffix(".gif")
+        print(f"video: {written}")
     return 0
 
 
@@ -73,6 +88,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         step_time_limit=args.step_time_limit or None,
         context_bin=args.context_bin,
         batch_size=args.batch_size,
+        video_streams=args.video_streams,
     )
     try:
         protocol.seeds()
@@ -87,6 +103,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(context_table(results))
     print(revisit_table(results))
     print(f"results: {out / 'results.json'}  plots: {out}/*.png")
+    if args.video_streams:
+        print(f"videos: {out / 'videos'}/ (the first {args.video_streams} streams)")
     return 0
 
 
@@ -119,19 +137,72 @@ def _submit(args: argparse.Namespace) -> int:
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
-    from con_bench.leaderboard import Leaderboard, LeaderboardError, leaderboard_table
+    from con_bench.integrity import IntegrityError, load_key
+    from con_bench.leaderboard import SCHEMA_VERSION, Leaderboard, LeaderboardError, leaderboard_table
 
     board = Leaderboard(args.leaderboard)
     try:
-        entries = board.check() if args.check else board.load()
-    except (LeaderboardError, ResultsError) as error:
+        key = load_key(args.key_file) if args.key_file else None
+        if args.migrate:
+            changed = board.migrate()
+            print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+        entries = board.check(key) if args.check else board.load()
+    except (LeaderboardError, ResultsError, IntegrityError) as error:
         print(f"con-bench leaderboard: {error}", file=sys.stderr)
         return 2
     print(leaderboard_table(entries, args.env))
     if args.check:
-        print(f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry")
+        signed = "; verification signatures checked with the key" if key else ""
+        print(
+            f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry, "
+            f"every verification record matches its entry{signed}"
+        )
     if args.serve:
         _serve(board.directory, args.port)
+    return 0
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from con_bench.evaluate import EvaluationError
+    from con_bench.integrity import IntegrityError, load_key
+    from con_bench.leaderboard import Leaderboard, LeaderboardError
+    from con_bench.verify import VerifySettings, verification_table, verify
+
+    try:
+        key = None if args.public_only else load_key(args.key_file)
+        if args.public_only and args.leaderboard:
+            raise IntegrityError("--leaderboard needs the hidden scenes: drop --public-only")
+        if args.workers < 1:
+            raise IntegrityError(f"--workers must be >= 1, got {args.workers}")
+        record = verify(
+            VerifySettings(Path(args.results), Path(args.agent), key, args.streams, args.workers),
+            show_progress=True,
+        )
+        out = Path(args.out) if args.out else Path("runs") / "verify" / f"{record['results_sha256'][:16]}.json"
+        write_json_atomic(out, record)
+        if args.leaderboard:
+            entry = Leaderboard(args.leaderboard).attach(record, key)
+            print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
+    except (IntegrityError, ResultsError, LeaderboardError, AgentError, EvaluationError) as error:
+        print(f"con-bench verify: {error}", file=sys.stderr)
+        return 2
+    print(verification_table(record))
+    print(f"verification record: {out}")
+    return 1 if record["verdict"] == "failed" else 0
+
+
+def _play(args: argparse.Namespace) -> int:
+    from con_bench.play import PlayError, PlaySettings, play
+
+    out = Path(args.out) if args.out else Path("runs") / f"human-{args.player}-{args.env}"
+    settings = PlaySettings(args.env, out, args.player, args.seed, args.steps, args.map)
+    try:
+        results = play(settings)
+    except (PlayError, ResultsError) as error:
+        print(f"con-bench play: {error}", file=sys.stderr)
+        return 2
+    print(results_table([results]))
+    print(f"results: {out / 'results.json'} ({len(results['seeds'])} streams played)")
     return 0
 
 
@@ -188,24 +259,9 @@ def _train(args: argparse.Namespace) -> int:
     if args.old_protocol is not None:
         print("con-bench train: --protocol is deprecated; use --memory-mode", file=sys.stderr)
         args.memory_mode = args.memory_mode or args.old_protocol
-    flags = {
-        k: getattr(args, k)
-        for k in (
-            "data",
-            "out",
-            "model",
-            "memory_mode",
-            "preset",
-            "segment_len",
-            "batch_size",
-            "lr",
-            "epochs",
-            "max_frames",
-            "seed",
-            "checkpoint_every",
-            "device",
-        )
-    }
+    # Every TrainConfig field that has a flag; flags left out (None) keep the config file's value or the default.
+    given = vars(args)
+    flags = {f.name: given[f.name] for f in dataclasses.fields(TrainConfig) if f.name in given}
     try:
         config = (
             TrainConfig.from_file(args.config, **flags)
@@ -266,7 +322,10 @@ def default(settings: type, name: str):
 def build_parser() -> argparse.ArgumentParser:
     from con_bench.datasets import LABEL_POLICIES, GenerateSettings
     from con_bench.evaluate import EvalSettings
+    from con_bench.integrity import KEY_ENV_VAR
     from con_bench.memory_analysis import MemorySettings
+    from con_bench.play import PlaySettings
+    from con_bench.verify import DEFAULT_RERUN_STREAMS
 
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
@@ -299,6 +358,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=default(EvalSettings, "batch_size"),
         help="streams per act_batch call (batched agents)",
     )
+    evaluate.add_argument(
+        "--video-streams",
+        type=int,
+        default=default(EvalSettings, "video_streams"),
+        help="also film the first K streams (OUT/videos/<seed>.mp4)",
+    )
     evaluate.set_defaults(run=_evaluate)
 
     compare = commands.add_parser("compare", help="tabulate and plot several results.json files together")
@@ -320,7 +385,31 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--check", action="store_true", help="re-verify every entry against its stored results file")
     board.add_argument("--serve", action="store_true", help="serve leaderboard/index.html on localhost")
     board.add_argument("--port", type=int, default=8000)
+    board.add_argument("--migrate", action="store_true", help="rewrite an older leaderboard file in the current schema")
+    board.add_argument("--key-file", help="with --check: also check verification signatures (maintainers' key)")
     board.set_defaults(run=_leaderboard)
+
+    ver = commands.add_parser(
+        "verify", help="re-run an agent on public streams and on the hidden scenes, and judge its results file"
+    )
+    ver.add_argument("results", help="the results.json to verify")
+    ver.add_argument("--agent", required=True, help="the agent file that made it (its SHA-256 must match)")
+    ver.add_argument("--key-file", help=f"the hidden-split key (default: ${KEY_ENV_VAR})")
+    ver.add_argument("--public-only", action="store_true", help="no key: only the agent file and public re-run")
+    ver.add_argument("--streams", type=int, default=DEFAULT_RERUN_STREAMS, help="public streams to re-run")
+    ver.add_argument("--workers", type=int, default=1, help="processes running streams in parallel")
+    ver.add_argument("--out", help="verification record (default runs/verify/<results sha256>.json)")
+    ver.add_argument("--leaderboard", help="also store the record in this leaderboard's entry of the results file")
+    ver.set_defaults(run=_verify)
+
+    play = commands.add_parser("play", help="play a CON stream yourself with the keyboard (saved as a results file)")
+    play.add_argument("--env", default="ConMaze-v0")
+    play.add_argument("--seed", type=int, help="scene (default: the next official test scene not played in --out)")
+    play.add_argument("--steps", type=int, default=default(PlaySettings, "steps"), help="stream length")
+    play.add_argument("--player", default=default(PlaySettings, "player"), help="your name, for the results")
+    play.add_argument("--map", action="store_true", help="show the top-down map (privileged: marked so)")
+    play.add_argument("--out", help="output folder (default runs/human-PLAYER-ENV); playing again continues it")
+    play.set_defaults(run=_play)
 
     gen = commands.add_parser("generate", help="write an imitation dataset of cross-episode trajectories (train split)")
     gen.add_argument("--env", default="ConMaze-v0")
@@ -375,12 +464,16 @@ def build_parser() -> argparse.ArgumentParser:
     memory.add_argument("--out", help="output folder (default runs/memory-ENV)")
     memory.set_defaults(run=_analyze_memory)
 
-    rollout = commands.add_parser("rollout", help="run an expert through one CON stream and print every task")
+    rollout = commands.add_parser(
+        "rollout", help="run an agent file or an expert through one CON stream, print every task, optionally film it"
+    )
+    rollout.add_argument("agent_file", nargs="?", help="agent file (default: the expert named by --agent)")
     rollout.add_argument("--env", default="ConMaze-v0")
-    rollout.add_argument("--agent", choices=sorted(EXPERTS), default="exploring")
-    rollout.add_argument("--seed", type=int, default=0)
+    rollout.add_argument("--agent", choices=sorted(EXPERTS), default="exploring", help="expert, without an agent file")
+    rollout.add_argument("--seed", type=int, default=0, help="scene (env seed)")
     rollout.add_argument("--steps", type=int, default=1000, help="stream length (max_steps)")
-    rollout.add_argument("--image-size", type=image_size_arg, help="N or HxW (default: the env's own)")
+    rollout.add_argument("--image-size", type=image_size_arg, help="N or HxW, experts only (default: the env's own)")
+    rollout.add_argument("--video", help="also write the stream as a video (.mp4, or .gif)")
     rollout.set_defaults(run=_rollout)
     return parser
 

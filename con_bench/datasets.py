@@ -130,7 +130,7 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
         arrays["behaviour_actions"][t] = action
         return action
 
-    def after(t: int, action: int, info: dict) -> None:
+    def after(t: int, action: int, observation: dict, info: dict) -> None:
         arrays["task_success"][t] = info["task_success"]
         arrays["task_timeout"][t] = info["task_timeout"]
 

@@ -9,7 +9,9 @@ stream starts from its own seed and is reported in seed order.
 from __future__ import annotations
 
 import multiprocessing
+import platform
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -48,10 +50,14 @@ class EvalSettings:
     step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
     context_bin: int = DEFAULT_CONTEXT_BIN
     batch_size: int = 16  # streams per act_batch call, for agents that have one
+    # Scenes to run in place of the protocol's own seeds (verification: re-runs, hidden scenes). The
+    # agent's spec still names the protocol, so it cannot tell these scenes from the public ones.
+    scene_seeds: tuple[int, ...] | None = None
+    video_streams: int = 0  # the first K streams are also written as videos (out_dir/videos/<seed>.mp4)
 
 
-class _StreamFailure(Exception):
-    pass
+class AgentFailure(Exception):
+    """The agent raised, hung or returned a bad action; the message names the file, stream and step."""
 
 
 class _AgentTimeout(Exception):
@@ -101,9 +107,9 @@ def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:
     return spec
 
 
-def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) -> _StreamFailure:
+def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) -> AgentFailure:
     where = f"env seed {seeds}" if isinstance(seeds, int) else f"env seeds {seeds[0]}-{seeds[-1]} (batched)"
-    return _StreamFailure(f"agent {loaded.path} failed on {where} at stream step {step}: {what}")
+    return AgentFailure(f"agent {loaded.path} failed on {where} at stream step {step}: {what}")
 
 
 def _describe(error: BaseException, loaded: LoadedAgent) -> str:
@@ -166,10 +172,18 @@ class GuardedAgent:
 class _Runner:
     """Runs groups of streams for one loaded agent (in this process or in a worker)."""
 
-    def __init__(self, agent_path: Path, env_id: str, protocol: Protocol, limit: float | None):
+    def __init__(
+        self,
+        agent_path: Path,
+        env_id: str,
+        protocol: Protocol,
+        limit: float | None,
+        videos: dict[int, Path] | None = None,
+    ):
         self.spec = agent_spec(env_id, protocol)
         self.loaded = load_agent(agent_path, self.spec)
         self.env_id, self.protocol, self.limit = env_id, protocol, limit
+        self.videos = videos or {}  # env seed -> video file, for the streams to film
         self._env = None
 
     def run(self, seeds: list[int], progress: Callable[[int], None]) -> dict[int, list[dict]]:
@@ -186,22 +200,50 @@ class _Runner:
         for group in groups:
             space = env.single_action_space if self.loaded.batched else env.action_space
             act = GuardedAgent(self.loaded, group, self.limit, space)
-            act.start()
-            streams = run_streams(env, group, act, self.protocol.steps, lambda *_: progress(len(act.seeds)))
+            videos = self._videos(env, group)
+            try:
+                act.start()
+                streams = run_streams(env, group, act, self.protocol.steps, self._on_step(progress, group, videos))
+            finally:
+                for video in videos.values():
+                    video.close()  # also after a failure: the video of the steps so far
             done.update({seed: [r.to_dict() for r in records] for seed, records in zip(group, streams)})
         if self.loaded.batched:
             env.close()
         return done
 
+    def _videos(self, env, group: list[int]) -> dict:
+        """A recorder for each stream of ``group`` that is to be filmed, by its index in the group."""
+        if not set(self.videos).intersection(group):
+            return {}
+        from con_bench.video import StreamVideo
+
+        return {b: StreamVideo(self.videos[seed], env, b) for b, seed in enumerate(group) if seed in self.videos}
+
+    @staticmethod
+    def _on_step(progress: Callable[[int], None], group: list[int], videos: dict):
+        if not videos:
+            return lambda *_: progress(len(group))
+
+        def on_step(step, actions, observations, infos) -> None:
+            for b, video in videos.items():
+                if isinstance(infos, list):  # a vector env's streams
+                    video.step({k: v[b] for k, v in observations.items()}, infos[b])
+                else:
+                    video.step(observations, infos)
+            progress(len(group))
+
+        return on_step
+
 
 _worker: dict = {}
 
 
-def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, counter) -> None:
+def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _worker["counter"] = counter
     try:
-        _worker["runner"] = _Runner(agent_path, env_id, protocol, limit)
+        _worker["runner"] = _Runner(agent_path, env_id, protocol, limit, videos)
     except AgentError as error:
         _worker["error"] = str(error)
 
@@ -220,7 +262,7 @@ def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]
 
     try:
         return _worker["runner"].run(seeds, progress), None
-    except _StreamFailure as failure:
+    except AgentFailure as failure:
         return {}, str(failure)
 
 
@@ -257,8 +299,11 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     for name in ("workers", "batch_size"):
         if getattr(settings, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(settings, name)}")
-    seeds = protocol.seeds()
-    local = _Runner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit)
+    seeds = protocol.seeds() if settings.scene_seeds is None else [int(s) for s in settings.scene_seeds]
+    if settings.video_streams < 0:
+        raise ValueError(f"video_streams must be >= 0, got {settings.video_streams}")
+    videos = {seed: out_dir / "videos" / f"{seed}.mp4" for seed in seeds[: settings.video_streams]}
+    local = _Runner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos)
     loaded = local.loaded
 
     journal = Journal(out_dir / "journal.jsonl")
@@ -299,20 +344,22 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
             for job in jobs:
                 try:
                     record(local.run(job, bar.update))
-                except _StreamFailure as failure:
+                except AgentFailure as failure:
                     error = str(failure)
                     break
         elif jobs:
-            error = _run_pool(settings, protocol, jobs, bar, record)
+            error = _run_pool(settings, protocol, jobs, bar, record, videos)
     finally:
         bar.n = len(finished) * protocol.steps
         bar.close()
 
-    results = build_results(loaded, env_id, protocol, seeds, finished, error, settings.context_bin, settings.batch_size)
+    agent = agent_record(loaded, settings.batch_size)
+    results = build_results(agent, env_id, protocol, seeds, finished, error, settings.context_bin)
     results["run"] = {
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "wall_seconds": round(time.perf_counter() - started, 3),
         "workers": settings.workers,
+        "platform": platform_description(),
     }
     write_json_atomic(out_dir / "results.json", results)
     plot_runs([results], out_dir)
@@ -321,7 +368,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     return results
 
 
-def _run_pool(settings, protocol, jobs, bar, record) -> str | None:
+def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
     context = multiprocessing.get_context("spawn")  # no forked copies of an agent's threads
     counter = context.Value("q", 0)
     workers = min(settings.workers, len(jobs))
@@ -330,7 +377,7 @@ def _run_pool(settings, protocol, jobs, bar, record) -> str | None:
         workers,
         mp_context=context,
         initializer=_init_worker,
-        initargs=(Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, counter),
+        initargs=(Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, videos, counter),
     ) as pool:
         pending = {pool.submit(_run_in_worker, job) for job in jobs}
         reported = bar.n
@@ -350,16 +397,37 @@ def _run_pool(settings, protocol, jobs, bar, record) -> str | None:
     return error
 
 
+def platform_description() -> str:
+    """What a task-for-task re-run must match: the machine and the numeric libraries."""
+    libraries = [f"python {platform.python_version()}", f"numpy {np.__version__}"]
+    torch = sys.modules.get("torch")  # only when the agent loaded it
+    if torch is not None:
+        libraries.append(f"torch {torch.__version__}")
+    return f"{platform.system()}-{platform.machine()}; " + ", ".join(libraries)
+
+
+def agent_record(loaded: LoadedAgent, batch_size: int) -> dict:
+    """The results file's ``agent`` section for an agent file."""
+    return {
+        "name": loaded.name,
+        "file": loaded.path.name,
+        "sha256": loaded.sha256,
+        "privileged": loaded.privileged,
+        "batched": loaded.batched,
+        "batch_size": batch_size if loaded.batched else None,
+    }
+
+
 def build_results(
-    loaded: LoadedAgent,
+    agent: dict,
     env_id: str,
     protocol: Protocol,
     seeds: list[int],
     finished: dict[int, list[dict]],
     error: str | None,
-    context_bin: int,
-    batch_size: int = 16,
+    context_bin: int = DEFAULT_CONTEXT_BIN,
 ) -> dict:
+    """A results file (less its ``run`` section) from the task records of the streams ``finished``."""
     scored_seeds = [s for s in seeds if s in finished]
     tasks = [task for s in scored_seeds for task in finished[s]]
     scores = score(tasks, scored_seeds, protocol.steps, context_bin)
@@ -367,17 +435,10 @@ def build_results(
         "format": RESULTS_FORMAT,
         "format_version": RESULTS_FORMAT_VERSION,
         "con_bench_version": con_bench.__version__,
-        "agent": {
-            "name": loaded.name,
-            "file": loaded.path.name,
-            "sha256": loaded.sha256,
-            "privileged": loaded.privileged,
-            "batched": loaded.batched,
-            "batch_size": batch_size if loaded.batched else None,
-        },
+        "agent": agent,
         "env": {"id": env_id, "version": gym.spec(env_id).version},
         "protocol": protocol.to_dict(),
-        "official_protocol": OFFICIAL.get(env_id) == protocol,
+        "official_protocol": OFFICIAL.get(env_id) == protocol and seeds == protocol.seeds(),
         "seeds": seeds,
         "finished_seeds": scored_seeds,
         "complete": error is None and len(scored_seeds) == len(seeds),

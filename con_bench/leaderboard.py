@@ -7,7 +7,12 @@ re-score an entry (``con-bench leaderboard --check``). Both files are replaced a
 file first, so the JSON never names a file that is not there.
 
 Ranking: success rate, then SPL, then fewer steps to goal. Privileged entries (they read ground
-truth) are listed apart as reference bounds.
+truth) are listed apart as reference bounds, and so are entries whose verification failed.
+
+Schema version 2 gives every entry a ``verification`` field: null until the maintainers run
+``con-bench verify`` with the hidden-split key, then the signed record (``con_bench.verify``). A
+version-1 file is read as version 2 with no entry verified (``con-bench leaderboard --migrate``
+rewrites it).
 """
 
 from __future__ import annotations
@@ -18,12 +23,13 @@ from pathlib import Path
 
 import jsonschema
 
+from con_bench.integrity import judge, key_id, signature_valid
 from con_bench.report import aligned, figure
 from con_bench.results import load_results, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.splits import OFFICIAL, official_protocol
+from con_bench.splits import OFFICIAL, Protocol, official_protocol
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DEFAULT_DIR = Path("leaderboard")
 
 
@@ -35,13 +41,30 @@ def results_sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def check_results(results: dict, origin: str) -> None:
-    """Refuse anything but a complete official run whose figures match its own task records."""
+def _expected_protocol(results: dict, origin: str) -> Protocol:
+    """The official protocol; for a human baseline, the official one on its first n test scenes
+    with streams of at most the official length (people play fewer steps)."""
     env_id = results["env"]["id"]
     try:
         official = official_protocol(env_id)
     except ValueError as error:
         raise LeaderboardError(f"{origin}: {error}") from None
+    if not results["agent"].get("human"):
+        return official
+    played = results["protocol"]
+    n_envs, steps = played.get("n_envs"), played.get("steps")
+    if not (isinstance(n_envs, int) and 1 <= n_envs <= official.n_envs and isinstance(steps, int)):
+        raise LeaderboardError(f"{origin}: a human baseline plays 1 to {official.n_envs} official test scenes")
+    if not 1 <= steps <= official.steps:
+        raise LeaderboardError(f"{origin}: a human baseline plays at most {official.steps} steps per stream")
+    return Protocol(env_id, "test", n_envs, steps, official.task_max_steps, 0)
+
+
+def check_results(results: dict, origin: str) -> None:
+    """Refuse anything but a complete official run (or human baseline) whose figures match its own
+    task records."""
+    env_id = results["env"]["id"]
+    official = _expected_protocol(results, origin)
     if results["protocol"] != official.to_dict():
         raise LeaderboardError(
             f"{origin}: protocol {results['protocol']} is not the official one for {env_id} ({official.to_dict()})"
@@ -94,7 +117,52 @@ def _first_difference(a, b, path: str) -> str:
     return path
 
 
-def make_entry(results: dict, sha256: str, name: str, authors: list[str], url: str, date: str | None = None) -> dict:
+def migrate(data: dict) -> dict:
+    """A leaderboard file of an older schema version as the current one (unchanged if current)."""
+    if isinstance(data, dict) and data.get("schema_version") == 1 and isinstance(data.get("entries"), list):
+        entries = [{**e, "human": False, "verification": None} if isinstance(e, dict) else e for e in data["entries"]]
+        return {"schema_version": SCHEMA_VERSION, "entries": entries}
+    return data
+
+
+def check_verification(entry: dict, where: str, key: bytes | None = None) -> None:
+    """A verification record must belong to its entry and its verdict follow from its own figures;
+    with the key, its signature must be the maintainers'."""
+    record = entry["verification"]
+    if record is None:
+        return
+    for field in ("results_sha256", "agent_sha256", "env_id"):
+        if record[field] != entry[field]:
+            raise LeaderboardError(f"{where}: verification.{field} is not the entry's")
+    public = {m: entry["summary"][m] for m in ("success_rate", "steps_to_goal", "spl")}
+    if record["public"] != public:
+        raise LeaderboardError(f"{where}: verification.public does not match the entry's figures")
+    if record["checks"] != judge(public, record["hidden"]):
+        raise LeaderboardError(f"{where}: verification.checks do not follow from its figures and the rule")
+    passed = record["public_rerun"]["pass"] and all(c["pass"] for c in record["checks"].values())
+    if record["verdict"] != ("verified" if passed else "failed"):
+        raise LeaderboardError(f"{where}: verification.verdict {record['verdict']!r} does not follow from its checks")
+    if key is not None:
+        if record["key_id"] != key_id(key):
+            raise LeaderboardError(f"{where}: verification was made with another key ({record['key_id']})")
+        if not signature_valid(record, key):
+            raise LeaderboardError(f"{where}: verification.signature is not valid: the record was changed or forged")
+
+
+def verification_status(entry: dict) -> str:
+    record = entry.get("verification")
+    return "unverified" if record is None else record["verdict"]
+
+
+def make_entry(
+    results: dict,
+    sha256: str,
+    name: str,
+    authors: list[str],
+    url: str,
+    date: str | None = None,
+    verification: dict | None = None,
+) -> dict:
     curve = [
         {k: b[k] for k in ("start", "end", "tasks", "success_rate", "steps_to_goal", "spl")}
         for b in results["curves"]["by_context"]
@@ -109,11 +177,13 @@ def make_entry(results: dict, sha256: str, name: str, authors: list[str], url: s
         "con_bench_version": results["con_bench_version"],
         "date": date or datetime.now(timezone.utc).date().isoformat(),
         "privileged": results["agent"]["privileged"],
+        "human": bool(results["agent"].get("human", False)),
         "agent_sha256": results["agent"]["sha256"],
         "summary": results["summary"],
         "curve": curve,
         "results_sha256": sha256,
         "results_file": f"results/{sha256}.json",
+        "verification": verification,
     }
 
 
@@ -141,14 +211,16 @@ class Leaderboard:
         if not self.path.exists():
             return []
         data = read_json(self.path, "leaderboard", LeaderboardError)
+        self.migrated = isinstance(data, dict) and data.get("schema_version") != SCHEMA_VERSION
+        data = migrate(data)
         errors = sorted(self._validator().iter_errors(data), key=lambda e: list(e.absolute_path))
         if errors:
             raise LeaderboardError(_describe_schema_error(self.path, data, errors[0]))
         return data["entries"]
 
-    def check(self) -> list[dict]:
+    def check(self, key: bytes | None = None) -> list[dict]:
         """Load, then verify every entry's stored results file: present, same SHA-256, and scoring to
-        the entry's figures."""
+        the entry's figures; and its verification record (signatures too, given the key)."""
         entries = self.load()
         for i, entry in enumerate(entries):
             where = f"{self.path}: entry {i} ({entry['name']!r})"
@@ -160,13 +232,46 @@ class Leaderboard:
             results = load_results(path)
             check_results(results, str(path))
             expected = make_entry(
-                results, entry["results_sha256"], entry["name"], entry["authors"], entry["url"], entry["date"]
+                results,
+                entry["results_sha256"],
+                entry["name"],
+                entry["authors"],
+                entry["url"],
+                entry["date"],
+                entry["verification"],
             )
             if expected != entry:
                 raise LeaderboardError(
                     f"{where}: field '{_first_difference(expected, entry, 'entry')}' differs from its results file"
                 )
+            check_verification(entry, where, key)
         return entries
+
+    def _write(self, entries: list[dict]) -> None:
+        new = {"schema_version": SCHEMA_VERSION, "entries": entries}
+        errors = list(self._validator().iter_errors(new))
+        if errors:
+            raise LeaderboardError(_describe_schema_error(self.path, new, errors[0]))
+        write_json_atomic(self.path, new)
+
+    def migrate(self) -> bool:
+        """Rewrite the file in the current schema version; whether it needed it."""
+        entries = self.load()
+        if self.migrated:
+            self._write(entries)
+        return self.migrated
+
+    def attach(self, record: dict, key: bytes) -> dict:
+        """Store a verification record (made with ``key``) in the entry of its results file."""
+        entries = self.load()
+        for i, entry in enumerate(entries):
+            if entry["results_sha256"] == record["results_sha256"]:
+                updated = {**entry, "verification": record}
+                check_verification(updated, f"{self.path}: entry {i} ({entry['name']!r})", key)
+                entries[i] = updated
+                self._write(entries)
+                return updated
+        raise LeaderboardError(f"{self.path}: no entry holds results file {record['results_sha256'][:12]}...")
 
     def submit(
         self, results_path: str | Path, name: str, authors: list[str], url: str = "", date: str | None = None
@@ -193,7 +298,7 @@ class Leaderboard:
         stored = self.directory / entry["results_file"]
         stored.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(stored, raw)
-        write_json_atomic(self.path, new)
+        self._write(new["entries"])
         return entry
 
 
@@ -211,6 +316,16 @@ def _describe_schema_error(path: Path, data: dict, error: jsonschema.ValidationE
 __all__ = ["Leaderboard", "LeaderboardError", "check_results", "make_entry", "rank"]
 
 
+def _hidden_cell(entry: dict) -> str:
+    """The hidden-split SR beside the public one, with the verdict; "unverified" until verified."""
+    record = entry["verification"]
+    if record is None:
+        return "unverified"
+    value = record["hidden"]["success_rate"]["value"]
+    sr = "—" if value is None else f"{value:.3f}"
+    return f"{sr} ({'verified' if record['verdict'] == 'verified' else 'FAILED'})"
+
+
 def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
     blocks = []
     for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):
@@ -225,20 +340,28 @@ def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
             )
         )
         lines = [title]
+        failed = [e for e in mine if verification_status(e) == "failed"]
+        humans = [e for e in mine if e["human"]]
+        agents = [e for e in mine if e not in failed and e not in humans]
         for heading, group in (
-            ("ranked", [e for e in mine if not e["privileged"]]),
-            ("reference bounds (privileged, not ranked)", [e for e in mine if e["privileged"]]),
+            ("ranked", [e for e in agents if not e["privileged"]]),
+            ("reference bounds (privileged, not ranked)", [e for e in agents if e["privileged"]]),
+            ("human baseline (not ranked)", humans),
+            ("failed verification (not ranked)", failed),
         ):
             if not group:
                 continue
-            rows = [["#", "agent", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]]
+            rows = [
+                ["#", "agent", "SR [95% CI]", "hidden SR", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]
+            ]
             for i, e in enumerate(rank(group), start=1):
                 s = e["summary"]
                 rows.append(
                     [
-                        str(i) if not e["privileged"] else "-",
+                        str(i) if heading == "ranked" else "-",
                         e["name"],
                         figure(s["success_rate"], 3),
+                        _hidden_cell(e),
                         figure(s["steps_to_goal"], 1),
                         figure(s["spl"], 3),
                         e["date"],

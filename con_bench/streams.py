@@ -69,6 +69,12 @@ class TaskRecorder:
             )
             self._start(observation, info)
 
+    def finish(self, info: dict) -> None:
+        """End the stream here, before the env ended it: the open task, if it took a step, is cut off."""
+        steps = int(info["stream_step"]) - self._task["start_step"]
+        if steps > 0:
+            self.records.append(TaskRecord(**self._task, steps=steps, success=False, timeout=False, cut_off=True))
+
 
 def per_env_infos(infos: dict, num_envs: int) -> list[dict]:
     """A vector env's info (a dict of arrays) as one plain info dict per env."""
@@ -86,11 +92,12 @@ def _one_stream(observations: dict, i: int) -> dict:
     return {key: value[i] for key, value in observations.items()}
 
 
-# act(step, observations, infos) -> action(s); on_step(step, actions, infos after the step).
+# act(step, observations, infos) -> action(s); on_step(step, actions, observations, infos), with
+# the observations and infos the step returned.
 # For one env: an observation dict, an info dict, one action. For a vector env: the batched
 # observation dict, a list of one info dict per stream, an array of actions.
 Act = Callable[[int, dict, Any], Any]
-OnStep = Callable[[int, Any, Any], None]
+OnStep = Callable[[int, Any, dict, Any], None]
 
 
 def run_streams(
@@ -131,7 +138,7 @@ def run_streams(
             over = bool(terminated or truncated)
             recorders[0].update(observations, infos, over or step == steps)
         if on_step is not None:
-            on_step(step - 1, actions, infos)
+            on_step(step - 1, actions, observations, infos)
     return [recorder.records for recorder in recorders]
 
 
@@ -139,5 +146,5 @@ def run_stream(env: gym.Env, agent, seed: int, on_step: Callable[[], None] | Non
     """One stream of ``agent`` (``reset()`` / ``act(observation, info)``) on ``env`` from ``seed``,
     to the end of the env's ``max_steps``: the records of its tasks."""
     agent.reset()
-    hook = None if on_step is None else (lambda step, action, info: on_step())
+    hook = None if on_step is None else (lambda *_: on_step())
     return run_streams(env, [seed], lambda step, observation, info: agent.act(observation, info), on_step=hook)[0]

@@ -26,11 +26,33 @@ function rank(entries) {
     (a.name < b.name ? -1 : a.name > b.name ? 1 : 0));
 }
 
+function failedVerification(entry) {
+  return Boolean(entry.verification) && entry.verification.verdict !== "verified";
+}
+
 function metricCell(entry, metric, digits) {
   const m = entry.summary[metric];
   const td = el("td", m.value === null ? "—" : m.value.toFixed(digits), "num");
   td.dataset.sort = m.value === null ? "" : String(m.value);
   if (m.ci) td.appendChild(el("div", `[${m.ci[0].toFixed(digits)}, ${m.ci[1].toFixed(digits)}]`, "ci"));
+  return td;
+}
+
+// The hidden-split success rate beside the public one: the maintainers' re-run of the agent on
+// scenes nobody else can know (con-bench verify). "unverified" until that has been done.
+function verificationCell(entry) {
+  const record = entry.verification;
+  if (!record) {
+    const td = el("td", "unverified", "num unverified");
+    td.dataset.sort = "";
+    return td;
+  }
+  const value = record.hidden.success_rate.value;
+  const verified = record.verdict === "verified";
+  const td = el("td", value === null ? "—" : value.toFixed(3), verified ? "num verified" : "num failed");
+  td.dataset.sort = value === null ? "" : String(value);
+  td.appendChild(el("div", verified ? "✓ verified" : "✗ failed", "ci"));
+  td.title = `${record.hidden.environments} hidden scenes, ${record.date}; rule: ${record.rule.text}`;
   return td;
 }
 
@@ -40,6 +62,7 @@ const COLUMNS = [
   { title: "Agent", key: "name" },
   { title: "Authors", key: "authors" },
   { title: "Success rate", key: "success_rate", numeric: true },
+  { title: "Hidden SR", key: "hidden_success_rate", numeric: true },
   { title: "Steps to goal", key: "steps_to_goal", numeric: true },
   { title: "SPL", key: "spl", numeric: true },
   { title: "Tasks", key: "tasks", numeric: true },
@@ -57,7 +80,7 @@ function buildRow(entry, position, onToggle, checked) {
   const show = el("td");
   show.appendChild(box);
   tr.appendChild(show);
-  const rankCell = el("td", entry.privileged ? "–" : position, "num rank");
+  const rankCell = el("td", entry.privileged || entry.human || failedVerification(entry) ? "–" : position, "num rank");
   rankCell.dataset.sort = String(position);
   tr.appendChild(rankCell);
   const name = el("td", null, "name");
@@ -72,6 +95,7 @@ function buildRow(entry, position, onToggle, checked) {
   tr.appendChild(name);
   tr.appendChild(el("td", entry.authors.join(", "), "name"));
   tr.appendChild(metricCell(entry, "success_rate", 3));
+  tr.appendChild(verificationCell(entry));
   tr.appendChild(metricCell(entry, "steps_to_goal", 1));
   tr.appendChild(metricCell(entry, "spl", 3));
   const tasks = el("td", entry.summary.tasks, "num");
@@ -186,8 +210,11 @@ function renderEnv(envId, entries) {
   section.appendChild(el("h2", envId));
   const p = entries[0].protocol;
   section.appendChild(el("p", `${p.n_envs} ${p.split} environments × ${p.steps} steps, tasks capped at ${p.task_max_steps} steps.`));
-  const ranked = entries.filter((e) => !e.privileged);
-  const bounds = entries.filter((e) => e.privileged);
+  const failed = entries.filter(failedVerification);
+  const humans = entries.filter((e) => e.human && !failedVerification(e));
+  const agents = entries.filter((e) => !e.human && !failedVerification(e));
+  const ranked = agents.filter((e) => !e.privileged);
+  const bounds = agents.filter((e) => e.privileged);
   const selected = new Set(rank(ranked).slice(0, 4).concat(bounds));
   const svg = document.createElementNS(SVG_NS, "svg");
   svg.setAttribute("viewBox", "0 0 640 300");
@@ -198,6 +225,8 @@ function renderEnv(envId, entries) {
   const onToggle = (entry, on) => { if (on) selected.add(entry); else selected.delete(entry); redraw(); };
   section.appendChild(buildTable(ranked, "Ranked", "ranked", onToggle, selected));
   if (bounds.length) section.appendChild(buildTable(bounds, "Reference bounds (privileged, not ranked)", "bounds", onToggle, selected));
+  if (humans.length) section.appendChild(buildTable(humans, "Human baseline (not ranked: shorter streams)", "humans", onToggle, selected));
+  if (failed.length) section.appendChild(buildTable(failed, "Failed verification (not ranked)", "failed", onToggle, selected));
   section.appendChild(el("h3", "Success rate vs context length"));
   section.appendChild(svg);
   section.appendChild(legend);

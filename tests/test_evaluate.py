@@ -135,11 +135,12 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
         tmp_path,
         "crashes",
         """
+        from con_bench.integrity import agent_seed
         class Crashes:
             def reset(self, seed=None):
                 self.seed = seed
             def act(self, observation, info):
-                if self.seed == 2000001 and info["stream_step"] == 57:
+                if self.seed == agent_seed(2000001) and info["stream_step"] == 57:
                     return 1 // 0
                 return 0
         def make_agent(spec):
@@ -151,7 +152,7 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
         run(agent, out, workers=workers)
     message = str(caught.value)
     assert str(agent) in message and "env seed 2000001" in message and "step 57" in message
-    assert "ZeroDivisionError" in message and "crashes.py:7 in act" in message
+    assert "ZeroDivisionError" in message and "crashes.py:8 in act" in message
     partial = load_results(out / "results.json")
     assert not partial["complete"] and 2000000 in partial["finished_seeds"]
     assert 2000001 not in partial["finished_seeds"]

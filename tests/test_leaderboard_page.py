@@ -44,16 +44,56 @@ def _entries() -> list[dict]:
     return out
 
 
-@pytest.fixture
-def served(tmp_path):
+def _verified_entries() -> list[dict]:
+    """alpha verified (hidden SR 0.55), gamma failed (hidden SR 0.05), the rest unverified."""
+    from con_bench.verify import build_record
+
+    entries = _entries()
+    rerun = {
+        "chosen_streams": [2000000],
+        "streams": 1,
+        "identical_streams": 1,
+        "tasks": 3,
+        "identical_tasks": 3,
+        "platform": "p",
+        "submitted_platform": "p",
+        "pass": True,
+    }
+    for entry, hidden_sr in ((entries[0], 0.55), (entries[2], 0.05)):
+        hidden = copy.deepcopy(entry["summary"])
+        hidden["success_rate"]["value"] = hidden_sr
+        results = {
+            "agent": {"sha256": entry["agent_sha256"]},
+            "env": {"id": entry["env_id"]},
+            "summary": entry["summary"],
+        }
+        entry["verification"] = build_record(results, entry["results_sha256"], rerun, hidden, b"k" * 16)
+    return entries
+
+
+def _serve_entries(tmp_path, entries, schema_version=2):
     for name in ("index.html", "leaderboard.js", "schema.json"):
         shutil.copy(REPO_BOARD / name, tmp_path / name)
-    (tmp_path / "leaderboard.json").write_text(json.dumps({"schema_version": 1, "entries": _entries()}))
-    assert len(Leaderboard(tmp_path).load()) == 4  # the fixture itself follows the schema
+    (tmp_path / "leaderboard.json").write_text(json.dumps({"schema_version": schema_version, "entries": entries}))
+    assert len(Leaderboard(tmp_path).load()) == len(entries)  # the fixture itself follows the schema
     handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
     handler.log_message = lambda *args: None
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server
+
+
+@pytest.fixture
+def served(tmp_path):
+    server = _serve_entries(tmp_path, _entries(), schema_version=1)  # an old file: read as version 2
+    yield f"http://127.0.0.1:{server.server_address[1]}/index.html"
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture
+def served_verified(tmp_path):
+    server = _serve_entries(tmp_path, _verified_entries())
     yield f"http://127.0.0.1:{server.server_address[1]}/index.html"
     server.shutdown()
     server.server_close()
@@ -125,6 +165,23 @@ def test_page_ranks_sorts_and_shows_names_as_text(served, browser):
     assert len(browser.find_elements(By.CSS_SELECTOR, "svg polyline")) == 4  # every entry is ticked
     browser.find_element(By.CSS_SELECTOR, "table.ranked tbody tr input").click()
     assert len(browser.find_elements(By.CSS_SELECTOR, "svg polyline")) == 3
+
+
+@pytest.mark.slow
+@needs_browser
+def test_page_shows_the_hidden_sr_and_lists_failed_entries_apart(served_verified, browser):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    browser.get(served_verified)
+    WebDriverWait(browser, 20).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
+    assert _names(browser, "ranked") == ["alpha", XSS_NAME]
+    assert _names(browser, "failed") == ["gamma"]
+    hidden = [c.text.split("\n") for c in browser.find_elements(By.CSS_SELECTOR, "table.ranked tbody td:nth-child(6)")]
+    assert hidden == [["0.550", "✓ verified"], ["unverified"]]
+    failed = browser.find_element(By.CSS_SELECTOR, "table.failed tbody td:nth-child(6)").text.split("\n")
+    assert failed == ["0.050", "✗ failed"]
+    assert browser.find_element(By.CSS_SELECTOR, "table.failed tbody td.rank").text == "–"
 
 
 def test_leaderboard_serve_serves_the_page():

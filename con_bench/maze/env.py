@@ -112,6 +112,12 @@ class ConMazeEnv(gym.Env):
         core = self._core
         return render_top_down(core.layouts[0], int(core.pose[0]), int(core.streams.goal[0]), cell_pixels)
 
+    def agent_map_point(self, cell_pixels: int = 16) -> tuple[int, int]:
+        """Where the agent is on ``render_top_down``'s map, in pixels (x, y)."""
+        from con_bench.maze.top_down import map_point
+
+        return map_point(int(self._core.pose[0]), cell_pixels)
+
     def _observation(self) -> dict:
         return {"image": self._core.images(self._all)[0], "goal": int(self._core.streams.goal[0])}
 
@@ -200,6 +206,18 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         if self.render_mode == "rgb_array":
             return self._core.images(self._all)
         return None
+
+    def render_top_down(self, b: int = 0, cell_pixels: int = 16) -> np.ndarray:
+        """The map of stream ``b`` (see ``ConMazeEnv.render_top_down``)."""
+        from con_bench.maze.top_down import render_top_down
+
+        core = self._core
+        return render_top_down(core.layouts[b], int(core.pose[b]), int(core.streams.goal[b]), cell_pixels)
+
+    def agent_map_point(self, b: int = 0, cell_pixels: int = 16) -> tuple[int, int]:
+        from con_bench.maze.top_down import map_point
+
+        return map_point(int(self._core.pose[b]), cell_pixels)
 
     def _observation(self) -> dict:
         return {"image": self._core.images(self._all), "goal": self._core.streams.goal.copy()}

@@ -8,6 +8,12 @@ import numpy as np
 from con_bench.maze.layout import GRID_SIZE, HEADING_DELTAS, LANDMARKS, NUM_HEADINGS, MazeLayout
 
 
+def map_point(pose: int, cell_pixels: int = 16) -> tuple[int, int]:
+    """The agent's pixel (x, y) on ``render_top_down``'s map for ``pose``."""
+    cell = pose // NUM_HEADINGS
+    return int((cell % GRID_SIZE + 0.5) * cell_pixels), int((cell // GRID_SIZE + 0.5) * cell_pixels)
+
+
 def render_top_down(layout: MazeLayout, pose: int, goal: int | None = None, cell_pixels: int = 16) -> np.ndarray:
     """RGB (15 * cell_pixels, 15 * cell_pixels, 3): walls in the maze's wall colour, landmarks as
     discs (the current goal ringed in white), the agent as a triangle pointing along its heading."""

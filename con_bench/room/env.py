@@ -260,6 +260,12 @@ class ConRoomEnv(gym.Env):
             self.layout, self.x, self.y, heading_yaw(self.heading), int(self.streams.goal[0]), pixels_per_metre
         )
 
+    def agent_map_point(self, pixels_per_metre: int = 40) -> tuple[int, int]:
+        """Where the agent is on ``render_top_down``'s map, in pixels (x, y)."""
+        from con_bench.room.top_down import map_point
+
+        return map_point(self.layout, self.x, self.y, pixels_per_metre)
+
     def visible_cells(self, stride: int = 6) -> np.ndarray:
         """Cells the camera sees now (see ``House.visible_cells``)."""
         return self.house.visible_cells(self.x, self.y, self.heading, self.depth_image, stride)

@@ -17,6 +17,12 @@ GOAL_RGB = (230, 60, 40)
 AGENT_RGB = (20, 160, 60)
 
 
+def map_point(layout: HouseLayout, x: float, y: float, pixels_per_metre: int = 40) -> tuple[int, int]:
+    """The pixel (x, y) of floor point (x, y) on ``render_top_down``'s map (its rows run north to south)."""
+    height = int(round(layout.size[1] * pixels_per_metre))
+    return int(round(x * pixels_per_metre)), height - 1 - int(round(y * pixels_per_metre))
+
+
 def render_top_down(
     layout: HouseLayout, x: float, y: float, yaw: float, goal: int, pixels_per_metre: int = 40
 ) -> np.ndarray:
