@@ -288,6 +288,23 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_rl(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.rl import RLSettings, train_rl
+    except ModuleNotFoundError as error:
+        print(f"con-bench train-rl needs stable-baselines3 ({error}): pip install -e '.[rl]'", file=sys.stderr)
+        return 2
+    fields = {f.name for f in dataclasses.fields(RLSettings)}
+    given = {k: v for k, v in vars(args).items() if k in fields and v is not None}
+    try:
+        summary = train_rl(RLSettings(**given), resume=args.resume)
+    except ValueError as error:
+        print(f"con-bench train-rl: {error}", file=sys.stderr)
+        return 2
+    print(f"trained {summary['timesteps']} timesteps; model: {summary['model']}; curve: {summary['curve']}")
+    return 0
+
+
 def _analyze_memory(args: argparse.Namespace) -> int:
     try:
         from con_bench.memory_analysis import MemorySettings, analyze, memory_table
@@ -446,6 +463,19 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", help="cpu, cuda or auto")
     tr.add_argument("--resume", action="store_true", help="continue from OUT/latest.pt")
     tr.set_defaults(run=_train)
+
+    rl = commands.add_parser("train-rl", help="train an SB3 PPO or recurrent-PPO baseline on train-split scenes")
+    rl.add_argument("--algo", required=True, choices=("ppo", "recurrent-ppo"))
+    rl.add_argument("--env", dest="env_id", default="ConMaze-v0")
+    rl.add_argument("--timesteps", type=int, help="total env steps (default 1,000,000)")
+    rl.add_argument("--out", dest="out_dir", required=True)
+    rl.add_argument("--n-envs", type=int, help="parallel streams (default 16)")
+    rl.add_argument("--seed", type=int)
+    rl.add_argument("--step-penalty", type=float, help="reward shaping: subtracted every step (default 0)")
+    rl.add_argument("--stream-steps", type=int, help="steps of a training stream (default 5000)")
+    rl.add_argument("--checkpoint-every", type=int, help="timesteps between checkpoints (default 50,000)")
+    rl.add_argument("--resume", action="store_true", help="continue from OUT/latest.zip")
+    rl.set_defaults(run=_train_rl)
 
     memory = commands.add_parser(
         "analyze-memory", help="record the memory-state norm of recurrent agents along long streams (RSD per layer)"

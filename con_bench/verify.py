@@ -24,7 +24,7 @@ from pathlib import Path
 
 import con_bench
 from con_bench.agent_api import file_sha256
-from con_bench.evaluate import EvalSettings, evaluate, platform_description
+from con_bench.evaluate import EvalSettings, EvaluationError, evaluate, platform_description
 from con_bench.integrity import (
     RULE_TEXT,
     SR_MARGIN,
@@ -122,7 +122,14 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
     public_rerun["pass"] = public_rerun["identical_streams"] == len(scenes) or not same_platform
     if settings.key is None:
         return build_record(results, results_sha, public_rerun, None, None)
-    hidden = _run(settings, protocol, hidden_seeds(settings.key, len(seeds)), batch_size, show_progress)
+    scenes = hidden_seeds(settings.key, len(seeds))
+    try:
+        hidden = _run(settings, protocol, scenes, batch_size, show_progress)
+    except EvaluationError as error:  # say which hidden scene by its index: its seed stays secret
+        message = str(error).split("\n")[0]
+        for i, seed in enumerate(scenes):
+            message = message.replace(str(seed), f"<hidden scene {i}>")
+        raise IntegrityError(f"the agent failed on the hidden scenes, so it cannot be verified: {message}") from None
     return build_record(results, results_sha, public_rerun, hidden["summary"], settings.key)
 
 

@@ -347,3 +347,25 @@ def test_the_committed_leaderboard_is_schema_2():
     assert data["schema_version"] == 2
     assert all("verification" in e for e in data["entries"])
     assert os.path.exists(REPO_BOARD / "schema.json")
+
+
+def test_an_agent_failing_on_hidden_scenes_is_not_verified_and_their_seeds_stay_secret(tmp_path, capsys):
+    source = FRAME_MATCHER.replace(
+        "            if scene is not None:\n                self.twin(scene)",
+        "            if scene is None:\n"
+        "                raise RuntimeError('an unknown scene')\n"
+        "            self.twin(scene)",
+    )
+    assert source != FRAME_MATCHER
+    agent = write_agent(tmp_path, "crashes_when_unsure", source)
+    results_path = run(agent, tmp_path / "run")
+    key_file = tmp_path / "k.key"
+    key_file.write_bytes(KEY)
+    out = tmp_path / "record.json"
+    assert (
+        main(["verify", str(results_path), "--agent", str(agent), "--key-file", str(key_file), "--out", str(out)]) == 2
+    )
+    captured = capsys.readouterr()
+    assert "failed on the hidden scenes" in captured.err and "<hidden scene 0>" in captured.err
+    assert not any(str(s) in captured.err + captured.out for s in hidden_seeds(KEY, 3))
+    assert not out.exists()

@@ -202,6 +202,22 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
             self._info(outcome.task_success, outcome.task_timeout),
         )
 
+    def reset_streams(self, indices, seeds: list[int] | None = None) -> tuple[dict, dict]:
+        """Start a fresh maze now on the streams ``indices`` (from ``seeds``, else drawn from their
+        own generators as the next-step autoreset would), for wrappers that reset in the step that
+        ended a stream (SB3)."""
+        indices = np.asarray(indices, dtype=np.int64)
+        if seeds is not None:
+            if len(seeds) != len(indices):
+                raise ValueError(f"got {len(seeds)} seeds for {len(indices)} streams")
+            for b, seed in zip(indices, seeds):
+                self._rngs[b] = seeding.np_random(int(seed))[0]
+        if len(indices):
+            self._core.load(indices, self._rngs)
+            self._needs_reset[indices] = False
+        none = np.zeros(self.num_envs, dtype=bool)
+        return self._observation(), self._info(none, none)
+
     def render(self):
         if self.render_mode == "rgb_array":
             return self._core.images(self._all)

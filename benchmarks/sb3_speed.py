@@ -1,0 +1,72 @@
+"""SB3 on ConMaze: ``con_bench.sb3.make_vec_env`` (the native batched core) beside ``DummyVecEnv``.
+
+    pip install -e ".[dev]" && python benchmarks/sb3_speed.py
+
+Two figures per vector env, both medians over --repeats runs in this one process: env steps/s of
+random actions through the VecEnv interface (step_async/step_wait, auto-resets included), and PPO
+(``MultiInputPolicy``, CPU) learning timesteps/s. Ratios are native / DummyVecEnv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from con_bench.sb3 import make_vec_env
+
+
+def dummy(n_envs: int, seed: int) -> DummyVecEnv:
+    vec = DummyVecEnv([lambda: gym.make("ConMaze-v0") for _ in range(n_envs)])
+    vec.seed(seed)
+    return vec
+
+
+def env_rate(vec, steps: int) -> float:
+    actions = np.random.default_rng(0).integers(3, size=(steps, vec.num_envs))
+    vec.reset()
+    start = time.perf_counter()
+    for a in actions:
+        vec.step_async(a)
+        vec.step_wait()
+    return steps * vec.num_envs / (time.perf_counter() - start)
+
+
+def ppo_rate(vec, timesteps: int) -> float:
+    model = PPO("MultiInputPolicy", vec, n_steps=128, batch_size=256, n_epochs=2, seed=0, device="cpu")
+    start = time.perf_counter()
+    model.learn(total_timesteps=timesteps)
+    return model.num_timesteps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=2000, help="VecEnv steps per env-speed run")
+    parser.add_argument("--ppo-timesteps", type=int, default=8192)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    makers = {
+        "con_bench.sb3 (native)": lambda: make_vec_env("ConMaze-v0", args.n_envs, seed=0),
+        "DummyVecEnv(gym.make)": lambda: dummy(args.n_envs, 0),
+    }
+    rows = {}
+    for name, make in makers.items():
+        env_rates = [env_rate(make(), args.steps) for _ in range(args.repeats)]
+        ppo_rates = [ppo_rate(make(), args.ppo_timesteps) for _ in range(args.repeats)]
+        rows[name] = (statistics.median(env_rates), statistics.median(ppo_rates))
+    base = rows["DummyVecEnv(gym.make)"]
+    print(f"ConMaze-v0, {args.n_envs} envs, median of {args.repeats}")
+    print(f"{'vec env':<24} {'env steps/s':>12} {'ratio':>6} {'PPO timesteps/s':>16} {'ratio':>6}")
+    for name, (env_steps, ppo_steps) in rows.items():
+        ratios = env_steps / base[0], ppo_steps / base[1]
+        print(f"{name:<24} {env_steps:>12.0f} {ratios[0]:>6.2f} {ppo_steps:>16.0f} {ratios[1]:>6.2f}")
+
+
+if __name__ == "__main__":
+    main()

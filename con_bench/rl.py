@@ -1,0 +1,286 @@
+"""``con-bench train-rl``: stable-baselines3 PPO and recurrent PPO (LSTM) on a con-bench env.
+
+Training streams run on ``train``-split scenes only (every new stream takes the next train seed), in
+``con_bench.sb3``'s native vector env. The reward is the env's: +1 when a task's goal is reached,
+nothing else. ``step_penalty`` (default 0) subtracts a constant every step, a documented shaping that
+pushes towards short paths; the results say which was used. Both policies are SB3's
+``MultiInputPolicy`` (a CNN over the image, the goal one-hot, concatenated); recurrent PPO
+(sb3-contrib) adds an LSTM, the memory-based RL baseline.
+
+The output folder holds ``latest.zip`` (the model, replaced atomically every ``checkpoint_every``
+timesteps and at the end: ``--resume`` continues from it), ``metrics.csv`` (one row per rollout:
+timesteps, tasks ended, success rate, mean steps of the tasks that ended, wall seconds),
+``learning_curve.png``, ``config.json`` and TensorBoard logs under ``tb/`` where tensorboard is
+installed.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
+from con_bench.results import write_json_atomic
+from con_bench.sb3 import make_vec_env
+from con_bench.splits import SPLITS
+
+ALGORITHMS = ("ppo", "recurrent-ppo")
+METRICS_FIELDS = ("timesteps", "tasks", "success_rate", "mean_task_steps", "wall_seconds")
+
+
+@dataclass(frozen=True)
+class RLSettings:
+    algo: str
+    out_dir: Path
+    env_id: str = "ConMaze-v0"
+    timesteps: int = 1_000_000
+    n_envs: int = 16
+    seed: int = 0
+    step_penalty: float = 0.0
+    stream_steps: int = 5000  # max_steps of a training stream (the official stream length)
+    n_steps: int = 128  # rollout length per env between updates
+    n_epochs: int = 4  # passes over each rollout
+    learning_rate: float = 2.5e-4
+    checkpoint_every: int = 50_000
+    device: str = "cpu"
+
+    def check(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"algo must be one of {ALGORITHMS}, got {self.algo!r}")
+        for name in ("timesteps", "n_envs", "stream_steps", "n_steps", "n_epochs", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.step_penalty < 0:
+            raise ValueError(f"step_penalty must be >= 0, got {self.step_penalty}")
+
+
+class StepPenalty(VecEnvWrapper):
+    """Reward shaping: ``reward - penalty`` on every step (the env's +1 per reached goal stays)."""
+
+    def __init__(self, venv, penalty: float):
+        super().__init__(venv)
+        self.penalty = float(penalty)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        return observations, rewards - self.penalty, dones, infos
+
+
+def train_scene_seeds(seed: int):
+    """Every train-split scene once, in an order fixed by ``seed``, then again."""
+    train = SPLITS["train"]
+    order = np.random.default_rng(seed).permutation(len(train))
+    return itertools.cycle(int(train[i]) for i in order)
+
+
+def make_training_env(settings: RLSettings):
+    env = make_vec_env(
+        settings.env_id,
+        settings.n_envs,
+        scene_seeds=train_scene_seeds(settings.seed),
+        max_steps=settings.stream_steps,
+    )
+    return StepPenalty(env, settings.step_penalty) if settings.step_penalty else env
+
+
+def _algorithm(algo: str):
+    if algo == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO, "MultiInputPolicy"
+    try:
+        from sb3_contrib import RecurrentPPO
+    except ModuleNotFoundError:
+        raise ValueError("recurrent-ppo needs sb3-contrib: pip install 'con-bench[rl]'") from None
+    return RecurrentPPO, "MultiInputLstmPolicy"
+
+
+class _Progress(BaseCallback):
+    """Progress bar, per-rollout task metrics (metrics.csv) and atomic periodic checkpoints."""
+
+    def __init__(self, out: Path, total: int, checkpoint_every: int, show: bool):
+        super().__init__()
+        self.out, self.total, self.checkpoint_every, self.show = out, total, checkpoint_every, show
+        self.tasks = self.successes = self.task_steps = 0
+        self.last_checkpoint = 0
+        self.started = time.perf_counter()
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=self.total, initial=self.model.num_timesteps, unit="step", desc="train-rl", disable=not self.show
+        )
+        self.last_checkpoint = self.model.num_timesteps
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if info.get("task_success") or info.get("task_timeout"):
+                self.tasks += 1
+                self.successes += bool(info["task_success"])
+                self.task_steps += int(info["task_step"])
+        self.bar.update(self.model.n_envs)
+        if self.model.num_timesteps - self.last_checkpoint >= self.checkpoint_every:
+            save_atomic(self.model, self.out / "latest.zip")
+            self.last_checkpoint = self.model.num_timesteps
+        return True
+
+    def _on_rollout_end(self) -> None:
+        row = {
+            "timesteps": self.model.num_timesteps,
+            "tasks": self.tasks,
+            "success_rate": round(self.successes / self.tasks, 6) if self.tasks else "",
+            "mean_task_steps": round(self.task_steps / self.tasks, 3) if self.tasks else "",
+            "wall_seconds": round(time.perf_counter() - self.started, 3),
+        }
+        path = self.out / "metrics.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=METRICS_FIELDS)
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        self.bar.set_postfix(sr=row["success_rate"], tasks=self.tasks)
+        self.tasks = self.successes = self.task_steps = 0
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def save_atomic(model, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp.zip")
+    model.save(tmp)
+    os.replace(tmp, path)
+
+
+def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = True) -> dict:
+    """Train (or continue) an RL baseline; returns a summary. Raises ValueError on bad settings."""
+    settings.check()
+    out = Path(settings.out_dir)
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(settings).items()}
+    latest = out / "latest.zip"
+    if (out / "config.json").exists():
+        previous = json.loads((out / "config.json").read_text())
+        changed = {k for k in config if k not in ("timesteps", "out_dir") and previous.get(k) != config[k]}
+        if changed:
+            raise ValueError(f"{out} holds a run with other settings ({sorted(changed)}); use another --out")
+        if not resume:
+            raise ValueError(f"{out} holds a run already: pass --resume to continue it, or use another --out")
+    elif resume:
+        raise ValueError(f"nothing to resume in {out} (no config.json)")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "config.json", config)
+    env = make_training_env(settings)
+    algorithm, policy = _algorithm(settings.algo)
+    try:
+        import tensorboard  # noqa: F401
+
+        tensorboard_log = str(out / "tb")
+    except ModuleNotFoundError:
+        tensorboard_log = None
+    if resume and latest.exists():
+        model = algorithm.load(latest, env=env, device=settings.device, tensorboard_log=tensorboard_log)
+    else:
+        model = algorithm(
+            policy,
+            env,
+            n_steps=settings.n_steps,
+            batch_size=min(256, settings.n_steps * settings.n_envs),
+            n_epochs=settings.n_epochs,
+            learning_rate=settings.learning_rate,
+            ent_coef=0.01,
+            seed=settings.seed,
+            device=settings.device,
+            tensorboard_log=tensorboard_log,
+            verbose=0,
+        )
+    remaining = settings.timesteps - model.num_timesteps
+    if remaining > 0:
+        callback = _Progress(out, settings.timesteps, settings.checkpoint_every, show_progress)
+        model.learn(remaining, callback=callback, reset_num_timesteps=False)
+    save_atomic(model, latest)
+    env.close()
+    curve = plot_learning_curve(out)
+    return {"timesteps": model.num_timesteps, "model": str(latest), "curve": str(curve) if curve else None}
+
+
+def read_metrics(out: Path) -> list[dict]:
+    path = Path(out) / "metrics.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def plot_learning_curve(out: Path) -> Path | None:
+    rows = [row for row in read_metrics(out) if row["success_rate"] != ""]  # rollouts in which a task ended
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [int(r["timesteps"]) for r in rows]
+    fig, (sr, length) = plt.subplots(1, 2, figsize=(10, 3.6))
+    sr.plot(steps, [float(r["success_rate"]) for r in rows])
+    sr.set(xlabel="timesteps", ylabel="task success rate", ylim=(0, 1), title="tasks ended in each rollout")
+    length.plot(steps, [float(r["mean_task_steps"]) for r in rows])
+    length.set(xlabel="timesteps", ylabel="mean steps of the tasks that ended")
+    fig.tight_layout()
+    path = Path(out) / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+class RLAgent:
+    """An agent (``con-bench evaluate``) over a train-rl checkpoint: actions are sampled from the
+    policy, each stream with its own generator seeded from the seed ``reset`` receives; the LSTM of
+    recurrent PPO keeps its state for the whole stream (one stream is one episode)."""
+
+    def __init__(self, checkpoint: str | Path, algo: str, name: str):
+        algorithm, _ = _algorithm(algo)
+        self.model = algorithm.load(checkpoint, device="cpu")
+        self.recurrent = algo == "recurrent-ppo"
+        self.name = name
+
+    def reset(self, seeds: list[int] | None = None) -> None:
+        import torch
+
+        seeds = seeds or [0]
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+        self.lstm_states = None
+        if self.recurrent:
+            lstm = self.model.policy.lstm_actor
+            zeros = torch.zeros(lstm.num_layers, len(seeds), lstm.hidden_size)
+            self.lstm_states = (zeros, zeros.clone())
+
+    def act_batch(self, observations: dict, infos: list[dict]) -> np.ndarray:
+        import torch
+
+        policy = self.model.policy
+        tensors, _ = policy.obs_to_tensor(observations)
+        with torch.no_grad():
+            if self.recurrent:
+                starts = torch.zeros(len(infos))  # a stream never restarts: it is one episode
+                distribution, self.lstm_states = policy.get_distribution(tensors, self.lstm_states, starts)
+            else:
+                distribution = policy.get_distribution(tensors)
+        probabilities = distribution.distribution.probs
+        return np.array([int(torch.multinomial(p, 1, generator=g)) for p, g in zip(probabilities, self.generators)])
+
+    def act(self, observation: dict, info: dict) -> int:
+        batched = {k: np.asarray(v)[None] for k, v in observation.items()}
+        return int(self.act_batch(batched, [info])[0])
