@@ -305,6 +305,18 @@ def _train_rl(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_minari(args: argparse.Namespace) -> int:
+    from con_bench.minari_export import ExportError, export_minari
+
+    try:
+        path = export_minari(args.data, args.dataset_id, args.minari_dir)
+    except ExportError as error:
+        print(f"con-bench export-minari: {error}", file=sys.stderr)
+        return 2
+    print(f"wrote Minari dataset {args.dataset_id!r} at {path}; load it with minari.load_dataset({args.dataset_id!r})")
+    return 0
+
+
 def _analyze_memory(args: argparse.Namespace) -> int:
     try:
         from con_bench.memory_analysis import MemorySettings, analyze, memory_table
@@ -476,6 +488,12 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--checkpoint-every", type=int, help="timesteps between checkpoints (default 50,000)")
     rl.add_argument("--resume", action="store_true", help="continue from OUT/latest.zip")
     rl.set_defaults(run=_train_rl)
+
+    export = commands.add_parser("export-minari", help="write a con-bench generate dataset as a local Minari dataset")
+    export.add_argument("data", help="the dataset folder (with manifest.json)")
+    export.add_argument("--dataset-id", required=True, help="namespace/name-vN, e.g. con-bench/maze-explorer-v0")
+    export.add_argument("--minari-dir", help="Minari root (default $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    export.set_defaults(run=_export_minari)
 
     memory = commands.add_parser(
         "analyze-memory", help="record the memory-state norm of recurrent agents along long streams (RSD per layer)"
