@@ -169,7 +169,7 @@ class GuardedAgent:
         return actions
 
 
-class _Runner:
+class AgentRunner:
     """Runs groups of streams for one loaded agent (in this process or in a worker)."""
 
     def __init__(
@@ -243,7 +243,7 @@ def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _worker["counter"] = counter
     try:
-        _worker["runner"] = _Runner(agent_path, env_id, protocol, limit, videos)
+        _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos)
     except AgentError as error:
         _worker["error"] = str(error)
 
@@ -303,7 +303,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     if settings.video_streams < 0:
         raise ValueError(f"video_streams must be >= 0, got {settings.video_streams}")
     videos = {seed: out_dir / "videos" / f"{seed}.mp4" for seed in seeds[: settings.video_streams]}
-    local = _Runner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos)
+    local = AgentRunner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos)
     loaded = local.loaded
 
     journal = Journal(out_dir / "journal.jsonl")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from con_bench.evaluate import DEFAULT_STEP_TIME_LIMIT, _Runner
+from con_bench.evaluate import DEFAULT_STEP_TIME_LIMIT, AgentRunner
 from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.splits import OFFICIAL, SPLITS, Protocol, split_of
 from con_bench.streams import TaskRecord, run_streams
@@ -41,7 +41,7 @@ def rollout_agent(
 ) -> list[TaskRecord]:
     """One stream of an agent file on scene ``seed``; raises AgentError / AgentFailure as evaluate does."""
     protocol = stream_protocol(env_id, seed, steps)
-    runner = _Runner(Path(agent_path), env_id, protocol, step_time_limit, {seed: video} if video else None)
+    runner = AgentRunner(Path(agent_path), env_id, protocol, step_time_limit, {seed: video} if video else None)
     records = runner.run([seed], progress or (lambda n: None))[seed]
     return [TaskRecord(**r) for r in records]
 
