@@ -36,7 +36,7 @@ def _entries() -> list[dict]:
         ("oracle", 1.0, 15.0, True),
     ]:
         entry = copy.deepcopy(template)
-        entry.update(name=name, privileged=privileged, results_sha256=f"{len(out):064x}")
+        entry.update(name=name, privileged=privileged, results_sha256=f"{len(out):064x}", verification=None)
         entry["results_file"] = f"results/{entry['results_sha256']}.json"
         entry["summary"]["success_rate"] = {"value": sr, "ci": [sr - 0.1, sr + 0.1]}
         entry["summary"]["steps_to_goal"] = {"value": steps, "ci": [steps - 10, steps + 10]}
