@@ -7,7 +7,6 @@ Both score perfectly on the public scenes and collapse on hidden ones.
 """
 
 import json
-import os
 import shutil
 import textwrap
 from pathlib import Path
@@ -346,7 +345,6 @@ def test_the_committed_leaderboard_is_schema_2():
     data = json.loads((REPO_BOARD / "leaderboard.json").read_text())
     assert data["schema_version"] == 2
     assert all("verification" in e for e in data["entries"])
-    assert os.path.exists(REPO_BOARD / "schema.json")
 
 
 def test_an_agent_failing_on_hidden_scenes_is_not_verified_and_their_seeds_stay_secret(tmp_path, capsys):

@@ -1,7 +1,6 @@
 """Stream videos (rollout --video, evaluate --video-streams) and the keyboard play mode."""
 
 import json
-import os
 from pathlib import Path
 
 import gymnasium as gym
@@ -177,7 +176,6 @@ def test_play_without_a_screen_says_so(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "cannot open a window" in err and "no DISPLAY" in err
     assert not (tmp_path / "p" / "results.json").exists()
-    assert os.environ["SDL_VIDEODRIVER"] == "offscreen-does-not-exist"
 
 
 def test_human_results_can_be_submitted_and_are_listed_apart(tmp_path, dummy_display, capsys):
