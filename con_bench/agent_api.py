@@ -76,6 +76,16 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def check_checkpoint_sha256(path: str | Path, sha256: str) -> None:
+    """Refuse a checkpoint whose bytes are not the ones an agent file pins (a results file's agent
+    hash then identifies the weights too)."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    actual = file_sha256(path)
+    if actual != sha256:
+        raise ValueError(f"checkpoint {path} has SHA-256 {actual[:12]}…, the agent file expects {sha256[:12]}…")
+
+
 def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
     path = Path(path).resolve()
     if not path.is_file():

@@ -28,6 +28,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from con_bench.agent_api import check_checkpoint_sha256
 from con_bench.results import write_json_atomic
 from con_bench.sb3 import make_vec_env
 from con_bench.splits import SPLITS
@@ -77,18 +78,25 @@ class StepPenalty(VecEnvWrapper):
         return observations, rewards - self.penalty, dones, infos
 
 
-def train_scene_seeds(seed: int):
-    """Every train-split scene once, in an order fixed by ``seed``, then again."""
+def train_scene_seeds(seed: int, start: int = 0):
+    """Every train-split scene once, in an order fixed by ``seed``, then again; from position ``start``."""
     train = SPLITS["train"]
     order = np.random.default_rng(seed).permutation(len(train))
-    return itertools.cycle(int(train[i]) for i in order)
+    return itertools.islice(itertools.cycle(int(train[i]) for i in order), start, None)
 
 
-def make_training_env(settings: RLSettings):
+def scenes_started(settings: RLSettings, timesteps: int) -> int:
+    """How many scenes a run's streams had begun by ``timesteps``: the streams step in lockstep and
+    are all ``stream_steps`` long, so this is exact. A resumed run starts its streams on the next ones."""
+    return settings.n_envs * (1 + (timesteps // settings.n_envs) // settings.stream_steps)
+
+
+def make_training_env(settings: RLSettings, timesteps_done: int = 0):
+    start = scenes_started(settings, timesteps_done) if timesteps_done else 0
     env = make_vec_env(
         settings.env_id,
         settings.n_envs,
-        scene_seeds=train_scene_seeds(settings.seed),
+        scene_seeds=train_scene_seeds(settings.seed, start),
         max_steps=settings.stream_steps,
     )
     return StepPenalty(env, settings.step_penalty) if settings.step_penalty else env
@@ -115,6 +123,8 @@ class _Progress(BaseCallback):
         self.tasks = self.successes = self.task_steps = 0
         self.last_checkpoint = 0
         self.started = time.perf_counter()
+        rows = read_metrics(out)  # wall time counts on from the run being resumed
+        self.wall_before = float(rows[-1]["wall_seconds"]) if rows else 0.0
 
     def _on_training_start(self) -> None:
         from tqdm import tqdm
@@ -123,13 +133,20 @@ class _Progress(BaseCallback):
             total=self.total, initial=self.model.num_timesteps, unit="step", desc="train-rl", disable=not self.show
         )
         self.last_checkpoint = self.model.num_timesteps
+        # On the step a task ends the info already describes the next task (task_step 0), so each
+        # env's task length is counted here. After a resume the first task of each env counts short.
+        self.since_task_start = np.zeros(self.model.n_envs, dtype=np.int64)
 
     def _on_step(self) -> bool:
-        for info in self.locals["infos"]:
+        self.since_task_start += 1
+        for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
             if info.get("task_success") or info.get("task_timeout"):
                 self.tasks += 1
                 self.successes += bool(info["task_success"])
-                self.task_steps += int(info["task_step"])
+                self.task_steps += int(self.since_task_start[i])
+                self.since_task_start[i] = 0
+            elif done:  # the stream ended mid-task: that task is cut off, not counted
+                self.since_task_start[i] = 0
         self.bar.update(self.model.n_envs)
         if self.model.num_timesteps - self.last_checkpoint >= self.checkpoint_every:
             save_atomic(self.model, self.out / "latest.zip")
@@ -142,7 +159,7 @@ class _Progress(BaseCallback):
             "tasks": self.tasks,
             "success_rate": round(self.successes / self.tasks, 6) if self.tasks else "",
             "mean_task_steps": round(self.task_steps / self.tasks, 3) if self.tasks else "",
-            "wall_seconds": round(time.perf_counter() - self.started, 3),
+            "wall_seconds": round(self.wall_before + time.perf_counter() - self.started, 3),
         }
         path = self.out / "metrics.csv"
         new = not path.exists()
@@ -181,7 +198,6 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         raise ValueError(f"nothing to resume in {out} (no config.json)")
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "config.json", config)
-    env = make_training_env(settings)
     algorithm, policy = _algorithm(settings.algo)
     try:
         import tensorboard  # noqa: F401
@@ -190,8 +206,12 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
     except ModuleNotFoundError:
         tensorboard_log = None
     if resume and latest.exists():
-        model = algorithm.load(latest, env=env, device=settings.device, tensorboard_log=tensorboard_log)
+        model = algorithm.load(latest, device=settings.device, tensorboard_log=tensorboard_log)
+        env = make_training_env(settings, model.num_timesteps)  # on scenes the run has not met yet
+        model.set_env(env)
+        drop_metrics_after(out, model.num_timesteps)  # rollouts after the checkpoint are trained again
     else:
+        env = make_training_env(settings)
         model = algorithm(
             policy,
             env,
@@ -211,6 +231,7 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         model.learn(remaining, callback=callback, reset_num_timesteps=False)
     save_atomic(model, latest)
     env.close()
+    write_json_atomic(out / "summary.json", run_summary(out, model.num_timesteps))
     curve = plot_learning_curve(out)
     return {"timesteps": model.num_timesteps, "model": str(latest), "curve": str(curve) if curve else None}
 
@@ -221,6 +242,52 @@ def read_metrics(out: Path) -> list[dict]:
         return []
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+def drop_metrics_after(out: Path, timesteps: int) -> None:
+    rows = read_metrics(out)
+    kept = [r for r in rows if int(r["timesteps"]) <= timesteps]
+    if len(kept) == len(rows):
+        return
+    path = Path(out) / "metrics.csv"
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=METRICS_FIELDS)
+        writer.writeheader()
+        writer.writerows(kept)
+    os.replace(tmp, path)
+
+
+def run_summary(out: Path, timesteps: int, final_fraction: float = 0.05) -> dict:
+    """What a shipped checkpoint's card says of its run: the settings, timesteps, wall time (summed
+    over resumes) and the training-stream success rate and task length over the last
+    ``final_fraction`` of the timesteps."""
+    from importlib.metadata import version
+
+    rows = [r for r in read_metrics(out) if int(r["timesteps"]) <= timesteps]
+    tail = [r for r in rows if int(r["timesteps"]) > timesteps * (1 - final_fraction) and int(r["tasks"])]
+    tasks = sum(int(r["tasks"]) for r in tail)
+    final = None
+    if tasks:
+        final = {
+            "from_timestep": int(timesteps * (1 - final_fraction)),
+            "tasks": tasks,
+            "success_rate": round(sum(float(r["success_rate"]) * int(r["tasks"]) for r in tail) / tasks, 4),
+            "mean_task_steps": round(sum(float(r["mean_task_steps"]) * int(r["tasks"]) for r in tail) / tasks, 1),
+        }
+    packages = {}
+    for package in ("stable-baselines3", "sb3-contrib", "torch", "gymnasium"):
+        try:
+            packages[package] = version(package)
+        except Exception:  # noqa: BLE001 - a missing package is recorded as such
+            packages[package] = None
+    return {
+        "config": json.loads((Path(out) / "config.json").read_text()),
+        "timesteps": int(timesteps),
+        "wall_seconds": float(rows[-1]["wall_seconds"]) if rows else None,
+        "training_streams_final": final,
+        "packages": packages,
+    }
 
 
 def plot_learning_curve(out: Path) -> Path | None:
@@ -245,14 +312,39 @@ def plot_learning_curve(out: Path) -> Path | None:
     return path
 
 
+def check_fits(model, spec, checkpoint) -> None:
+    """Refuse, before any step, a checkpoint trained on another env's spaces than ``spec``'s."""
+    trained, env = model.observation_space, spec.observation_space
+    mismatches = []
+    if model.action_space != spec.action_space:
+        mismatches.append(f"actions {model.action_space} vs {spec.action_space}")
+    for key in ("image", "goal"):
+        ours, theirs = trained.spaces.get(key), env.spaces.get(key)
+        if key == "image" and ours is not None and theirs is not None:
+            # SB3 trains on channel-first images (VecTransposeImage) and transposes at inference.
+            h, w, c = theirs.shape
+            fits = ours.dtype == theirs.dtype and ours.shape in ((h, w, c), (c, h, w))
+        else:
+            fits = ours is not None and ours == theirs
+        if not fits:
+            mismatches.append(f"{key} {ours} vs {theirs}")
+    if mismatches:
+        found = "; ".join(mismatches)
+        raise ValueError(f"checkpoint {checkpoint} was trained on other spaces than {spec.env_id}'s: {found}")
+
+
 class RLAgent:
     """An agent (``con-bench evaluate``) over a train-rl checkpoint: actions are sampled from the
     policy, each stream with its own generator seeded from the seed ``reset`` receives; the LSTM of
     recurrent PPO keeps its state for the whole stream (one stream is one episode)."""
 
-    def __init__(self, checkpoint: str | Path, algo: str, name: str):
+    def __init__(self, checkpoint: str | Path, algo: str, name: str, spec=None, sha256: str | None = None):
+        if sha256 is not None:
+            check_checkpoint_sha256(checkpoint, sha256)
         algorithm, _ = _algorithm(algo)
         self.model = algorithm.load(checkpoint, device="cpu")
+        if spec is not None:
+            check_fits(self.model, spec, checkpoint)
         self.recurrent = algo == "recurrent-ppo"
         self.name = name
 

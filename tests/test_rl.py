@@ -1,24 +1,47 @@
-"""con-bench train-rl: PPO and recurrent PPO train on train scenes, checkpoint, resume and evaluate."""
+"""con-bench train-rl: PPO and recurrent PPO train on train scenes, checkpoint, resume and evaluate;
+the shipped RL agents load and act."""
 
+import csv
 import itertools
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from con_bench.agent_api import load_agent
 from con_bench.cli import main
-from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.rl import RLSettings, StepPenalty, read_metrics, train_rl, train_scene_seeds
+from con_bench.evaluate import EvalSettings, agent_spec, evaluate
+from con_bench.rl import (
+    RLAgent,
+    RLSettings,
+    StepPenalty,
+    read_metrics,
+    scenes_started,
+    train_rl,
+    train_scene_seeds,
+)
 from con_bench.sb3 import make_vec_env
 from con_bench.splits import SPLITS, Protocol
 
-TINY = dict(n_envs=4, n_steps=32, n_epochs=1, stream_steps=100, checkpoint_every=128)
+# 256 timesteps per rollout; a training stream is one 500-step task cap long, so every stream ends at
+# least one task (reached, or timed out on its last step).
+TINY = dict(n_envs=4, n_steps=64, n_epochs=1, stream_steps=500, checkpoint_every=512)
+AGENTS = Path(__file__).resolve().parents[1] / "agents"
 
 
 def test_training_scenes_are_train_split_and_fixed_by_the_seed():
     first = list(itertools.islice(train_scene_seeds(3), 50))
     assert first == list(itertools.islice(train_scene_seeds(3), 50)) != list(itertools.islice(train_scene_seeds(4), 50))
     assert all(s in SPLITS["train"] for s in first) and len(set(first)) == 50
+
+
+def test_a_resumed_run_starts_its_streams_on_the_scenes_after_those_it_had_begun():
+    settings = RLSettings("ppo", "unused", n_envs=4, stream_steps=100)
+    # 4 streams begun at the start, 4 more after every 100 steps of each env (400 timesteps)
+    assert [scenes_started(settings, t) for t in (4, 396, 400, 1200, 1204)] == [4, 4, 8, 16, 16]
+    order = list(itertools.islice(train_scene_seeds(3), 30))
+    assert list(itertools.islice(train_scene_seeds(3, start=8), 22)) == order[8:]
 
 
 def test_new_streams_take_the_next_training_scene():
@@ -51,16 +74,29 @@ def agent_file(tmp_path, checkpoint, algo):
 
 def test_ppo_trains_checkpoints_resumes_and_evaluates_reproducibly(tmp_path):
     out = tmp_path / "ppo"
-    summary = train_rl(RLSettings("ppo", out, timesteps=256, **TINY), show_progress=False)
-    assert summary["timesteps"] == 256 and (out / "latest.zip").exists()
+    summary = train_rl(RLSettings("ppo", out, timesteps=1024, **TINY), show_progress=False)
+    assert summary["timesteps"] == 1024 and (out / "latest.zip").exists()
     assert json.loads((out / "config.json").read_text())["algo"] == "ppo"
     with pytest.raises(ValueError, match="--resume"):
-        train_rl(RLSettings("ppo", out, timesteps=512, **TINY), show_progress=False)
+        train_rl(RLSettings("ppo", out, timesteps=2048, **TINY), show_progress=False)
     with pytest.raises(ValueError, match="other settings"):
-        train_rl(RLSettings("ppo", out, timesteps=512, seed=9, **TINY), resume=True, show_progress=False)
-    resumed = train_rl(RLSettings("ppo", out, timesteps=512, **TINY), resume=True, show_progress=False)
-    assert resumed["timesteps"] == 512
-    assert [int(r["timesteps"]) for r in read_metrics(out)] == [128, 256, 384, 512]
+        train_rl(RLSettings("ppo", out, timesteps=2048, seed=9, **TINY), resume=True, show_progress=False)
+    # A run stopped after its last checkpoint logged rollouts it will train again: they are dropped.
+    with open(out / "metrics.csv", "a", newline="") as f:
+        csv.writer(f).writerow([1280, 3, 0.5, 100.0, 9.0])
+    resumed = train_rl(RLSettings("ppo", out, timesteps=2048, **TINY), resume=True, show_progress=False)
+    assert resumed["timesteps"] == 2048
+    rows = read_metrics(out)
+    assert [int(r["timesteps"]) for r in rows] == list(range(256, 2049, 256))
+    assert all(float(a["wall_seconds"]) < float(b["wall_seconds"]) for a, b in zip(rows, rows[1:]))
+    # Every stream ends a task within its 500 steps; a task's length is counted, not read from the
+    # info (which already shows the next task, at step 0).
+    ended = [r for r in rows if int(r["tasks"])]
+    assert sum(int(r["tasks"]) for r in ended) >= 4
+    assert all(1 <= float(r["mean_task_steps"]) <= 500 for r in ended)
+    card = json.loads((out / "summary.json").read_text())
+    assert card["timesteps"] == 2048 and card["config"]["algo"] == "ppo"
+    assert card["wall_seconds"] == float(rows[-1]["wall_seconds"])
 
     agent = agent_file(tmp_path, out / "latest.zip", "ppo")
     protocol = Protocol("ConMaze-v0", n_envs=2, steps=100, task_max_steps=50)
@@ -74,7 +110,9 @@ def test_ppo_trains_checkpoints_resumes_and_evaluates_reproducibly(tmp_path):
 
 def test_recurrent_ppo_trains_and_its_agent_keeps_the_lstm_state_over_the_stream(tmp_path):
     out = tmp_path / "rppo"
-    assert train_rl(RLSettings("recurrent-ppo", out, timesteps=128, **TINY), show_progress=False)["timesteps"] == 128
+    assert train_rl(RLSettings("recurrent-ppo", out, timesteps=1024, **TINY), show_progress=False)["timesteps"] == 1024
+    resumed = train_rl(RLSettings("recurrent-ppo", out, timesteps=2048, **TINY), resume=True, show_progress=False)
+    assert resumed["timesteps"] == 2048
     agent = agent_file(tmp_path, out / "latest.zip", "recurrent-ppo")
     protocol = Protocol("ConMaze-v0", n_envs=1, steps=40, task_max_steps=20)
     results = evaluate(EvalSettings(agent_path=agent, protocol=protocol, out_dir=tmp_path / "e"), show_progress=False)
@@ -86,3 +124,23 @@ def test_cli_reports_bad_settings(tmp_path, capsys):
     assert "timesteps must be >= 1" in capsys.readouterr().err
     assert main(["train-rl", "--algo", "ppo", "--out", str(tmp_path / "y"), "--resume"]) == 2
     assert "nothing to resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("file", ["ppo.py", "recurrent_ppo.py"])
+def test_the_shipped_rl_agents_load_and_act(tmp_path, file):
+    protocol = Protocol("ConMaze-v0", n_envs=2, steps=60)
+    loaded = load_agent(AGENTS / file, agent_spec("ConMaze-v0", protocol))
+    assert loaded.batched
+    settings = [EvalSettings(agent_path=AGENTS / file, protocol=protocol, out_dir=tmp_path / f"e{i}") for i in range(2)]
+    runs = [evaluate(s, show_progress=False) for s in settings]
+    assert runs[0]["complete"] and sum(t["steps"] for t in runs[0]["tasks"]) == 2 * 60
+    assert runs[0]["tasks"] == runs[1]["tasks"]
+
+
+def test_an_rl_checkpoint_is_refused_for_other_weights_or_another_env():
+    checkpoint = AGENTS / "checkpoints" / "ppo.zip"
+    with pytest.raises(ValueError, match="SHA-256"):
+        RLAgent(checkpoint, "ppo", "ppo", sha256="0" * 64)
+    room = agent_spec("ConRoom-v0", Protocol("ConRoom-v0", n_envs=1, steps=10))
+    with pytest.raises(ValueError, match="trained on other spaces than ConRoom-v0's"):
+        RLAgent(checkpoint, "ppo", "ppo", spec=room)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from con_bench.agent_api import check_checkpoint_sha256
 from con_bench.models import spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 
@@ -122,13 +123,9 @@ def make_agent_from_checkpoint(
 ) -> PolicyAgent:
     """Load ``path`` (checking its SHA-256 when given) and check it fits the env of ``spec`` (an
     AgentSpec) before any step runs."""
-    import hashlib
-
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    if sha256 is not None and Path(path).is_file():
-        actual = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-        if actual != sha256:
-            raise ValueError(f"checkpoint {path} has SHA-256 {actual[:12]}…, the agent file expects {sha256[:12]}…")
+    if sha256 is not None:
+        check_checkpoint_sha256(path, sha256)
     model, payload = load_model(path, device)
     if spec is not None:
         encoder = model.config.encoder
