@@ -290,26 +290,53 @@ def run_summary(out: Path, timesteps: int, final_fraction: float = 0.05) -> dict
     }
 
 
-def plot_learning_curve(out: Path) -> Path | None:
-    rows = [row for row in read_metrics(out) if row["success_rate"] != ""]  # rollouts in which a task ended
+def binned_task_metrics(rows: list[dict], bins: int = 40) -> list[tuple[int, float, float]]:
+    """(timesteps at the bin's end, success rate, mean task steps) over ~``bins`` equal stretches of
+    the run, each weighted by the tasks that ended in it: a rollout ends only a few tasks, too few to
+    plot on its own."""
+    rows = [r for r in rows if int(r["tasks"])]
     if not rows:
+        return []
+    width = max(1, int(rows[-1]["timesteps"]) // bins)
+    grouped: dict[int, list[dict]] = {}
+    for row in rows:
+        grouped.setdefault((int(row["timesteps"]) - 1) // width, []).append(row)
+    points = []
+    for _, group in sorted(grouped.items()):
+        tasks = sum(int(r["tasks"]) for r in group)
+        success = sum(float(r["success_rate"]) * int(r["tasks"]) for r in group) / tasks
+        steps = sum(float(r["mean_task_steps"]) * int(r["tasks"]) for r in group) / tasks
+        points.append((int(group[-1]["timesteps"]), success, steps))
+    return points
+
+
+def plot_learning_curves(runs: dict[str, Path], path: Path) -> Path | None:
+    """Training-stream success rate and task length against timesteps, one line per run (label: folder)."""
+    curves = {label: binned_task_metrics(read_metrics(out)) for label, out in runs.items()}
+    if not any(curves.values()):
         return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps = [int(r["timesteps"]) for r in rows]
     fig, (sr, length) = plt.subplots(1, 2, figsize=(10, 3.6))
-    sr.plot(steps, [float(r["success_rate"]) for r in rows])
-    sr.set(xlabel="timesteps", ylabel="task success rate", ylim=(0, 1), title="tasks ended in each rollout")
-    length.plot(steps, [float(r["mean_task_steps"]) for r in rows])
-    length.set(xlabel="timesteps", ylabel="mean steps of the tasks that ended")
+    for label, points in curves.items():
+        steps, success, task_steps = zip(*points) if points else ((), (), ())
+        sr.plot(steps, success, label=label)
+        length.plot(steps, task_steps, label=label)
+    sr.set(xlabel="timesteps", ylabel="task success rate", ylim=(0, 1), title="training streams")
+    length.set(xlabel="timesteps", ylabel="mean steps of the tasks that ended", title="training streams")
+    if len(runs) > 1:
+        sr.legend()
     fig.tight_layout()
-    path = Path(out) / "learning_curve.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return path
+    return Path(path)
+
+
+def plot_learning_curve(out: Path) -> Path | None:
+    return plot_learning_curves({Path(out).name: Path(out)}, Path(out) / "learning_curve.png")
 
 
 def check_fits(model, spec, checkpoint) -> None:

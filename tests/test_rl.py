@@ -16,6 +16,7 @@ from con_bench.rl import (
     RLAgent,
     RLSettings,
     StepPenalty,
+    binned_task_metrics,
     read_metrics,
     scenes_started,
     train_rl,
@@ -144,3 +145,12 @@ def test_an_rl_checkpoint_is_refused_for_other_weights_or_another_env():
     room = agent_spec("ConRoom-v0", Protocol("ConRoom-v0", n_envs=1, steps=10))
     with pytest.raises(ValueError, match="trained on other spaces than ConRoom-v0's"):
         RLAgent(checkpoint, "ppo", "ppo", spec=room)
+
+
+def test_learning_curve_points_weight_each_stretch_by_its_tasks(tmp_path):
+    def row(t, tasks, sr, steps):
+        return {"timesteps": str(t), "tasks": str(tasks), "success_rate": sr, "mean_task_steps": steps}
+
+    rows = [row(100, 2, "0.5", "100"), row(200, 0, "", ""), row(300, 1, "1.0", "40"), row(400, 3, "0.0", "500")]
+    assert binned_task_metrics(rows, bins=2) == [(100, 0.5, 100.0), (400, 0.25, 385.0)]
+    assert binned_task_metrics([row(128, 0, "", "")]) == []
