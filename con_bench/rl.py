@@ -297,7 +297,7 @@ def binned_task_metrics(rows: list[dict], bins: int = 40) -> list[tuple[int, flo
     rows = [r for r in rows if int(r["tasks"])]
     if not rows:
         return []
-    width = max(1, int(rows[-1]["timesteps"]) // bins)
+    width = max(1, -(-int(rows[-1]["timesteps"]) // bins))  # ceil: no leftover sliver of a bin
     grouped: dict[int, list[dict]] = {}
     for row in rows:
         grouped.setdefault((int(row["timesteps"]) - 1) // width, []).append(row)
