@@ -3,7 +3,7 @@ current frame, trained by reinforcement learning on ConMaze-v0 train scenes with
 reward (+1 per goal reached, no shaping). Actions are sampled from the policy, each stream with its
 own seeded generator.
 
-Checkpoint: checkpoints/ppo.zip; how it was made (settings, timesteps, wall time, commands):
+Checkpoint: checkpoints/ppo.pt; how it was made (settings, timesteps, wall time, commands):
 checkpoints/ppo.json. Needs the RL extra (pip install -e ".[rl]"). Evaluate with
 
     con-bench evaluate agents/ppo.py --env ConMaze-v0
@@ -13,9 +13,9 @@ from pathlib import Path
 
 from con_bench.rl import RLAgent
 
-CHECKPOINT = Path(__file__).parent / "checkpoints" / "ppo.zip"
+CHECKPOINT = Path(__file__).parent / "checkpoints" / "ppo.pt"
 # Pins the weights: a results file's agent hash identifies them too.
-CHECKPOINT_SHA256 = "c6fd18171bd34733541fb40a2972db13d382d0fbea688679ee4bc5761dc54935"
+CHECKPOINT_SHA256 = "0eb042ee66f38b3dd4fd53bd5cff5f76dcd44a73142eb88be1c62d7aba1ee754"
 
 
 def make_agent(spec):

@@ -3,7 +3,7 @@ the goal, followed by an LSTM whose state is kept for the whole stream: the memo
 Trained by reinforcement learning on ConMaze-v0 train scenes with the env's sparse reward (+1 per goal
 reached, no shaping). Actions are sampled from the policy, each stream with its own seeded generator.
 
-Checkpoint: checkpoints/recurrent_ppo.zip; how it was made (settings, timesteps, wall time,
+Checkpoint: checkpoints/recurrent_ppo.pt; how it was made (settings, timesteps, wall time,
 commands): checkpoints/recurrent_ppo.json. Needs the RL extra (pip install -e ".[rl]"). Evaluate with
 
     con-bench evaluate agents/recurrent_ppo.py --env ConMaze-v0
@@ -13,9 +13,9 @@ from pathlib import Path
 
 from con_bench.rl import RLAgent
 
-CHECKPOINT = Path(__file__).parent / "checkpoints" / "recurrent_ppo.zip"
+CHECKPOINT = Path(__file__).parent / "checkpoints" / "recurrent_ppo.pt"
 # Pins the weights: a results file's agent hash identifies them too.
-CHECKPOINT_SHA256 = "1d2e3fc61de37c0be8cd522fc82c9b938448d8393556c2fc16c6c9416ab6c0a1"
+CHECKPOINT_SHA256 = "30d407841ed03c8a8bcdb406f1b3e43e6a203538a272a5c4591910f97173a986"
 
 
 def make_agent(spec):

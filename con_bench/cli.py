@@ -301,7 +301,10 @@ def _train_rl(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"con-bench train-rl: {error}", file=sys.stderr)
         return 2
-    print(f"trained {summary['timesteps']} timesteps; model: {summary['model']}; curve: {summary['curve']}")
+    print(
+        f"trained {summary['timesteps']} timesteps; model: {summary['model']} (resume from it); "
+        f"policy: {summary['policy']} (load it in an agent file); curve: {summary['curve']}"
+    )
     return 0
 
 

@@ -8,7 +8,8 @@ pushes towards short paths; the results say which was used. Both policies are SB
 (sb3-contrib) adds an LSTM, the memory-based RL baseline.
 
 The output folder holds ``latest.zip`` (the model, replaced atomically every ``checkpoint_every``
-timesteps and at the end: ``--resume`` continues from it), ``metrics.csv`` (one row per rollout:
+timesteps and at the end: ``--resume`` continues from it), ``policy.pt`` (the policy alone, without
+the optimiser state: what an agent loads, a third of the size), ``metrics.csv`` (one row per rollout:
 timesteps, tasks ended, success rate, mean steps of the tasks that ended, wall seconds),
 ``learning_curve.png``, ``config.json`` and TensorBoard logs under ``tb/`` where tensorboard is
 installed.
@@ -34,6 +35,7 @@ from con_bench.sb3 import make_vec_env
 from con_bench.splits import SPLITS
 
 ALGORITHMS = ("ppo", "recurrent-ppo")
+POLICY_FILE = "policy.pt"
 METRICS_FIELDS = ("timesteps", "tasks", "success_rate", "mean_task_steps", "wall_seconds")
 
 
@@ -149,7 +151,7 @@ class _Progress(BaseCallback):
                 self.since_task_start[i] = 0
         self.bar.update(self.model.n_envs)
         if self.model.num_timesteps - self.last_checkpoint >= self.checkpoint_every:
-            save_atomic(self.model, self.out / "latest.zip")
+            save_checkpoint(self.model, self.out)
             self.last_checkpoint = self.model.num_timesteps
         return True
 
@@ -175,10 +177,16 @@ class _Progress(BaseCallback):
         self.bar.close()
 
 
-def save_atomic(model, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp.zip")
+def save_checkpoint(model, out: Path) -> None:
+    """``latest.zip`` (the whole model, to resume from) and ``policy.pt`` (the policy, to act with),
+    each replaced atomically."""
+    latest, policy = out / "latest.zip", out / POLICY_FILE
+    tmp = latest.with_name(f".{latest.name}.tmp.zip")
     model.save(tmp)
-    os.replace(tmp, path)
+    os.replace(tmp, latest)
+    tmp = policy.with_name(f".{policy.name}.tmp")
+    model.policy.save(tmp)
+    os.replace(tmp, policy)
 
 
 def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = True) -> dict:
@@ -229,11 +237,17 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
     if remaining > 0:
         callback = _Progress(out, settings.timesteps, settings.checkpoint_every, show_progress)
         model.learn(remaining, callback=callback, reset_num_timesteps=False)
-    save_atomic(model, latest)
+    save_checkpoint(model, out)
     env.close()
     write_json_atomic(out / "summary.json", run_summary(out, model.num_timesteps))
     curve = plot_learning_curve(out)
-    return {"timesteps": model.num_timesteps, "model": str(latest), "curve": str(curve) if curve else None}
+    policy = out / POLICY_FILE
+    return {
+        "timesteps": model.num_timesteps,
+        "model": str(latest),
+        "policy": str(policy),
+        "curve": str(curve) if curve else None,
+    }
 
 
 def read_metrics(out: Path) -> list[dict]:
@@ -339,12 +353,12 @@ def plot_learning_curve(out: Path) -> Path | None:
     return plot_learning_curves({Path(out).name: Path(out)}, Path(out) / "learning_curve.png")
 
 
-def check_fits(model, spec, checkpoint) -> None:
+def check_fits(policy, spec, checkpoint) -> None:
     """Refuse, before any step, a checkpoint trained on another env's spaces than ``spec``'s."""
-    trained, env = model.observation_space, spec.observation_space
+    trained, env = policy.observation_space, spec.observation_space
     mismatches = []
-    if model.action_space != spec.action_space:
-        mismatches.append(f"actions {model.action_space} vs {spec.action_space}")
+    if policy.action_space != spec.action_space:
+        mismatches.append(f"actions {policy.action_space} vs {spec.action_space}")
     for key in ("image", "goal"):
         ours, theirs = trained.spaces.get(key), env.spaces.get(key)
         if key == "image" and ours is not None and theirs is not None:
@@ -368,10 +382,14 @@ class RLAgent:
     def __init__(self, checkpoint: str | Path, algo: str, name: str, spec=None, sha256: str | None = None):
         if sha256 is not None:
             check_checkpoint_sha256(checkpoint, sha256)
-        algorithm, _ = _algorithm(algo)
-        self.model = algorithm.load(checkpoint, device="cpu")
+        algorithm, policy_name = _algorithm(algo)
+        if Path(checkpoint).suffix == ".zip":  # a whole model (latest.zip)
+            self.policy = algorithm.load(checkpoint, device="cpu").policy
+        else:  # the policy alone (policy.pt)
+            self.policy = algorithm.policy_aliases[policy_name].load(str(checkpoint), device="cpu")
+        self.policy.set_training_mode(False)
         if spec is not None:
-            check_fits(self.model, spec, checkpoint)
+            check_fits(self.policy, spec, checkpoint)
         self.recurrent = algo == "recurrent-ppo"
         self.name = name
 
@@ -382,14 +400,14 @@ class RLAgent:
         self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
         self.lstm_states = None
         if self.recurrent:
-            lstm = self.model.policy.lstm_actor
+            lstm = self.policy.lstm_actor
             zeros = torch.zeros(lstm.num_layers, len(seeds), lstm.hidden_size)
             self.lstm_states = (zeros, zeros.clone())
 
     def act_batch(self, observations: dict, infos: list[dict]) -> np.ndarray:
         import torch
 
-        policy = self.model.policy
+        policy = self.policy
         tensors, _ = policy.obs_to_tensor(observations)
         with torch.no_grad():
             if self.recurrent:

@@ -99,14 +99,16 @@ def test_ppo_trains_checkpoints_resumes_and_evaluates_reproducibly(tmp_path):
     assert card["timesteps"] == 2048 and card["config"]["algo"] == "ppo"
     assert card["wall_seconds"] == float(rows[-1]["wall_seconds"])
 
-    agent = agent_file(tmp_path, out / "latest.zip", "ppo")
+    # The whole model and the policy alone (policy.pt, what agents ship) act the same.
+    model, policy = agent_file(tmp_path, out / "latest.zip", "ppo"), agent_file(tmp_path, out / "policy.pt", "ppo")
+    assert (out / "policy.pt").stat().st_size < (out / "latest.zip").stat().st_size / 2
     protocol = Protocol("ConMaze-v0", n_envs=2, steps=100, task_max_steps=50)
     runs = [
         evaluate(EvalSettings(agent_path=agent, protocol=protocol, out_dir=tmp_path / f"eval{i}"), show_progress=False)
-        for i in range(2)
+        for i, agent in enumerate([model, model, policy])
     ]
     assert runs[0]["complete"] and runs[0]["agent"]["batched"]
-    assert runs[0]["tasks"] == runs[1]["tasks"]  # sampled, but seeded per stream
+    assert runs[0]["tasks"] == runs[1]["tasks"] == runs[2]["tasks"]  # sampled, but seeded per stream
 
 
 def test_recurrent_ppo_trains_and_its_agent_keeps_the_lstm_state_over_the_stream(tmp_path):
@@ -114,7 +116,7 @@ def test_recurrent_ppo_trains_and_its_agent_keeps_the_lstm_state_over_the_stream
     assert train_rl(RLSettings("recurrent-ppo", out, timesteps=1024, **TINY), show_progress=False)["timesteps"] == 1024
     resumed = train_rl(RLSettings("recurrent-ppo", out, timesteps=2048, **TINY), resume=True, show_progress=False)
     assert resumed["timesteps"] == 2048
-    agent = agent_file(tmp_path, out / "latest.zip", "recurrent-ppo")
+    agent = agent_file(tmp_path, out / "policy.pt", "recurrent-ppo")
     protocol = Protocol("ConMaze-v0", n_envs=1, steps=40, task_max_steps=20)
     results = evaluate(EvalSettings(agent_path=agent, protocol=protocol, out_dir=tmp_path / "e"), show_progress=False)
     assert results["complete"] and sum(t["steps"] for t in results["tasks"]) == 40
@@ -139,7 +141,7 @@ def test_the_shipped_rl_agents_load_and_act(tmp_path, file):
 
 
 def test_an_rl_checkpoint_is_refused_for_other_weights_or_another_env():
-    checkpoint = AGENTS / "checkpoints" / "ppo.zip"
+    checkpoint = AGENTS / "checkpoints" / "ppo.pt"
     with pytest.raises(ValueError, match="SHA-256"):
         RLAgent(checkpoint, "ppo", "ppo", sha256="0" * 64)
     room = agent_spec("ConRoom-v0", Protocol("ConRoom-v0", n_envs=1, steps=10))
