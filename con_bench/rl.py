@@ -18,6 +18,7 @@ installed.
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 import os
@@ -30,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from con_bench.agent_api import check_checkpoint_sha256
-from con_bench.results import write_json_atomic
+from con_bench.results import write_bytes_atomic, write_json_atomic
 from con_bench.sb3 import make_vec_env
 from con_bench.splits import SPLITS
 
@@ -206,7 +207,7 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         raise ValueError(f"nothing to resume in {out} (no config.json)")
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "config.json", config)
-    algorithm, policy = _algorithm(settings.algo)
+    algorithm, policy_name = _algorithm(settings.algo)
     try:
         import tensorboard  # noqa: F401
 
@@ -221,7 +222,7 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
     else:
         env = make_training_env(settings)
         model = algorithm(
-            policy,
+            policy_name,
             env,
             n_steps=settings.n_steps,
             batch_size=min(256, settings.n_steps * settings.n_envs),
@@ -241,11 +242,10 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
     env.close()
     write_json_atomic(out / "summary.json", run_summary(out, model.num_timesteps))
     curve = plot_learning_curve(out)
-    policy = out / POLICY_FILE
     return {
         "timesteps": model.num_timesteps,
         "model": str(latest),
-        "policy": str(policy),
+        "policy": str(out / POLICY_FILE),
         "curve": str(curve) if curve else None,
     }
 
@@ -263,20 +263,18 @@ def drop_metrics_after(out: Path, timesteps: int) -> None:
     kept = [r for r in rows if int(r["timesteps"]) <= timesteps]
     if len(kept) == len(rows):
         return
-    path = Path(out) / "metrics.csv"
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRICS_FIELDS)
-        writer.writeheader()
-        writer.writerows(kept)
-    os.replace(tmp, path)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=METRICS_FIELDS)
+    writer.writeheader()
+    writer.writerows(kept)
+    write_bytes_atomic(Path(out) / "metrics.csv", text.getvalue().encode())
 
 
 def run_summary(out: Path, timesteps: int, final_fraction: float = 0.05) -> dict:
     """What a shipped checkpoint's card says of its run: the settings, timesteps, wall time (summed
     over resumes) and the training-stream success rate and task length over the last
     ``final_fraction`` of the timesteps."""
-    from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
     rows = [r for r in read_metrics(out) if int(r["timesteps"]) <= timesteps]
     tail = [r for r in rows if int(r["timesteps"]) > timesteps * (1 - final_fraction) and int(r["tasks"])]
@@ -293,7 +291,7 @@ def run_summary(out: Path, timesteps: int, final_fraction: float = 0.05) -> dict
     for package in ("stable-baselines3", "sb3-contrib", "torch", "gymnasium"):
         try:
             packages[package] = version(package)
-        except Exception:  # noqa: BLE001 - a missing package is recorded as such
+        except PackageNotFoundError:  # recorded as missing
             packages[package] = None
     return {
         "config": json.loads((Path(out) / "config.json").read_text()),
