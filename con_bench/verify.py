@@ -39,7 +39,7 @@ from con_bench.results import ResultsError, load_results
 from con_bench.splits import Protocol
 
 VERIFICATION_FORMAT = "con-bench-verification"
-VERIFICATION_VERSION = 1
+VERIFICATION_VERSION = 2  # 2: public_rerun.judged says whether the re-run could be judged
 DEFAULT_RERUN_STREAMS = 2
 
 
@@ -118,6 +118,8 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
         "identical_tasks": identical_tasks,
         "platform": platform_description(),
         "submitted_platform": results.get("run", {}).get("platform"),
+        # Floating-point libraries differ across platforms, so only a same-platform re-run is judged.
+        "judged": same_platform,
     }
     public_rerun["pass"] = public_rerun["identical_streams"] == len(scenes) or not same_platform
     if settings.key is None:
