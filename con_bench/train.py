@@ -13,12 +13,14 @@ The SPOC baseline trains on windows of at most ``window`` (100) steps inside sin
 
 Loss: cross-entropy of the label action given the behaviour history (behaviour previous actions).
 AdamW, linear learning-rate decay to zero, gradient clipping. Under ``torchrun`` each process takes
-its share of the trajectories and DistributedDataParallel keeps the weights in sync.
+its share of the trajectories and DistributedDataParallel keeps the weights in sync; ``latest.pt``
+holds every process's carried memory, and a resumed process takes back its own.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -342,6 +344,72 @@ def _save_atomic(payload: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _processes(n: int) -> str:
+    return f"{n} process" if n == 1 else f"{n} processes"
+
+
+def _every_rank(memory, epoch: int, position: int, world: int, device) -> list[dict]:
+    """Every process's carried memory and data position, in rank order; every process must call it.
+    A process's rows read its own trajectories, so its memory is its own and cannot stand in for another's."""
+    if world == 1:
+        return [{"memory": memory, "epoch": epoch, "position": position}]
+
+    def gather(tensor: torch.Tensor) -> list[torch.Tensor]:
+        # Tensors on the process's device, not objects: NCCL gathers only CUDA tensors.
+        parts = [torch.empty_like(tensor) for _ in range(world)]
+        torch.distributed.all_gather(parts, tensor.contiguous())
+        return [p.cpu() for p in parts]
+
+    positions = gather(torch.tensor([epoch, position], device=device))
+    memories = [None] * world if memory is None else list(zip(*(gather(t.to(device)) for t in memory)))
+    return [{"memory": m, "epoch": int(p[0]), "position": int(p[1])} for m, p in zip(memories, positions)]
+
+
+def _read_latest(latest: Path, rank: int, world: int, device) -> dict | None:
+    """``latest.pt`` as rank 0 reads it, handed to every process (a process on another machine has no
+    copy: only rank 0 writes the checkpoints); None when there is none. A damaged file is a ValueError
+    naming it, the same on every process."""
+    length = torch.tensor([-1], dtype=torch.int64, device=device)
+    data = b""
+    if rank == 0 and latest.exists():
+        try:
+            data = latest.read_bytes()
+            length[0] = len(data)
+        except OSError as error:
+            length[0] = -2
+            reason = error.strerror or str(error)
+    if world > 1:
+        torch.distributed.broadcast(length, src=0)
+        if int(length) > 0:
+            buffer = torch.empty(int(length), dtype=torch.uint8, device=device)
+            if rank == 0:
+                buffer.copy_(torch.frombuffer(bytearray(data), dtype=torch.uint8))
+            torch.distributed.broadcast(buffer, src=0)
+            data = buffer.cpu().numpy().tobytes()
+    if int(length) == -1:
+        return None
+    recover = "run again without --resume to start over in this --out (its files are replaced), or give a new --out"
+    if int(length) == -2:
+        raise ValueError(f"{latest} cannot be read ({reason if rank == 0 else 'on rank 0'}); {recover}")
+    try:
+        saved = torch.load(io.BytesIO(data), map_location=device, weights_only=False)
+    except Exception as error:  # noqa: BLE001 - a damaged file fails in many ways (zip, pickle, EOF, seek)
+        reason = str(error).split(". ")[0]
+        raise ValueError(
+            f"{latest} is damaged (truncated or not a checkpoint: {type(error).__name__}: {reason}); {recover}"
+        ) from None
+    missing = [k for k in _LATEST_KEYS if k not in saved] if isinstance(saved, dict) else list(_LATEST_KEYS)
+    if missing:
+        raise ValueError(f"{latest} is not a con-bench train checkpoint (it lacks {', '.join(missing)}); {recover}")
+    return saved
+
+
+_LATEST_KEYS = (
+    *("config", "data_manifest_sha256", "model", "optimizer", "schedule"),
+    *("step", "epoch", "position", "frames", "elapsed", "memory"),
+)
+
+
 def _distributed() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not torch.distributed.is_initialized():
@@ -352,7 +420,7 @@ def _distributed() -> tuple[int, int]:
 def train(config: TrainConfig, resume: bool = False, show_progress: bool = True) -> dict:
     """Train; returns a summary. Writes metrics.csv, training_curve.png, latest.pt (resumable
     training state) and model.pt (the policy checkpoint agents load) under ``config.out``."""
-    from tqdm import tqdm
+    from con_bench.progress import progress_bar
 
     config.check()
     flush_denormals()
@@ -402,8 +470,8 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     step, epoch, position, frames, elapsed = 0, 0, 0, 0, 0.0
     adapter.start(core, device)
     latest = out / "latest.pt"
-    if resume and latest.exists():
-        saved = torch.load(latest, map_location=device, weights_only=False)
+    saved = _read_latest(latest, rank, world, device) if resume else None
+    if saved is not None:
         saved_config = upgrade_config(saved["config"], str(latest))
         differ = sorted(k for k in asdict(config) if saved_config.get(k) != asdict(config)[k])
         if differ or saved["data_manifest_sha256"] != data_hash:
@@ -413,11 +481,25 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
             raise ValueError(
                 f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
             )
+        saved_world = saved.get("world_size")
+        if saved_world is None and world > 1:
+            raise ValueError(
+                f"{latest} was written before con-bench saved every process's carried memory (it holds rank 0's "
+                f"only) and cannot resume a run of {_processes(world)}; start a new --out"
+            )
+        if saved_world is not None and saved_world != world:
+            raise ValueError(
+                f"{latest} was written by a run of {_processes(saved_world)} and this run has {_processes(world)}: "
+                f"each process carries the memory of its own trajectories, so resume with {_processes(saved_world)} "
+                "in all (torchrun's --nnodes times --nproc-per-node) or start a new --out"
+            )
+        own = saved["ranks"][rank] if saved_world is not None else saved
         core.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
         schedule.load_state_dict(saved["schedule"])
-        step, epoch, position, frames, elapsed = (saved[k] for k in ("step", "epoch", "position", "frames", "elapsed"))
-        adapter.load_memory(saved["memory"], device)
+        step, frames, elapsed = (saved[k] for k in ("step", "frames", "elapsed"))
+        epoch, position = own["epoch"], own["position"]
+        adapter.load_memory(own["memory"], device)
 
     writer = None
     if rank == 0:
@@ -436,6 +518,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
             csv.writer(f).writerow(columns)
 
     def save() -> None:
+        ranks = _every_rank(adapter.memory(), epoch, position, world, device)  # a collective: every process
         if rank != 0:
             return
         meta = dict(
@@ -461,12 +544,14 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
                 "position": position,
                 "frames": frames,
                 "elapsed": elapsed,
-                "memory": adapter.memory(),
+                "memory": ranks[0]["memory"],  # rank 0's, as before "ranks" (the same tensors: stored once)
+                "world_size": world,
+                "ranks": ranks,  # per process: its carried memory and data position
             },
             latest,
         )
 
-    bar = tqdm(
+    bar = progress_bar(
         total=total_steps,
         initial=step,
         unit="step",

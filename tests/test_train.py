@@ -253,6 +253,55 @@ def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, 
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
 
 
+def test_a_latest_pt_from_before_per_process_memory_still_resumes(dataset, tmp_path, monkeypatch):
+    """Single-process checkpoints written before ``world_size`` and ``ranks`` were saved hold the
+    one process's memory under ``memory``; they resume as before."""
+    base = dict(data=str(dataset), epochs=1, segment_len=40, batch_size=2, checkpoint_every=3)
+    train(TrainConfig(out=str(tmp_path / "straight"), **base), show_progress=False)
+    real_step, calls = torch.optim.AdamW.step, [0]
+
+    def crashing_step(self, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 5:  # after the step-3 checkpoint, with memory being carried
+            raise KeyboardInterrupt
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", crashing_step)
+    crashed = TrainConfig(out=str(tmp_path / "resumed"), **base)
+    with pytest.raises(KeyboardInterrupt):
+        train(crashed, show_progress=False)
+    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+    latest = tmp_path / "resumed" / "latest.pt"
+    saved = torch.load(latest, weights_only=False)
+    assert saved["world_size"] == 1 and saved["ranks"][0]["memory"][1] is saved["memory"][1]
+    assert saved["memory"][1].abs().sum() > 0
+    del saved["world_size"], saved["ranks"]
+    torch.save(saved, latest)
+    train(crashed, resume=True, show_progress=False)
+    a, _ = load_model(tmp_path / "straight" / "model.pt")
+    b, _ = load_model(tmp_path / "resumed" / "model.pt")
+    for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(p, q), name
+
+
+def test_a_damaged_latest_pt_is_one_clear_error_and_writes_nothing(dataset, tmp_path):
+    out = tmp_path / "run"
+    flags = ["--data", str(dataset), "--out", str(out), "--epochs", "1", "--segment-len", "40", "--batch-size", "2"]
+    assert main(["train", *flags]) == 0
+    latest = out / "latest.pt"
+    latest.write_bytes(latest.read_bytes()[: latest.stat().st_size // 2])  # a copy cut short
+    before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "con_bench.cli", "train", *flags, "--resume"]
+    done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 2, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr
+    message = done.stderr.strip().splitlines()
+    assert len(message) == 1 and message[0].startswith(f"con-bench train: {latest} is damaged (truncated"), message
+    assert "without --resume" in message[0] and "new --out" in message[0]
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()} == before
+
+
 def test_the_old_protocol_name_still_works_with_a_deprecation_message(tmp_path, capsys):
     (tmp_path / "c.json").write_text(json.dumps({"protocol": "stateless", "data": "d", "out": "o"}))
     with pytest.warns(FutureWarning, match="'protocol' is deprecated"):
