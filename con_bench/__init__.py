@@ -13,3 +13,18 @@ if "ConMaze-v0" not in registry:
 
 if "ConRoom-v0" not in registry:
     register(id="ConRoom-v0", entry_point="con_bench.room.env:ConRoomEnv")
+
+_API = ("evaluate_agent", "make_protocol", "make_spec")  # con_bench.api, docs/evaluation.md#python-api
+
+
+def __getattr__(name: str):
+    # Loaded on first use: ``import con_bench`` (which only registers the envs) stays light.
+    if name in _API:
+        from con_bench import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'con_bench' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_API])

@@ -54,12 +54,20 @@ class AgentSpec:
 @dataclass
 class LoadedAgent:
     agent: Any
-    path: Path
+    path: Path  # the agent file; for an agent object, the file defining its class (errors point into it)
     name: str
-    sha256: str
+    sha256: str | None  # of the agent file; None for an agent object
     privileged: bool
     batched: bool
     reset_parameters: frozenset[str]
+
+    @property
+    def label(self) -> str:
+        """The agent as errors name it: its file, or an agent object by its class and the class's file."""
+        if self.sha256 is None:
+            where = f" (defined in {self.path})" if self.path.is_file() else ""
+            return f"object {type(self.agent).__name__}{where}"
+        return str(self.path)
 
     def reset(self, env_seeds: list[int]) -> None:
         """Start the streams on scenes ``env_seeds`` (one, or a batched agent's group); the agent
@@ -109,9 +117,15 @@ def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
         agent = make_agent(spec)
     except Exception as error:  # noqa: BLE001
         raise AgentError(f"agent file {path}: make_agent(spec) raised {type(error).__name__}: {error}") from error
+    return wrap_agent(agent, path, digest, f"agent file {path}: the object make_agent returned", path.stem)
+
+
+def wrap_agent(agent: Any, path: Path, sha256: str | None, what: str, default_name: str) -> LoadedAgent:
+    """Check an agent object and read its interface: ``make_agent``'s result, or an object handed to
+    ``con_bench.evaluate_agent`` (``sha256`` None: no file identifies it). ``what`` names it in errors."""
     for method in ("reset", "act"):
         if not callable(getattr(agent, method, None)):
-            raise AgentError(f"agent file {path}: the object make_agent returned has no {method}() method")
+            raise AgentError(f"{what} has no {method}() method")
     try:
         reset_parameters = frozenset(inspect.signature(agent.reset).parameters)
     except (TypeError, ValueError):
@@ -119,8 +133,8 @@ def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
     return LoadedAgent(
         agent=agent,
         path=path,
-        name=str(getattr(agent, "name", path.stem)),
-        sha256=digest,
+        name=str(getattr(agent, "name", default_name)),
+        sha256=sha256,
         privileged=bool(getattr(agent, "privileged", False)),
         batched=callable(getattr(agent, "act_batch", None)),
         reset_parameters=reset_parameters,

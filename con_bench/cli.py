@@ -7,14 +7,14 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 import con_bench
 from con_bench.agent_api import AgentError
+from con_bench.progress import progress_bar
 from con_bench.report import context_table, results_table, revisit_table, rollout_summary, task_table
-from con_bench.results import ResultsError, load_results, write_json_atomic
+from con_bench.results import ResultsError, load_results, read_json, write_json_atomic
 from con_bench.rollout import EXPERTS
 from con_bench.splits import OFFICIAL, SPLITS, Protocol
+from con_bench.workers import Stopped, stop_on_signals
 
 
 def image_size_arg(text: str) -> int | tuple[int, int]:
@@ -44,7 +44,9 @@ def _rollout(args: argparse.Namespace) -> int:
         if args.agent_file and args.image_size is not None:
             raise ValueError("--image-size is for the experts; an agent file gets the env's own view")
         video = check_video_path(args.video) if args.video else None
-        with tqdm(total=args.steps, desc=f"{who} on {args.env} seed {args.seed}", unit="step", file=sys.stderr) as bar:
+        with progress_bar(
+            total=args.steps, desc=f"{who} on {args.env} seed {args.seed}", unit="step", file=sys.stderr
+        ) as bar:
             if args.agent_file:
                 records = rollout_agent(Path(args.agent_file), args.env, args.seed, args.steps, video, bar.update)
             else:
@@ -92,7 +94,16 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
     try:
         protocol.seeds()
-        results = evaluate(settings)
+        with stop_on_signals():
+            results = evaluate(settings)
+    except Stopped as stop:
+        journal = out / "journal.jsonl"
+        print(
+            f"con-bench evaluate: {stop}; the finished streams are kept in {journal}: run the same command "
+            "again to resume",
+            file=sys.stderr,
+        )
+        return stop.exit_code
     except (AgentError, ResultsError, ValueError) as error:
         print(f"con-bench evaluate: {error}", file=sys.stderr)
         return 2
@@ -110,14 +121,16 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _compare(args: argparse.Namespace) -> int:
     from con_bench.plots import plot_runs
+    from con_bench.report import check_comparable
 
     try:
         runs = [load_results(path) for path in args.results]
-    except ResultsError as error:
+        check_comparable(runs, args.results)
+    except (ResultsError, ValueError) as error:
         print(f"con-bench compare: {error}", file=sys.stderr)
         return 2
-    print(results_table(runs))
-    written = plot_runs(runs, args.out)
+    print(results_table(runs, args.results))
+    written = plot_runs(runs, args.out, args.results)
     print("plots: " + ", ".join(str(p) for p in written))
     return 0
 
@@ -132,31 +145,43 @@ def _submit(args: argparse.Namespace) -> int:
         print(f"con-bench submit: {error}", file=sys.stderr)
         return 2
     print(f"added {entry['name']!r} to {board.path} (results stored as {board.directory / entry['results_file']})")
-    print(leaderboard_table(board.load(), entry["env_id"]))
+    print(leaderboard_table(board.load(), entry["env_id"], board.ranking_key_id))
+    print("the entry is listed as awaiting verification until the maintainers verify it (docs/leaderboard.md)")
     return 0
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
     from con_bench.integrity import IntegrityError, load_key
     from con_bench.leaderboard import SCHEMA_VERSION, Leaderboard, LeaderboardError, leaderboard_table
+    from con_bench.results import read_json
 
     board = Leaderboard(args.leaderboard)
     try:
         key = load_key(args.key_file) if args.key_file else None
+        if (args.rotate_key or args.attach) and key is None:
+            raise IntegrityError("--rotate-key and --attach need the maintainers' key (--key-file)")
         if args.migrate:
             changed = board.migrate()
             print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+        if args.rotate_key:
+            waiting = board.rotate_key(key)
+            print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
+        for path in args.attach or []:
+            entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
+            print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
         entries = board.check(key) if args.check else board.load()
     except (LeaderboardError, ResultsError, IntegrityError) as error:
         print(f"con-bench leaderboard: {error}", file=sys.stderr)
         return 2
-    print(leaderboard_table(entries, args.env))
+    print(leaderboard_table(entries, args.env, board.ranking_key_id))
     if args.check:
         signed = "; verification signatures checked with the key" if key else ""
         print(
             f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry, "
             f"every verification record matches its entry{signed}"
         )
+        for note in board.notes:
+            print(f"note: {note}")
     if args.serve:
         _serve(board.directory, args.port)
     return 0
@@ -174,15 +199,23 @@ def _verify(args: argparse.Namespace) -> int:
             raise IntegrityError("--leaderboard needs the hidden scenes: drop --public-only")
         if args.workers < 1:
             raise IntegrityError(f"--workers must be >= 1, got {args.workers}")
-        record = verify(
-            VerifySettings(Path(args.results), Path(args.agent), key, args.streams, args.workers),
-            show_progress=True,
-        )
+        with stop_on_signals():
+            record = verify(
+                VerifySettings(Path(args.results), Path(args.agent), key, args.streams, args.workers),
+                show_progress=True,
+            )
         out = Path(args.out) if args.out else Path("runs") / "verify" / f"{record['results_sha256'][:16]}.json"
         write_json_atomic(out, record)
         if args.leaderboard:
             entry = Leaderboard(args.leaderboard).attach(record, key)
             print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
+    except Stopped as stop:
+        print(
+            f"con-bench verify: {stop} before a verdict; nothing was written: run the same command again "
+            "to verify from the start",
+            file=sys.stderr,
+        )
+        return stop.exit_code
     except (IntegrityError, ResultsError, LeaderboardError, AgentError, EvaluationError) as error:
         print(f"con-bench verify: {error}", file=sys.stderr)
         return 2
@@ -233,7 +266,15 @@ def _generate(args: argparse.Namespace) -> int:
         image_size=args.image_size,
     )
     try:
-        manifest = generate(settings)
+        with stop_on_signals():
+            manifest = generate(settings)
+    except Stopped as stop:
+        print(
+            f"con-bench generate: {stop}; the finished trajectories are kept in {args.out}: run the same "
+            "command again to resume",
+            file=sys.stderr,
+        )
+        return stop.exit_code
     except (ResultsError, ValueError) as error:
         print(f"con-bench generate: {error}", file=sys.stderr)
         return 2
@@ -263,6 +304,8 @@ def _train(args: argparse.Namespace) -> int:
     given = vars(args)
     flags = {f.name: given[f.name] for f in dataclasses.fields(TrainConfig) if f.name in given}
     try:
+        if args.config:
+            read_json(args.config, "config file")  # a missing, binary or cut-short file, named
         config = (
             TrainConfig.from_file(args.config, **flags)
             if args.config
@@ -303,7 +346,7 @@ def _train_rl(args: argparse.Namespace) -> int:
         return 2
     print(
         f"trained {summary['timesteps']} timesteps; model: {summary['model']} (resume from it); "
-        f"policy: {summary['policy']} (load it in an agent file); curve: {summary['curve']}"
+        f"policy: {summary['policy']}; agent: {summary['agent']}; curve: {summary['curve']}"
     )
     return 0
 
@@ -418,7 +461,15 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--serve", action="store_true", help="serve leaderboard/index.html on localhost")
     board.add_argument("--port", type=int, default=8000)
     board.add_argument("--migrate", action="store_true", help="rewrite an older leaderboard file in the current schema")
-    board.add_argument("--key-file", help="with --check: also check verification signatures (maintainers' key)")
+    board.add_argument("--key-file", help="the maintainers' key: with --check, also check verification signatures")
+    board.add_argument(
+        "--rotate-key",
+        action="store_true",
+        help="rank by the --key-file key from now on (entries wait for re-verification with it)",
+    )
+    board.add_argument(
+        "--attach", nargs="+", metavar="RECORD", help="store verification records (from con-bench verify --out)"
+    )
     board.set_defaults(run=_leaderboard)
 
     ver = commands.add_parser(

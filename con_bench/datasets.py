@@ -25,6 +25,11 @@ The manifest records the env and its settings, the label policy, whether all req
 are there (``complete``), and per shard its seed, length, the behaviour knobs drawn for it and its
 SHA-256; each shard's record is also written beside it (``traj_<index>.json``) as soon as the shard is
 done. Generation is resumable (shards whose record matches are kept) and parallel over trajectories.
+
+Readers check what they read: ``read_manifest`` the manifest's fields and that every shard is there
+and ends as a zip file does (O(1) per shard: a copy cut short lacks its zip directory), and
+``load_trajectory`` the shard's SHA-256 against the manifest's (a hash costs a few percent of the
+decompression that follows). A damaged shard is an error naming it and the command that repairs it.
 """
 
 from __future__ import annotations
@@ -32,8 +37,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+import zipfile
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +50,7 @@ from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.splits import split_seeds
 from con_bench.streams import run_streams
+from con_bench.workers import worker_pool
 
 DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
@@ -157,18 +163,66 @@ def _header(settings: GenerateSettings) -> dict:
     }
 
 
-def read_manifest(directory: str | Path) -> dict:
-    path = Path(directory) / "manifest.json"
+RECORD_FIELDS = {"index": int, "file": str, "seed": int, "length": int, "sha256": str}
+
+
+def read_manifest(directory: str | Path, check_shards: bool = True) -> dict:
+    """The manifest of the dataset in ``directory``, checked: a ResultsError naming the file and the
+    problem otherwise. ``check_shards``: also that every shard is there and not cut short."""
+    directory = Path(directory)
+    if not directory.exists():
+        raise ResultsError(f"dataset folder {directory} does not exist")
+    if not directory.is_dir():
+        raise ResultsError(f"dataset folder {directory} is not a folder (give the folder holding manifest.json)")
+    path = directory / "manifest.json"
     if not path.exists():
-        raise ResultsError(f"no dataset manifest at {path}")
+        raise ResultsError(f"{directory} is not a con-bench dataset: no dataset manifest at {path}")
     manifest = read_json(path, "dataset manifest")
-    if (
-        not isinstance(manifest, dict)
-        or manifest.get("format") != DATASET_FORMAT
-        or manifest.get("format_version") != DATASET_FORMAT_VERSION
-    ):
-        raise ResultsError(f"{path} is not a con-bench dataset manifest (format version {DATASET_FORMAT_VERSION})")
+    if not isinstance(manifest, dict) or manifest.get("format") != DATASET_FORMAT:
+        raise ResultsError(f"{path} is not a con-bench dataset manifest (field 'format')")
+    if manifest.get("format_version") != DATASET_FORMAT_VERSION:
+        raise ResultsError(
+            f"dataset manifest {path}: unsupported format_version {manifest.get('format_version')!r} "
+            f"(this con-bench reads version {DATASET_FORMAT_VERSION})"
+        )
+    for field, kind in (("env_id", str), ("env_kwargs", dict), ("traj_len", int), ("trajectories", list)):
+        if not isinstance(manifest.get(field), kind):
+            raise ResultsError(f"dataset manifest {path}: field '{field}' is missing or not a {kind.__name__}")
+    for i, record in enumerate(manifest["trajectories"]):
+        fields = record if isinstance(record, dict) else {}
+        bad = [f for f, kind in RECORD_FIELDS.items() if not isinstance(fields.get(f), kind)]
+        if bad or Path(record["file"]).name != record["file"] or not record["file"].endswith(".npz"):
+            raise ResultsError(f"dataset manifest {path}: trajectories[{i}] is malformed ({', '.join(bad) or 'file'})")
+    if check_shards:
+        for record in manifest["trajectories"]:
+            shard = directory / record["file"]
+            if not shard.is_file():
+                raise ResultsError(f"dataset shard {shard} is missing; {repair_hint(directory, manifest)}")
+            if not zipfile.is_zipfile(shard):
+                raise ResultsError(
+                    f"dataset shard {shard} is damaged (cut short, or not an .npz); {repair_hint(directory, manifest)}"
+                )
     return manifest
+
+
+def repair_hint(directory: Path, manifest: dict | None = None) -> str:
+    """How to write a dataset's damaged or missing shards again: generate resumes, keeping the shards
+    that match their records and making the others again."""
+    try:
+        manifest = manifest or read_manifest(directory, check_shards=False)
+        indexes = [r["index"] for r in manifest["trajectories"]]
+        first, count = min(indexes), max(indexes) - min(indexes) + 1
+        if "task_max_steps" in manifest["env_kwargs"]:  # set through the Python API only: no flag for it
+            raise KeyError("task_max_steps")
+        size = manifest["env_kwargs"].get("image_size")
+        size = "" if size is None else f" --image-size {size if isinstance(size, int) else 'x'.join(map(str, size))}"
+        command = (
+            f"con-bench generate --env {manifest['env_id']} --n-envs {count} --seed-offset {first} "
+            f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size} --out {directory}"
+        )
+    except (ResultsError, KeyError, TypeError, ValueError):
+        command = f"the con-bench generate command (or generate() call) that made it, with --out {directory},"
+    return f"re-generate that trajectory: run {command} again (it resumes, keeping the intact shards)"
 
 
 def manifest_sha256(directory: str | Path) -> str:
@@ -177,7 +231,7 @@ def manifest_sha256(directory: str | Path) -> str:
 
 def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     """Write (or complete) a dataset; returns the manifest."""
-    from tqdm import tqdm
+    from con_bench.progress import progress_bar
 
     if settings.label_policy not in LABEL_POLICIES:
         raise ValueError(f"label policy must be one of {LABEL_POLICIES}, got {settings.label_policy!r}")
@@ -185,15 +239,17 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         raise ValueError("traj_len and workers must be >= 1")
     seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
     out = Path(settings.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ResultsError(f"--out {out} is a file, not a folder")
     header = _header(settings)
     if (out / "manifest.json").exists():
-        existing = read_manifest(out)
+        existing = read_manifest(out, check_shards=False)  # damaged shards are what a re-run repairs
         for key, value in header.items():
             if key != "con_bench_version" and existing.get(key) != value:
                 raise ResultsError(
                     f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out"
                 )
+    out.mkdir(parents=True, exist_ok=True)
     # Each shard's record sits beside it (traj_<index>.json, written after the shard), so progress
     # costs O(1) per trajectory; the manifest is assembled from the records that match their shards.
     records = {}
@@ -203,7 +259,7 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
             shard = out / record["file"]
             if record["seed"] in seeds and hashlib.sha256(shard.read_bytes()).hexdigest() == record["sha256"]:
                 records[record["seed"]] = record
-        except (OSError, KeyError, TypeError, json.JSONDecodeError):
+        except (OSError, KeyError, TypeError, ValueError):  # ValueError: JSON and UTF-8 errors
             continue  # torn or foreign: that trajectory is generated again
     write_json_atomic(out / "manifest.json", _manifest(header, records, len(seeds)))
     todo = [(settings, i + settings.seed_offset, s) for i, s in enumerate(seeds) if s not in records]
@@ -213,7 +269,7 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         write_json_atomic(out / record["file"].replace(".npz", ".json"), record)
         records[record["seed"]] = record
 
-    bar = tqdm(
+    bar = progress_bar(
         total=len(seeds),
         initial=len(records),
         unit="traj",
@@ -226,11 +282,15 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
                 add(*_worker(job))
                 bar.update(1)
         else:
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(settings.workers, mp_context=context) as pool:
-                for data, record in pool.map(_worker, todo):
-                    add(data, record)
-                    bar.update(1)
+            # Each shard is written as soon as it is done (the manifest orders them), so a stop
+            # (SIGTERM, Ctrl-C: con_bench.workers ends the workers) keeps every finished one.
+            with worker_pool(min(settings.workers, len(todo))) as pool:
+                pending = {pool.submit(_worker, job) for job in todo}
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        add(*future.result())
+                        bar.update(1)
     finally:
         bar.close()
         manifest = _manifest(header, records, len(seeds))
@@ -244,10 +304,21 @@ def _manifest(header: dict, records: dict[int, dict], wanted: int) -> dict:
 
 
 def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...] = ARRAYS) -> dict[str, np.ndarray]:
-    """The named arrays of one shard (npz members are read, and decompressed, only when named)."""
-    path = Path(directory) / record["file"]
+    """The named arrays of one shard (npz members are decompressed only when named), once its bytes
+    are checked against the manifest's SHA-256."""
+    directory = Path(directory)
+    path = directory / record["file"]
     try:
-        with np.load(path) as data:
-            return {name: data[name] for name in arrays}
-    except (OSError, ValueError, KeyError) as error:
-        raise ResultsError(f"dataset shard {path} is unreadable: {error}") from None
+        data = path.read_bytes()
+    except OSError as error:
+        raise ResultsError(f"dataset shard {path} is unreadable ({error.strerror}); {repair_hint(directory)}") from None
+    if "sha256" in record and hashlib.sha256(data).hexdigest() != record["sha256"]:
+        raise ResultsError(
+            f"dataset shard {path} is damaged: its SHA-256 is not the manifest's (a copy cut short, or changed); "
+            f"{repair_hint(directory)}"
+        )
+    try:
+        with np.load(io.BytesIO(data)) as arrays_in:
+            return {name: arrays_in[name] for name in arrays}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        raise ResultsError(f"dataset shard {path} is unreadable ({error}); {repair_hint(directory)}") from None

@@ -8,7 +8,6 @@ stream starts from its own seed and is reported in seed order.
 
 from __future__ import annotations
 
-import multiprocessing
 import platform
 import signal
 import sys
@@ -16,22 +15,24 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import con_bench
-from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent
+from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent, wrap_agent
 from con_bench.results import RESULTS_FORMAT, RESULTS_FORMAT_VERSION, Journal, ResultsError, write_json_atomic
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.splits import OFFICIAL, Protocol
 from con_bench.streams import run_streams
 from con_bench.task_stream import public_info
+from con_bench.workers import spawn_context, worker_pool
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
 PROGRESS_EVERY = 50  # steps between progress reports from worker processes
@@ -54,6 +55,9 @@ class EvalSettings:
     # agent's spec still names the protocol, so it cannot tell these scenes from the public ones.
     scene_seeds: tuple[int, ...] | None = None
     video_streams: int = 0  # the first K streams are also written as videos (out_dir/videos/<seed>.mp4)
+    # The Python API's agent object, run in place of agent_path's make_agent(spec) and in this process
+    # only (workers cannot rebuild it); agent_path is then the file defining its class.
+    agent_object: Any = None
 
 
 class AgentFailure(Exception):
@@ -109,7 +113,7 @@ def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:
 
 def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) -> AgentFailure:
     where = f"env seed {seeds}" if isinstance(seeds, int) else f"env seeds {seeds[0]}-{seeds[-1]} (batched)"
-    return AgentFailure(f"agent {loaded.path} failed on {where} at stream step {step}: {what}")
+    return AgentFailure(f"agent {loaded.label} failed on {where} at stream step {step}: {what}")
 
 
 def _describe(error: BaseException, loaded: LoadedAgent) -> str:
@@ -179,9 +183,14 @@ class AgentRunner:
         protocol: Protocol,
         limit: float | None,
         videos: dict[int, Path] | None = None,
+        agent_object: Any = None,
     ):
         self.spec = agent_spec(env_id, protocol)
-        self.loaded = load_agent(agent_path, self.spec)
+        if agent_object is None:
+            self.loaded = load_agent(agent_path, self.spec)
+        else:
+            kind = type(agent_object).__name__
+            self.loaded = wrap_agent(agent_object, Path(agent_path), None, f"agent object {kind}", kind)
         self.env_id, self.protocol, self.limit = env_id, protocol, limit
         self.videos = videos or {}  # env seed -> video file, for the streams to film
         self._env = None
@@ -240,7 +249,7 @@ _worker: dict = {}
 
 
 def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    # Signals, thread counts and the parent watch are con_bench.workers' (the pool's initializer).
     _worker["counter"] = counter
     try:
         _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos)
@@ -290,9 +299,8 @@ def _header(loaded: LoadedAgent, env_id: str, protocol: Protocol, batch_size: in
 def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     """Run (or resume) an evaluation; write journal.jsonl, results.json and plots under out_dir and
     return the results. Raises EvaluationError, after writing partial results, if the agent fails."""
-    from tqdm import tqdm
-
     from con_bench.plots import plot_runs
+    from con_bench.progress import progress_bar
 
     protocol, out_dir = settings.protocol, Path(settings.out_dir)
     env_id = protocol.env_id
@@ -303,11 +311,23 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     if settings.video_streams < 0:
         raise ValueError(f"video_streams must be >= 0, got {settings.video_streams}")
     videos = {seed: out_dir / "videos" / f"{seed}.mp4" for seed in seeds[: settings.video_streams]}
-    local = AgentRunner(Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos)
+    if settings.agent_object is not None and settings.workers != 1:
+        raise ValueError(
+            f"an agent object runs in this process only: workers must be 1, got {settings.workers} "
+            "(pass an agent file to spread streams over worker processes)"
+        )
+    local = AgentRunner(
+        Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos, settings.agent_object
+    )
     loaded = local.loaded
 
     journal = Journal(out_dir / "journal.jsonl")
     header, finished = journal.read()
+    if header is not None and loaded.sha256 is None:
+        raise ResultsError(
+            f"{journal.path} holds a run, and an agent object cannot resume one (no file identifies it): "
+            "use a fresh out_dir"
+        )
     wanted = _header(loaded, env_id, protocol, settings.batch_size)
     if header is None:
         journal.start(wanted)
@@ -323,7 +343,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     error: str | None = None
     started = time.perf_counter()
 
-    bar = tqdm(
+    bar = progress_bar(
         total=len(seeds) * protocol.steps,
         initial=len(finished) * protocol.steps,
         unit="step",
@@ -369,16 +389,13 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
 
 
 def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
-    context = multiprocessing.get_context("spawn")  # no forked copies of an agent's threads
-    counter = context.Value("q", 0)
+    """Run ``jobs`` in worker processes (con_bench.workers: a share of the cores each, ended on
+    SIGTERM or Ctrl-C, which raise ``Stopped`` here once the streams that finished are recorded)."""
+    counter = spawn_context().Value("q", 0)
     workers = min(settings.workers, len(jobs))
     error = None
-    with ProcessPoolExecutor(
-        workers,
-        mp_context=context,
-        initializer=_init_worker,
-        initargs=(Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, videos, counter),
-    ) as pool:
+    initargs = (Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, videos, counter)
+    with worker_pool(workers, _init_worker, initargs) as pool:
         pending = {pool.submit(_run_in_worker, job) for job in jobs}
         reported = bar.n
         while pending:
@@ -407,10 +424,10 @@ def platform_description() -> str:
 
 
 def agent_record(loaded: LoadedAgent, batch_size: int) -> dict:
-    """The results file's ``agent`` section for an agent file."""
+    """The results file's ``agent`` section for an agent file (an agent object: no file, no hash)."""
     return {
         "name": loaded.name,
-        "file": loaded.path.name,
+        "file": None if loaded.sha256 is None else loaded.path.name,
         "sha256": loaded.sha256,
         "privileged": loaded.privileged,
         "batched": loaded.batched,

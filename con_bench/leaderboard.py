@@ -6,18 +6,24 @@ full results file is stored as ``leaderboard/results/<sha256>.json`` beside the 
 re-score an entry (``con-bench leaderboard --check``). Both files are replaced atomically, results
 file first, so the JSON never names a file that is not there.
 
-Ranking: success rate, then SPL, then fewer steps to goal. Privileged entries (they read ground
-truth) are listed apart as reference bounds, and so are entries whose verification failed.
+Ranking (``rank``, ``standing``): only entries verified with the key the board names
+(``ranking_key_id``) are ranked, and by their **hidden-split** figures (success rate, then SPL, then
+fewer steps to goal; an exact tie keeps the earlier submission first), because those are the figures
+no agent can know in advance. Unverified entries and entries verified with another key wait apart;
+privileged entries (they read ground truth), human baselines and failed verifications are listed
+apart as today.
 
-Schema version 2 gives every entry a ``verification`` field: null until the maintainers run
-``con-bench verify`` with the hidden-split key, then the signed record (``con_bench.verify``). A
-version-1 file is read as version 2 with no entry verified (``con-bench leaderboard --migrate``
-rewrites it).
+Schema version 3 names ``ranking_key_id``, the id of the maintainers' key whose hidden scenes rank
+the board (``null`` until the first record is attached). Every entry has a ``verification`` field:
+null until the maintainers run ``con-bench verify`` with that key, then the signed record
+(``con_bench.verify``). Older files are read as version 3 (``con-bench leaderboard --migrate``
+rewrites them).
 """
 
 from __future__ import annotations
 
 import hashlib
+import textwrap
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -29,7 +35,7 @@ from con_bench.results import load_results, read_json, write_bytes_atomic, write
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.splits import OFFICIAL, Protocol, official_protocol
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DEFAULT_DIR = Path("leaderboard")
 
 
@@ -65,6 +71,11 @@ def check_results(results: dict, origin: str) -> None:
     task records."""
     env_id = results["env"]["id"]
     official = _expected_protocol(results, origin)
+    if not results["agent"].get("human") and not results["agent"].get("sha256"):
+        raise LeaderboardError(
+            f"{origin}: the run names no agent file (an agent object evaluated from Python): evaluate the "
+            "agent file with con-bench evaluate, so the maintainers can verify it"
+        )
     if results["protocol"] != official.to_dict():
         raise LeaderboardError(
             f"{origin}: protocol {results['protocol']} is not the official one for {env_id} ({official.to_dict()})"
@@ -119,39 +130,62 @@ def _first_difference(a, b, path: str) -> str:
 
 def migrate(data: dict) -> dict:
     """A leaderboard file of an older schema version as the current one (unchanged if current)."""
-    if isinstance(data, dict) and data.get("schema_version") == 1 and isinstance(data.get("entries"), list):
+    if not (isinstance(data, dict) and isinstance(data.get("entries"), list)):
+        return data
+    if data.get("schema_version") == 1:
         entries = [{**e, "human": False, "verification": None} if isinstance(e, dict) else e for e in data["entries"]]
-        return {"schema_version": SCHEMA_VERSION, "entries": entries}
+        data = {"schema_version": 2, "entries": entries}
+    if data.get("schema_version") == 2:
+        # Version 2 named no ranking key: take the one key every record was made with, if there is one.
+        ids = {
+            (e.get("verification") or {}).get("key_id")
+            for e in data["entries"]
+            if isinstance(e, dict) and isinstance(e.get("verification"), dict)
+        }
+        ranking = ids.pop() if len(ids) == 1 else None
+        data = {"schema_version": SCHEMA_VERSION, "ranking_key_id": ranking, "entries": data["entries"]}
     return data
 
 
-def check_verification(entry: dict, where: str, key: bytes | None = None) -> None:
+def check_verification(entry: dict, where: str, key: bytes | None = None) -> str | None:
     """A verification record must belong to its entry and its verdict follow from its own figures;
-    with the key, its signature must be the maintainers'."""
+    with the key, its signature must be the maintainers'. Returns a note when the record was made with
+    another key than ``key`` (a key rotation, not a forgery: its signature cannot be checked here)."""
     record = entry["verification"]
     if record is None:
-        return
+        return None
     for field in ("results_sha256", "agent_sha256", "env_id"):
         if record[field] != entry[field]:
             raise LeaderboardError(f"{where}: verification.{field} is not the entry's")
     public = {m: entry["summary"][m] for m in ("success_rate", "steps_to_goal", "spl")}
     if record["public"] != public:
         raise LeaderboardError(f"{where}: verification.public does not match the entry's figures")
+    if record["hidden"] is None or record["checks"] is None or record["key_id"] is None:
+        raise LeaderboardError(f"{where}: verification has no hidden-scene figures (a --public-only record)")
     if record["checks"] != judge(public, record["hidden"]):
         raise LeaderboardError(f"{where}: verification.checks do not follow from its figures and the rule")
-    passed = record["public_rerun"]["pass"] and all(c["pass"] for c in record["checks"].values())
+    rerun, judged = record["public_rerun"], rerun_judged(record)
+    if rerun.get("judged", judged) != judged:
+        raise LeaderboardError(f"{where}: verification.public_rerun.judged does not follow from its platforms")
+    if rerun["pass"] != (rerun["identical_streams"] == rerun["streams"] or not judged):
+        raise LeaderboardError(f"{where}: verification.public_rerun.pass does not follow from its counts")
+    passed = rerun["pass"] and all(c["pass"] for c in record["checks"].values())
     if record["verdict"] != ("verified" if passed else "failed"):
         raise LeaderboardError(f"{where}: verification.verdict {record['verdict']!r} does not follow from its checks")
-    if key is not None:
-        if record["key_id"] != key_id(key):
-            raise LeaderboardError(f"{where}: verification was made with another key ({record['key_id']})")
-        if not signature_valid(record, key):
-            raise LeaderboardError(f"{where}: verification.signature is not valid: the record was changed or forged")
+    if key is None:
+        return None
+    if record["key_id"] != key_id(key):
+        return f"{where}: verified with another key ({record['key_id']}); not ranked until re-verified with this one"
+    if not signature_valid(record, key):
+        raise LeaderboardError(f"{where}: verification.signature is not valid: the record was changed or forged")
+    return None
 
 
-def verification_status(entry: dict) -> str:
-    record = entry.get("verification")
-    return "unverified" if record is None else record["verdict"]
+def rerun_judged(record: dict) -> bool:
+    """Whether the public re-run was judged: only a re-run on the submission's platform must be
+    identical (format-1 records do not say, so it is read off their platforms)."""
+    rerun = record["public_rerun"]
+    return rerun["submitted_platform"] == rerun["platform"]
 
 
 def make_entry(
@@ -187,11 +221,48 @@ def make_entry(
     }
 
 
+RANKED = "ranked"
+STANDINGS = {  # every entry is in exactly one group; the table and the page list them in this order
+    RANKED: "ranked (verified; ordered by the hidden scenes)",
+    "awaiting verification": "awaiting verification (not ranked)",
+    "awaiting re-verification": "awaiting re-verification with the current key (not ranked)",
+    "privileged": "reference bounds (privileged, not ranked)",
+    "human": "human baseline (not ranked)",
+    "failed": "failed verification (not ranked)",
+}
+
+
+def standing(entry: dict, ranking_key_id: str | None) -> str:
+    """Which group of the board an entry is listed in (a key of ``STANDINGS``)."""
+    record = entry["verification"]
+    if record is not None and record["verdict"] == "failed":
+        return "failed"
+    if entry["human"]:
+        return "human"
+    if entry["privileged"]:
+        return "privileged"
+    if record is None or record["verdict"] != "verified":
+        return "awaiting verification"
+    if record["key_id"] != ranking_key_id:
+        return "awaiting re-verification"
+    return RANKED
+
+
+def ranking_figures(entry: dict) -> dict:
+    """The figures an entry is ordered by: its hidden-scene ones once verified, else its public ones
+    (only the unranked groups hold unverified entries)."""
+    record = entry["verification"]
+    return record["hidden"] if record is not None and record["hidden"] is not None else entry["summary"]
+
+
 def rank(entries: list[dict]) -> list[dict]:
+    """Success rate, then SPL, then fewer steps to goal (of ``ranking_figures``). The sort is stable,
+    so an exact tie keeps the leaderboard file's order: the earlier submission first."""
+
     def key(e: dict):
-        s = e["summary"]
+        s = ranking_figures(e)
         value = lambda m, default: default if s[m]["value"] is None else s[m]["value"]  # noqa: E731
-        return (-value("success_rate", -1.0), -value("spl", -1.0), value("steps_to_goal", float("inf")), e["name"])
+        return (-value("success_rate", -1.0), -value("spl", -1.0), value("steps_to_goal", float("inf")))
 
     return sorted(entries, key=key)
 
@@ -207,7 +278,12 @@ class Leaderboard:
         return jsonschema.Draft202012Validator(schema)
 
     def load(self) -> list[dict]:
-        """The entries, each checked against the schema; a clear error names the entry and field."""
+        """The entries, each checked against the schema; a clear error names the entry and field. A
+        folder without ``leaderboard.json`` is a board with no entries yet; a missing folder is an error
+        (a typo or a command run outside a checkout must not look like an empty board)."""
+        if not self.directory.is_dir():
+            raise LeaderboardError(f"leaderboard folder {self.directory} does not exist (pass --leaderboard DIR)")
+        self.ranking_key_id, self.migrated, self.notes = None, False, []
         if not self.path.exists():
             return []
         data = read_json(self.path, "leaderboard", LeaderboardError)
@@ -216,12 +292,20 @@ class Leaderboard:
         errors = sorted(self._validator().iter_errors(data), key=lambda e: list(e.absolute_path))
         if errors:
             raise LeaderboardError(_describe_schema_error(self.path, data, errors[0]))
+        self.ranking_key_id = data["ranking_key_id"]
         return data["entries"]
 
     def check(self, key: bytes | None = None) -> list[dict]:
         """Load, then verify every entry's stored results file: present, same SHA-256, and scoring to
-        the entry's figures; and its verification record (signatures too, given the key)."""
+        the entry's figures; and its verification record (signatures too, given the key). Records made
+        with another key than ``key`` are listed in ``self.notes``, not refused."""
         entries = self.load()
+        if key is not None and self.ranking_key_id not in (None, key_id(key)):
+            raise LeaderboardError(
+                f"{self.path} ranks by key {self.ranking_key_id}, not by the key given ({key_id(key)}): "
+                "pass that key, or rotate the board to this one with con-bench leaderboard --rotate-key"
+            )
+        notes = []
         for i, entry in enumerate(entries):
             where = f"{self.path}: entry {i} ({entry['name']!r})"
             path = self.directory / entry["results_file"]
@@ -244,11 +328,14 @@ class Leaderboard:
                 raise LeaderboardError(
                     f"{where}: field '{_first_difference(expected, entry, 'entry')}' differs from its results file"
                 )
-            check_verification(entry, where, key)
+            note = check_verification(entry, where, key)
+            if note:
+                notes.append(note)
+        self.notes = notes
         return entries
 
-    def _write(self, entries: list[dict]) -> None:
-        new = {"schema_version": SCHEMA_VERSION, "entries": entries}
+    def _write(self, entries: list[dict], ranking_key_id: str | None) -> None:
+        new = {"schema_version": SCHEMA_VERSION, "ranking_key_id": ranking_key_id, "entries": entries}
         errors = list(self._validator().iter_errors(new))
         if errors:
             raise LeaderboardError(_describe_schema_error(self.path, new, errors[0]))
@@ -258,18 +345,35 @@ class Leaderboard:
         """Rewrite the file in the current schema version; whether it needed it."""
         entries = self.load()
         if self.migrated:
-            self._write(entries)
+            self._write(entries, self.ranking_key_id)
         return self.migrated
 
-    def attach(self, record: dict, key: bytes) -> dict:
-        """Store a verification record (made with ``key``) in the entry of its results file."""
+    def rotate_key(self, key: bytes) -> list[dict]:
+        """Rank the board by ``key`` from now on: entries verified with the old key wait for
+        re-verification with this one (``con-bench verify ... --leaderboard``). The entries whose
+        record is made with another key."""
         entries = self.load()
+        self._write(entries, key_id(key))
+        return [e for e in entries if e["verification"] is not None and e["verification"]["key_id"] != key_id(key)]
+
+    def attach(self, record: dict, key: bytes) -> dict:
+        """Store a verification record (made with ``key``) in the entry of its results file. The first
+        record names the board's ranking key; a record of another key is refused (rotate first)."""
+        entries = self.load()
+        ranking = self.ranking_key_id or key_id(key)
+        if key_id(key) != ranking:
+            raise LeaderboardError(
+                f"{self.path} ranks by key {ranking}, not by the key given ({key_id(key)}): to change keys, "
+                "run con-bench leaderboard --rotate-key --key-file NEW first (see docs/leaderboard.md)"
+            )
         for i, entry in enumerate(entries):
             if entry["results_sha256"] == record["results_sha256"]:
                 updated = {**entry, "verification": record}
-                check_verification(updated, f"{self.path}: entry {i} ({entry['name']!r})", key)
+                where = f"{self.path}: entry {i} ({entry['name']!r})"
+                if check_verification(updated, where, key):
+                    raise LeaderboardError(f"{where}: the record was made with another key ({record['key_id']})")
                 entries[i] = updated
-                self._write(entries)
+                self._write(entries, ranking)
                 return updated
         raise LeaderboardError(f"{self.path}: no entry holds results file {record['results_sha256'][:12]}...")
 
@@ -291,14 +395,14 @@ class Leaderboard:
                 raise LeaderboardError(f"{results_path} is already on the leaderboard as {other['name']!r}")
             if other["name"] == name and other["env_id"] == entry["env_id"]:
                 raise LeaderboardError(f"an entry named {name!r} for {entry['env_id']} already exists")
-        new = {"schema_version": SCHEMA_VERSION, "entries": entries + [entry]}
+        new = {"schema_version": SCHEMA_VERSION, "ranking_key_id": self.ranking_key_id, "entries": entries + [entry]}
         errors = list(self._validator().iter_errors(new))
         if errors:
             raise LeaderboardError(_describe_schema_error(self.path, new, errors[0]))
         stored = self.directory / entry["results_file"]
         stored.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(stored, raw)
-        self._write(new["entries"])
+        self._write(new["entries"], self.ranking_key_id)
         return entry
 
 
@@ -313,20 +417,39 @@ def _describe_schema_error(path: Path, data: dict, error: jsonschema.ValidationE
     return f"{path}: field '{field}': {error.message}"
 
 
-__all__ = ["Leaderboard", "LeaderboardError", "check_results", "make_entry", "rank"]
+__all__ = ["Leaderboard", "LeaderboardError", "check_results", "leaderboard_table", "make_entry", "rank", "standing"]
 
 
-def _hidden_cell(entry: dict) -> str:
-    """The hidden-split SR beside the public one, with the verdict; "unverified" until verified."""
+def _hidden_cells(entry: dict) -> list[str]:
+    """Hidden-scene SR, SPL and steps with their CIs; the entry's status where it has none."""
+    record = entry["verification"]
+    if record is None or record["hidden"] is None:
+        return ["unverified", "", ""]
+    hidden = record["hidden"]
+    return [figure(hidden["success_rate"], 3), figure(hidden["spl"], 3), figure(hidden["steps_to_goal"], 1)]
+
+
+def _verification_note(entry: dict, ranking_key_id: str | None) -> str:
     record = entry["verification"]
     if record is None:
-        return "unverified"
-    value = record["hidden"]["success_rate"]["value"]
-    sr = "—" if value is None else f"{value:.3f}"
-    return f"{sr} ({'verified' if record['verdict'] == 'verified' else 'FAILED'})"
+        return ""
+    notes = ["verified" if record["verdict"] == "verified" else "FAILED"]
+    if record["key_id"] != ranking_key_id:
+        notes.append(f"key {record['key_id']}")
+    if not rerun_judged(record):
+        notes.append("public re-run not judged: other platform")
+    return ", ".join(notes)
 
 
-def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
+LEGEND = (
+    "hidden: the agent re-run by the maintainers (con-bench verify) on as many hidden scenes as the protocol has "
+    "test scenes, drawn with the key the board ranks by; these figures rank the board. public: the official test "
+    "scenes of the submitted results file. Ties keep the earlier submission first; overlapping CIs do not change "
+    "the order (they say the gap may be chance)."
+)
+
+
+def leaderboard_table(entries: list[dict], env_id: str | None = None, ranking_key_id: str | None = None) -> str:
     blocks = []
     for env in sorted({e["env_id"] for e in entries} if env_id is None else {env_id}):
         mine = [e for e in entries if e["env_id"] == env]
@@ -340,32 +463,34 @@ def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
             )
         )
         lines = [title]
-        failed = [e for e in mine if verification_status(e) == "failed"]
-        humans = [e for e in mine if e["human"]]
-        agents = [e for e in mine if e not in failed and e not in humans]
-        for heading, group in (
-            ("ranked", [e for e in agents if not e["privileged"]]),
-            ("reference bounds (privileged, not ranked)", [e for e in agents if e["privileged"]]),
-            ("human baseline (not ranked)", humans),
-            ("failed verification (not ranked)", failed),
-        ):
-            if not group:
+        for group, heading in STANDINGS.items():
+            members = [e for e in mine if standing(e, ranking_key_id) == group]
+            if not members:
                 continue
             rows = [
-                ["#", "agent", "SR [95% CI]", "hidden SR", "steps to goal [95% CI]", "SPL [95% CI]", "date", "authors"]
+                [
+                    "#",
+                    "agent",
+                    "hidden SR [95% CI]",
+                    "hidden SPL [95% CI]",
+                    "hidden steps [95% CI]",
+                    "public SR [95% CI]",
+                    "public steps [95% CI]",
+                    "verification",
+                    "date",
+                ]
             ]
-            for i, e in enumerate(rank(group), start=1):
+            for i, e in enumerate(rank(members), start=1):
                 s = e["summary"]
                 rows.append(
                     [
-                        str(i) if heading == "ranked" else "-",
+                        str(i) if group == RANKED else "-",
                         e["name"],
+                        *_hidden_cells(e),
                         figure(s["success_rate"], 3),
-                        _hidden_cell(e),
                         figure(s["steps_to_goal"], 1),
-                        figure(s["spl"], 3),
+                        _verification_note(e, ranking_key_id),
                         e["date"],
-                        ", ".join(e["authors"]),
                     ]
                 )
             lines.append(f"  {heading}:")
@@ -373,4 +498,7 @@ def leaderboard_table(entries: list[dict], env_id: str | None = None) -> str:
         if len(lines) == 1:
             lines.append("  no entries")
         blocks.append("\n".join(lines))
-    return "\n\n".join(blocks) if blocks else "the leaderboard is empty"
+    if not blocks:
+        return "the leaderboard is empty"
+    key_line = f"ranking key: {ranking_key_id}" if ranking_key_id else "ranking key: none yet (no entry verified)"
+    return "\n\n".join(blocks) + f"\n\n{key_line}\n" + textwrap.fill(LEGEND, 110)

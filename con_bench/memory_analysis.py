@@ -82,7 +82,7 @@ def record_norms(loaded: LoadedAgent, env_id: str, protocol: Protocol, seeds: li
 def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
     """Record, score and plot every agent; writes ``memory.json``, ``memory_norms.npz`` and
     ``memory_norms.png`` under ``out_dir`` and returns the report."""
-    from tqdm import tqdm
+    from con_bench.progress import progress_bar
 
     if settings.env_id not in OFFICIAL:
         raise ValueError(f"no protocol for env {settings.env_id!r}; known: {sorted(OFFICIAL)}")
@@ -100,7 +100,7 @@ def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     total = len(loaded) * (settings.n_envs * settings.steps + settings.long_steps)
-    bar = tqdm(total=total, unit="step", desc="memory norms", disable=not show_progress)
+    bar = progress_bar(total=total, unit="step", desc="memory norms", disable=not show_progress)
     report, arrays = {"env_id": settings.env_id, "split": settings.split, "agents": []}, {}
     for i, agent in enumerate(loaded):
         norms = record_norms(agent, settings.env_id, short, seeds, bar.update)

@@ -90,7 +90,7 @@ def export_minari(
     data_dir: str | Path, dataset_id: str, minari_dir: str | Path | None = None, show_progress: bool = True
 ) -> Path:
     """Write the dataset in ``data_dir`` as Minari dataset ``dataset_id``; its folder."""
-    from tqdm import tqdm
+    from con_bench.progress import progress_bar
 
     try:
         import minari
@@ -100,29 +100,41 @@ def export_minari(
     try:
         manifest = read_manifest(data_dir)
     except ResultsError as error:
-        raise ExportError(f"{data_dir} is not a con-bench dataset: {error}") from None
+        raise ExportError(str(error)) from None
     if not manifest["trajectories"]:
         raise ExportError(f"{data_dir} holds no trajectories")
+    from minari.dataset.minari_dataset import parse_dataset_id
+
     parts = dataset_id.split("/")
     if not dataset_id or dataset_id.startswith("/") or ".." in parts or not dataset_id.rsplit("-v", 1)[-1].isdigit():
         raise ExportError(f"dataset id {dataset_id!r} is not of the form {MINARI_ID_HELP}")
+    try:
+        parse_dataset_id(dataset_id)  # minari's own rule, checked before anything is written
+    except ValueError:
+        raise ExportError(f"dataset id {dataset_id!r} is not of the form {MINARI_ID_HELP}") from None
     root = minari_root(minari_dir)
     final = root / dataset_id
     if final.exists():
         raise ExportError(f"a Minari dataset {dataset_id!r} already exists at {final}; choose another --dataset-id")
 
     env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
+    created = [p for p in (root, *root.parents) if not p.exists()]  # removed again if the export fails
     root.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".con-bench-export-", dir=root))
     previous = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(work)
+    exported = False
     try:
         dataset = None
         records = manifest["trajectories"]
-        bar = tqdm(records, desc=f"exporting {dataset_id}", unit="traj", disable=not show_progress)
+        bar = progress_bar(records, desc=f"exporting {dataset_id}", unit="traj", disable=not show_progress)
         for i, record in enumerate(bar):
             where = f"{data_dir / record['file']}"
-            buffer = episode_buffer(env, record, load_trajectory(data_dir, record), i, where)
+            try:
+                arrays = load_trajectory(data_dir, record)
+            except ResultsError as error:
+                raise ExportError(str(error)) from None
+            buffer = episode_buffer(env, record, arrays, i, where)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # Minari's reminders of optional metadata
                 if dataset is None:
@@ -141,6 +153,11 @@ def export_minari(
                     dataset.update_dataset_from_buffer([buffer])
         final.parent.mkdir(parents=True, exist_ok=True)
         os.replace(work / dataset_id, final)
+        exported = True
+    except ExportError:
+        raise
+    except ValueError as error:  # minari's own checks of the id and the data
+        raise ExportError(f"cannot export {data_dir} as {dataset_id!r}: {error}") from None
     finally:
         if previous is None:
             os.environ.pop("MINARI_DATASETS_PATH", None)
@@ -148,6 +165,10 @@ def export_minari(
             os.environ["MINARI_DATASETS_PATH"] = previous
         shutil.rmtree(work, ignore_errors=True)
         env.close()
+        if not exported:
+            for folder in created:  # innermost first: a refused export leaves no folder behind
+                if folder.is_dir() and not any(folder.iterdir()):
+                    folder.rmdir()
     return final
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -75,13 +76,27 @@ def _pygame():
     return pygame
 
 
+# SDL drivers that draw into memory: a window there is invisible and waits for keys nobody can press.
+INVISIBLE_DRIVERS = ("offscreen", "dummy")
+NO_SCREEN = "this machine has no screen; play on one that has (or set SDL_VIDEODRIVER to choose a driver)"
+
+
 def _open_window(pygame, size: tuple[int, int], title: str):
+    # Without a screen SDL falls back to its offscreen driver, so the window "opens" and play would wait
+    # forever; refuse unless the user chose a driver themselves (the tests drive play that way).
+    chosen = bool(os.environ.get("SDL_VIDEODRIVER"))
+    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    if not chosen and not display and sys.platform.startswith(("linux", "freebsd")):
+        raise PlayError(f"con-bench play cannot open a window: no DISPLAY is set ({NO_SCREEN})")
     try:
         pygame.display.init()
         pygame.font.init()
+        if not chosen and pygame.display.get_driver() in INVISIBLE_DRIVERS:
+            driver = pygame.display.get_driver()
+            pygame.display.quit()
+            raise PlayError(f"con-bench play cannot open a window: SDL found only its {driver!r} driver ({NO_SCREEN})")
         window = pygame.display.set_mode(size)
     except pygame.error as error:
-        display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
         hint = "" if display else " (no DISPLAY is set: this machine has no screen; play on one that has)"
         raise PlayError(f"con-bench play cannot open a window: {error}{hint}") from None
     pygame.display.set_caption(title)

@@ -1,9 +1,12 @@
-"""PNG plots of results: metrics against context length, one line per run, with 95% CI bands."""
+"""PNG plots of results: metrics against context length, one line per run, with 95% CI bands (none
+for a run of too few environments, as in the printed tables)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
+from con_bench.report import check_comparable, has_ci, run_labels
 from con_bench.scoring import REVISIT_GROUPS
 
 CONTEXT_PLOTS = (
@@ -13,17 +16,21 @@ CONTEXT_PLOTS = (
 REVISIT_PLOT = "steps_vs_prior_visits.png"
 
 
-def _label(results: dict) -> str:
-    agent = results["agent"]
-    return agent["name"] + (" (privileged)" if agent["privileged"] else "")
+def _labels(runs: list[dict], sources: Sequence[str | Path] | None) -> list[str]:
+    return [
+        label + (" (privileged)" if r["agent"]["privileged"] else "") + ("" if has_ci(r) else " (no CI)")
+        for r, label in zip(runs, run_labels(runs, sources))
+    ]
 
 
-def _line_with_band(ax, x: list, entries: list[dict], metric: str, label: str) -> None:
+def _line_with_band(ax, x: list, entries: list[dict], metric: str, label: str, band: bool) -> None:
     points = [(xi, e[metric]) for xi, e in zip(x, entries) if e[metric]["value"] is not None]
     if not points:
         return
     xs = [p[0] for p in points]
     line = ax.plot(xs, [p[1]["value"] for p in points], marker="o", markersize=3, label=label)[0]
+    if not band:
+        return
     ax.fill_between(
         xs,
         [p[1]["ci"][0] for p in points],
@@ -43,9 +50,11 @@ def _finish(fig, ax, path: Path) -> Path:
     return path
 
 
-def plot_runs(runs: list[dict], out_dir: str | Path) -> list[Path]:
-    """Write success rate and steps to goal against context length for ``runs`` into ``out_dir``,
-    plus steps to goal against earlier visits to the same goal; return the paths written."""
+def plot_runs(runs: list[dict], out_dir: str | Path, sources: Sequence[str | Path] | None = None) -> list[Path]:
+    """Write success rate and steps to goal against context length for ``runs`` (all of one env) into
+    ``out_dir``, plus steps to goal against earlier visits to the same goal; return the paths written.
+    ``sources``, the runs' results files, tell apart runs whose agent names and files agree."""
+    check_comparable(runs, sources)
     import matplotlib
 
     matplotlib.use("Agg")  # files only: never needs a display
@@ -53,29 +62,32 @@ def plot_runs(runs: list[dict], out_dir: str | Path) -> list[Path]:
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    envs = ", ".join(sorted({r["env"]["id"] for r in runs}))
+    env_id = runs[0]["env"]["id"]
+    labels = _labels(runs, sources)
     written = []
     for metric, title, filename in CONTEXT_PLOTS:
         fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
-        for results in runs:
+        for results, label in zip(runs, labels):
             bins = results["curves"]["by_context"]
-            _line_with_band(ax, [(b["start"] + b["end"]) / 2 for b in bins], bins, metric, _label(results))
+            x = [(b["start"] + b["end"]) / 2 for b in bins]
+            _line_with_band(ax, x, bins, metric, label, has_ci(results))
         ax.set_xlabel("context length (stream step at which the task started)")
         ax.set_ylabel(title)
         if metric == "success_rate":
             ax.set_ylim(-0.02, 1.02)
-        ax.set_title(f"{title} vs context length — {envs}")
+        ax.set_title(f"{title} vs context length — {env_id}")
         written.append(_finish(fig, ax, out_dir / filename))
         plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
-    for results in runs:
+    for results, label in zip(runs, labels):
         groups = results["curves"]["by_prior_visits"]
-        _line_with_band(ax, [g["prior_visits"] for g in groups], groups, "steps_to_goal", _label(results))
+        x = [g["prior_visits"] for g in groups]
+        _line_with_band(ax, x, groups, "steps_to_goal", label, has_ci(results))
     ax.set_xticks(range(REVISIT_GROUPS), [*map(str, range(REVISIT_GROUPS - 1)), f"{REVISIT_GROUPS - 1}+"])
     ax.set_xlabel("earlier successful visits to the same goal in the stream")
     ax.set_ylabel("steps to goal")
-    ax.set_title(f"revisit gain — {envs}")
+    ax.set_title(f"revisit gain — {env_id}")
     written.append(_finish(fig, ax, out_dir / REVISIT_PLOT))
     plt.close(fig)
     return written

@@ -62,9 +62,16 @@ class Journal:
 
     def read(self) -> tuple[dict | None, dict[int, list[dict]]]:
         """(header, {env_seed: task records}) of what the journal holds; (None, {}) if absent."""
+        if self.path.parent.exists() and not self.path.parent.is_dir():
+            raise ResultsError(f"--out {self.path.parent} is a file, not a folder")
         if not self.path.exists():
             return None, {}
-        text = self.path.read_text()
+        if not self.path.is_file():
+            raise ResultsError(f"journal {self.path} is not a file")
+        try:
+            text = self.path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise ResultsError(f"journal {self.path} is not a con-bench journal (it is not text)") from None
         *lines, torn_tail = text.split("\n")  # every complete entry ends with a newline
         if torn_tail:  # the process died mid-write: drop the partial entry
             with open(self.path, "r+") as f:
@@ -107,10 +114,21 @@ class Journal:
 
 def read_json(path: str | Path, what: str, error: type[Exception] = ResultsError) -> Any:
     """Parse a JSON file; a missing or malformed one raises ``error`` naming it (as ``what``)."""
+    path = Path(path)
     try:
-        return json.loads(Path(path).read_text())
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise error(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise error(f"{what} {path} is a folder, not a file") from None
+    except UnicodeDecodeError:
+        raise error(f"{what} {path} is not a JSON file (it is not text)") from None
+    except OSError as problem:
+        raise error(f"{what} {path} cannot be read: {problem.strerror}") from None
+    if not text.strip():
+        raise error(f"{what} {path} is empty")
+    try:
+        return json.loads(text)
     except json.JSONDecodeError as problem:
         raise error(f"{what} {path} is not valid JSON: {problem.msg} at line {problem.lineno}") from None
 

@@ -11,8 +11,10 @@ The output folder holds ``latest.zip`` (the model, replaced atomically every ``c
 timesteps and at the end: ``--resume`` continues from it), ``policy.pt`` (the policy alone, without
 the optimiser state: what an agent loads, a third of the size), ``metrics.csv`` (one row per rollout:
 timesteps, tasks ended, success rate, mean steps of the tasks that ended, wall seconds),
-``learning_curve.png``, ``config.json`` and TensorBoard logs under ``tb/`` where tensorboard is
-installed.
+``learning_curve.png``, ``config.json``, ``agent.py`` (an agent file over ``policy.pt``, its hash
+pinned, rewritten with every checkpoint) and TensorBoard logs under ``tb/`` where tensorboard is
+installed. SB3 trains whole rollouts, so a run ends at ``timesteps`` rounded up to a multiple of
+``n_steps * n_envs``; the progress bar counts to that.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import json
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -30,13 +31,14 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from con_bench.agent_api import check_checkpoint_sha256
-from con_bench.results import write_bytes_atomic, write_json_atomic
+from con_bench.agent_api import check_checkpoint_sha256, file_sha256
+from con_bench.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.sb3 import make_vec_env
 from con_bench.splits import SPLITS
 
 ALGORITHMS = ("ppo", "recurrent-ppo")
 POLICY_FILE = "policy.pt"
+AGENT_FILE = "agent.py"
 METRICS_FIELDS = ("timesteps", "tasks", "success_rate", "mean_task_steps", "wall_seconds")
 
 
@@ -120,9 +122,10 @@ def _algorithm(algo: str):
 class _Progress(BaseCallback):
     """Progress bar, per-rollout task metrics (metrics.csv) and atomic periodic checkpoints."""
 
-    def __init__(self, out: Path, total: int, checkpoint_every: int, show: bool):
+    def __init__(self, out: Path, total: int, checkpoint_every: int, show: bool, settings: RLSettings):
         super().__init__()
         self.out, self.total, self.checkpoint_every, self.show = out, total, checkpoint_every, show
+        self.settings = settings
         self.tasks = self.successes = self.task_steps = 0
         self.last_checkpoint = 0
         self.started = time.perf_counter()
@@ -130,9 +133,9 @@ class _Progress(BaseCallback):
         self.wall_before = float(rows[-1]["wall_seconds"]) if rows else 0.0
 
     def _on_training_start(self) -> None:
-        from tqdm import tqdm
+        from con_bench.progress import progress_bar
 
-        self.bar = tqdm(
+        self.bar = progress_bar(
             total=self.total, initial=self.model.num_timesteps, unit="step", desc="train-rl", disable=not self.show
         )
         self.last_checkpoint = self.model.num_timesteps
@@ -150,9 +153,9 @@ class _Progress(BaseCallback):
                 self.since_task_start[i] = 0
             elif done:  # the stream ended mid-task: that task is cut off, not counted
                 self.since_task_start[i] = 0
-        self.bar.update(self.model.n_envs)
+        self.bar.update(min(self.model.num_timesteps, self.total) - self.bar.n)
         if self.model.num_timesteps - self.last_checkpoint >= self.checkpoint_every:
-            save_checkpoint(self.model, self.out)
+            save_checkpoint(self.model, self.out, self.settings)
             self.last_checkpoint = self.model.num_timesteps
         return True
 
@@ -178,9 +181,9 @@ class _Progress(BaseCallback):
         self.bar.close()
 
 
-def save_checkpoint(model, out: Path) -> None:
+def save_checkpoint(model, out: Path, settings: RLSettings | None = None) -> None:
     """``latest.zip`` (the whole model, to resume from) and ``policy.pt`` (the policy, to act with),
-    each replaced atomically."""
+    each replaced atomically; with ``settings``, also the ``agent.py`` that pins this ``policy.pt``."""
     latest, policy = out / "latest.zip", out / POLICY_FILE
     tmp = latest.with_name(f".{latest.name}.tmp.zip")
     model.save(tmp)
@@ -188,16 +191,63 @@ def save_checkpoint(model, out: Path) -> None:
     tmp = policy.with_name(f".{policy.name}.tmp")
     model.policy.save(tmp)
     os.replace(tmp, policy)
+    if settings is not None:
+        write_agent_file(out, settings)
+
+
+RL_AGENT_FILE = '''"""{name}, trained by con-bench train-rl; loads {policy} beside this file.
+
+con-bench evaluate {directory}/{agent} --env {env_id}
+"""
+
+from pathlib import Path
+
+from con_bench.rl import RLAgent
+
+CHECKPOINT = Path(__file__).with_name("{policy}")
+CHECKPOINT_SHA256 = "{sha256}"  # pins the weights: results name this file's hash
+
+
+def make_agent(spec):
+    return RLAgent(CHECKPOINT, "{algo}", "{name}", spec=spec, sha256=CHECKPOINT_SHA256)
+'''
+
+
+def write_agent_file(out: Path, settings: RLSettings) -> Path:
+    """``agent.py`` beside the run's ``policy.pt``, as ``con-bench train`` writes one beside its
+    ``model.pt``: the same layout, the checkpoint's SHA-256 pinned."""
+    text = RL_AGENT_FILE.format(
+        name=settings.algo,
+        algo=settings.algo,
+        directory=out,
+        agent=AGENT_FILE,
+        policy=POLICY_FILE,
+        env_id=settings.env_id,
+        sha256=file_sha256(out / POLICY_FILE),
+    )
+    write_bytes_atomic(out / AGENT_FILE, text.encode())
+    return out / AGENT_FILE
+
+
+def final_timesteps(settings: RLSettings, done: int) -> int:
+    """Where a run that has ``done`` timesteps ends: SB3 collects whole rollouts of
+    ``n_steps * n_envs`` until it reaches ``settings.timesteps``."""
+    rollout = settings.n_steps * settings.n_envs
+    return done + max(0, -(-(settings.timesteps - done) // rollout)) * rollout
 
 
 def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = True) -> dict:
     """Train (or continue) an RL baseline; returns a summary. Raises ValueError on bad settings."""
     settings.check()
     out = Path(settings.out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
     config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(settings).items()}
     latest = out / "latest.zip"
     if (out / "config.json").exists():
-        previous = json.loads((out / "config.json").read_text())
+        previous = read_json(out / "config.json", "train-rl config")
+        if not isinstance(previous, dict):
+            raise ResultsError(f"train-rl config {out / 'config.json'} is not a train-rl config (not a JSON object)")
         changed = {k for k in config if k not in ("timesteps", "out_dir") and previous.get(k) != config[k]}
         if changed:
             raise ValueError(f"{out} holds a run with other settings ({sorted(changed)}); use another --out")
@@ -205,8 +255,6 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
             raise ValueError(f"{out} holds a run already: pass --resume to continue it, or use another --out")
     elif resume:
         raise ValueError(f"nothing to resume in {out} (no config.json)")
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "config.json", config)
     algorithm, policy_name = _algorithm(settings.algo)
     try:
         import tensorboard  # noqa: F401
@@ -214,8 +262,12 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         tensorboard_log = str(out / "tb")
     except ModuleNotFoundError:
         tensorboard_log = None
-    if resume and latest.exists():
-        model = algorithm.load(latest, device=settings.device, tensorboard_log=tensorboard_log)
+    # Everything that can refuse the run is checked before anything is written.
+    model = load_latest(algorithm, latest, settings, tensorboard_log) if resume and latest.exists() else None
+    read_metrics(out)  # a damaged metrics.csv is refused now, not after training
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "config.json", config)
+    if model is not None:
         env = make_training_env(settings, model.num_timesteps)  # on scenes the run has not met yet
         model.set_env(env)
         drop_metrics_after(out, model.num_timesteps)  # rollouts after the checkpoint are trained again
@@ -236,9 +288,10 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         )
     remaining = settings.timesteps - model.num_timesteps
     if remaining > 0:
-        callback = _Progress(out, settings.timesteps, settings.checkpoint_every, show_progress)
+        total = final_timesteps(settings, model.num_timesteps)
+        callback = _Progress(out, total, settings.checkpoint_every, show_progress, settings)
         model.learn(remaining, callback=callback, reset_num_timesteps=False)
-    save_checkpoint(model, out)
+    save_checkpoint(model, out, settings)
     env.close()
     write_json_atomic(out / "summary.json", run_summary(out, model.num_timesteps))
     curve = plot_learning_curve(out)
@@ -246,16 +299,38 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         "timesteps": model.num_timesteps,
         "model": str(latest),
         "policy": str(out / POLICY_FILE),
+        "agent": str(out / AGENT_FILE),
         "curve": str(curve) if curve else None,
     }
 
 
+def load_latest(algorithm, latest: Path, settings: RLSettings, tensorboard_log: str | None):
+    """The model of ``latest.zip`` to resume; a damaged one is a ResultsError naming it."""
+    try:
+        return algorithm.load(latest, device=settings.device, tensorboard_log=tensorboard_log)
+    except Exception as error:  # noqa: BLE001 - zipfile, pickle, torch and SB3 each raise their own
+        raise ResultsError(
+            f"checkpoint {latest} is damaged and cannot be resumed ({type(error).__name__}: {error}); "
+            f"delete it to train from the start in {latest.parent}, or use another --out"
+        ) from None
+
+
 def read_metrics(out: Path) -> list[dict]:
+    """metrics.csv's rows; a file that is not one train-rl wrote is a ResultsError naming it."""
     path = Path(out) / "metrics.csv"
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        for row in rows:
+            int(row["timesteps"]), float(row["wall_seconds"])
+    except (UnicodeDecodeError, KeyError, TypeError, ValueError, csv.Error):
+        raise ResultsError(
+            f"{path} is not a train-rl metrics file (columns {', '.join(METRICS_FIELDS)}); "
+            "it is the log of the run in that folder: use another --out, or delete the folder to start over"
+        ) from None
+    return rows
 
 
 def drop_metrics_after(out: Path, timesteps: int) -> None:
@@ -294,7 +369,7 @@ def run_summary(out: Path, timesteps: int, final_fraction: float = 0.05) -> dict
         except PackageNotFoundError:  # recorded as missing
             packages[package] = None
     return {
-        "config": json.loads((Path(out) / "config.json").read_text()),
+        "config": read_json(Path(out) / "config.json", "train-rl config"),
         "timesteps": int(timesteps),
         "wall_seconds": float(rows[-1]["wall_seconds"]) if rows else None,
         "training_streams_final": final,

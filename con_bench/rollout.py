@@ -27,7 +27,7 @@ def stream_protocol(env_id: str, seed: int, steps: int) -> Protocol:
         raise ValueError(f"no protocol for env {env_id!r}; known: {sorted(OFFICIAL)}")
     split = split_of(seed) or "test"
     offset = seed - SPLITS[split].start if seed in SPLITS[split] else 0
-    return Protocol(env_id, split, 1, steps, OFFICIAL[env_id].task_max_steps, offset)
+    return Protocol(env_id, split, n_envs=1, steps=steps, seed_offset=offset)  # the official task cap
 
 
 def rollout_agent(

@@ -11,12 +11,14 @@ every env so a seed never moves between splits:
 
 The official protocol evaluates the first ``n_envs`` test seeds for ``steps`` steps each, with the
 env's own task cap, as in the paper (16 environments, 5000 steps, 500 steps per maze task; ConRoom
-houses are larger, so their tasks get 1000 steps, as in the paper's ProcTHOR setting).
+houses are larger, so their tasks get 1000 steps, as in the paper's ProcTHOR setting). Every field a
+``Protocol`` is built without comes from its env's official protocol, so ``Protocol("ConRoom-v0",
+n_envs=2)`` keeps ConRoom's 1000-step task cap.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 SPLITS: dict[str, range] = {
     "train": range(0, 1_000_000),
@@ -25,14 +27,36 @@ SPLITS: dict[str, range] = {
 }
 
 
+# The official protocol of each env: what the leaderboard accepts, and every Protocol's defaults.
+_OFFICIAL_FIELDS: dict[str, dict] = {
+    "ConMaze-v0": {"split": "test", "n_envs": 16, "steps": 5000, "task_max_steps": 500, "seed_offset": 0},
+    "ConRoom-v0": {"split": "test", "n_envs": 16, "steps": 5000, "task_max_steps": 1000, "seed_offset": 0},
+}
+
+
 @dataclass(frozen=True)
 class Protocol:
+    """An evaluation protocol; a field left out (``None``) takes the value of the env's official
+    protocol, so a smaller run never silently changes what it does not name (the task cap)."""
+
     env_id: str
-    split: str = "test"
-    n_envs: int = 16
-    steps: int = 5000
-    task_max_steps: int = 500
-    seed_offset: int = 0
+    split: str | None = None
+    n_envs: int | None = None
+    steps: int | None = None
+    task_max_steps: int | None = None
+    seed_offset: int | None = None
+
+    def __post_init__(self) -> None:
+        missing = [f.name for f in fields(self) if getattr(self, f.name) is None]
+        if not missing:
+            return
+        if self.env_id not in _OFFICIAL_FIELDS:
+            raise ValueError(
+                f"env {self.env_id!r} has no official protocol to take {', '.join(missing)} from: give them "
+                f"(known envs: {sorted(_OFFICIAL_FIELDS)})"
+            )
+        for name in missing:
+            object.__setattr__(self, name, _OFFICIAL_FIELDS[self.env_id][name])  # frozen: set once, here
 
     def seeds(self) -> list[int]:
         return split_seeds(self.split, self.n_envs, self.seed_offset)
@@ -41,11 +65,7 @@ class Protocol:
         return asdict(self)
 
 
-# The official protocol of each env: what the leaderboard accepts.
-OFFICIAL: dict[str, Protocol] = {
-    "ConMaze-v0": Protocol("ConMaze-v0", task_max_steps=500),
-    "ConRoom-v0": Protocol("ConRoom-v0", task_max_steps=1000),
-}
+OFFICIAL: dict[str, Protocol] = {env_id: Protocol(env_id) for env_id in _OFFICIAL_FIELDS}
 
 
 def split_seeds(split: str, n: int, offset: int = 0) -> list[int]:

@@ -144,7 +144,12 @@ def run_streams(
 
 def run_stream(env: gym.Env, agent, seed: int, on_step: Callable[[], None] | None = None) -> list[TaskRecord]:
     """One stream of ``agent`` (``reset()`` / ``act(observation, info)``) on ``env`` from ``seed``,
-    to the end of the env's ``max_steps``: the records of its tasks."""
+    to the end of the env's ``max_steps``: the records of its tasks.
+
+    A helper for experts and tests, not the evaluator: it calls ``reset()`` with no seed (the agent
+    keeps the seeding it was built with, as the experts' seeded draws need) and passes the env's info
+    unfiltered, with no guard. For an evaluation's records (derived seed, public info, guards) use
+    ``con_bench.evaluate_agent``."""
     agent.reset()
     hook = None if on_step is None else (lambda *_: on_step())
     return run_streams(env, [seed], lambda step, observation, info: agent.act(observation, info), on_step=hook)[0]

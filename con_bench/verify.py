@@ -179,7 +179,8 @@ def verification_table(record: dict) -> str:
     platform_note = (
         "same platform as the submission"
         if rerun["submitted_platform"] == rerun["platform"]
-        else f"submitted on {rerun['submitted_platform'] or 'an unrecorded platform'}, re-run on {rerun['platform']}"
+        else f"submitted on {rerun['submitted_platform'] or 'an unrecorded platform'}, re-run on {rerun['platform']}: "
+        "counted, not judged"
     )
     lines = [
         f"agent file: SHA-256 matches ({record['agent_sha256'][:12]}...)",

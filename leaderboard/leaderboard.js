@@ -12,47 +12,89 @@ function el(tag, text, className) {
   return node;
 }
 
+// The figures an entry is ordered by: its hidden-scene ones once verified, else its public ones.
+function rankingFigures(entry) {
+  const record = entry.verification;
+  return record && record.hidden ? record.hidden : entry.summary;
+}
+
 function metricValue(entry, metric, fallback) {
-  const v = entry.summary[metric].value;
+  const v = rankingFigures(entry)[metric].value;
   return v === null ? fallback : v;
 }
 
-// The same order as con_bench.leaderboard.rank: success rate, SPL, fewer steps, name.
+// The same order as con_bench.leaderboard.rank: success rate, SPL, fewer steps (hidden figures once
+// verified). Array.prototype.sort is stable, so an exact tie keeps the file's order: the earlier
+// submission first.
 function rank(entries) {
   return entries.slice().sort((a, b) =>
     metricValue(b, "success_rate", -1) - metricValue(a, "success_rate", -1) ||
     metricValue(b, "spl", -1) - metricValue(a, "spl", -1) ||
-    metricValue(a, "steps_to_goal", Infinity) - metricValue(b, "steps_to_goal", Infinity) ||
-    (a.name < b.name ? -1 : a.name > b.name ? 1 : 0));
+    metricValue(a, "steps_to_goal", Infinity) - metricValue(b, "steps_to_goal", Infinity));
 }
 
-function failedVerification(entry) {
-  return Boolean(entry.verification) && entry.verification.verdict !== "verified";
+// The same groups as con_bench.leaderboard.standing, in the order they are shown.
+const STANDINGS = [
+  ["ranked", "Ranked (verified; ordered by the hidden scenes)"],
+  ["awaiting verification", "Awaiting verification (not ranked)"],
+  ["awaiting re-verification", "Awaiting re-verification with the current key (not ranked)"],
+  ["privileged", "Reference bounds (privileged, not ranked)"],
+  ["human", "Human baseline (not ranked: shorter streams)"],
+  ["failed", "Failed verification (not ranked)"],
+];
+
+function standing(entry, rankingKeyId) {
+  const record = entry.verification;
+  if (record && record.verdict === "failed") return "failed";
+  if (entry.human) return "human";
+  if (entry.privileged) return "privileged";
+  if (!record || record.verdict !== "verified") return "awaiting verification";
+  if (record.key_id !== rankingKeyId) return "awaiting re-verification";
+  return "ranked";
 }
 
-function metricCell(entry, metric, digits) {
-  const m = entry.summary[metric];
-  const td = el("td", m.value === null ? "—" : m.value.toFixed(digits), "num");
-  td.dataset.sort = m.value === null ? "" : String(m.value);
-  if (m.ci) td.appendChild(el("div", `[${m.ci[0].toFixed(digits)}, ${m.ci[1].toFixed(digits)}]`, "ci"));
+function figureCell(m, digits) {
+  const td = el("td", !m || m.value === null ? "—" : m.value.toFixed(digits), "num");
+  td.dataset.sort = !m || m.value === null ? "" : String(m.value);
+  if (m && m.ci) td.appendChild(el("div", `[${m.ci[0].toFixed(digits)}, ${m.ci[1].toFixed(digits)}]`, "ci"));
   return td;
 }
 
-// The hidden-split success rate beside the public one: the maintainers' re-run of the agent on
-// scenes nobody else can know (con-bench verify). "unverified" until that has been done.
-function verificationCell(entry) {
+function publicCell(entry, metric, digits) {
+  return figureCell(entry.summary[metric], digits);
+}
+
+// Hidden-scene figures: the maintainers' re-run of the agent on scenes nobody else can know
+// (con-bench verify). Empty until that has been done.
+function hiddenCell(entry, metric, digits) {
+  const record = entry.verification;
+  const td = figureCell(record && record.hidden ? record.hidden[metric] : null, digits);
+  td.classList.add("hidden");
+  return td;
+}
+
+function rerunJudged(record) {
+  const rerun = record.public_rerun;
+  return rerun.submitted_platform === rerun.platform;
+}
+
+function verificationCell(entry, rankingKeyId) {
   const record = entry.verification;
   if (!record) {
-    const td = el("td", "unverified", "num unverified");
+    const td = el("td", "unverified", "unverified");
     td.dataset.sort = "";
     return td;
   }
-  const value = record.hidden.success_rate.value;
   const verified = record.verdict === "verified";
-  const td = el("td", value === null ? "—" : value.toFixed(3), verified ? "num verified" : "num failed");
-  td.dataset.sort = value === null ? "" : String(value);
-  td.appendChild(el("div", verified ? "✓ verified" : "✗ failed", "ci"));
-  td.title = `${record.hidden.environments} hidden scenes, ${record.date}; rule: ${record.rule.text}`;
+  const td = el("td", verified ? "✓ verified" : "✗ failed", verified ? "verified" : "failed");
+  td.dataset.sort = record.verdict;
+  const notes = [];
+  if (record.key_id !== rankingKeyId) notes.push(`other key (${record.key_id})`);
+  if (!rerunJudged(record)) notes.push("public re-run not judged: other platform");
+  if (notes.length) td.appendChild(el("div", notes.join("; "), "ci note"));
+  td.title = `${record.hidden ? record.hidden.environments : 0} hidden scenes, ${record.date}; ` +
+    `public re-run: ${record.public_rerun.identical_streams}/${record.public_rerun.streams} streams identical; ` +
+    `rule: ${record.rule.text}`;
   return td;
 }
 
@@ -61,16 +103,19 @@ const COLUMNS = [
   { title: "#", key: "rank", numeric: true },
   { title: "Agent", key: "name" },
   { title: "Authors", key: "authors" },
-  { title: "Success rate", key: "success_rate", numeric: true },
   { title: "Hidden SR", key: "hidden_success_rate", numeric: true },
-  { title: "Steps to goal", key: "steps_to_goal", numeric: true },
-  { title: "SPL", key: "spl", numeric: true },
+  { title: "Hidden SPL", key: "hidden_spl", numeric: true },
+  { title: "Hidden steps", key: "hidden_steps_to_goal", numeric: true },
+  { title: "Public SR", key: "success_rate", numeric: true },
+  { title: "Public steps", key: "steps_to_goal", numeric: true },
+  { title: "Public SPL", key: "spl", numeric: true },
+  { title: "Verification", key: "verification" },
   { title: "Tasks", key: "tasks", numeric: true },
   { title: "Date", key: "date" },
   { title: "con-bench", key: "version" },
 ];
 
-function buildRow(entry, position, onToggle, checked) {
+function buildRow(entry, position, ranked, onToggle, checked, rankingKeyId) {
   const tr = el("tr");
   tr.dataset.name = entry.name;
   const box = el("input");
@@ -80,7 +125,7 @@ function buildRow(entry, position, onToggle, checked) {
   const show = el("td");
   show.appendChild(box);
   tr.appendChild(show);
-  const rankCell = el("td", entry.privileged || entry.human || failedVerification(entry) ? "–" : position, "num rank");
+  const rankCell = el("td", ranked ? position : "–", "num rank");
   rankCell.dataset.sort = String(position);
   tr.appendChild(rankCell);
   const name = el("td", null, "name");
@@ -94,10 +139,13 @@ function buildRow(entry, position, onToggle, checked) {
   }
   tr.appendChild(name);
   tr.appendChild(el("td", entry.authors.join(", "), "name"));
-  tr.appendChild(metricCell(entry, "success_rate", 3));
-  tr.appendChild(verificationCell(entry));
-  tr.appendChild(metricCell(entry, "steps_to_goal", 1));
-  tr.appendChild(metricCell(entry, "spl", 3));
+  tr.appendChild(hiddenCell(entry, "success_rate", 3));
+  tr.appendChild(hiddenCell(entry, "spl", 3));
+  tr.appendChild(hiddenCell(entry, "steps_to_goal", 1));
+  tr.appendChild(publicCell(entry, "success_rate", 3));
+  tr.appendChild(publicCell(entry, "steps_to_goal", 1));
+  tr.appendChild(publicCell(entry, "spl", 3));
+  tr.appendChild(verificationCell(entry, rankingKeyId));
   const tasks = el("td", entry.summary.tasks, "num");
   tasks.dataset.sort = String(entry.summary.tasks);
   tr.appendChild(tasks);
@@ -131,7 +179,7 @@ function sortBy(table, column, th) {
   for (const row of rows) tbody.appendChild(row);
 }
 
-function buildTable(entries, caption, className, onToggle, selected) {
+function buildTable(entries, caption, className, onToggle, selected, rankingKeyId) {
   const table = el("table", null, className);
   table.appendChild(el("caption", caption));
   const head = table.createTHead().insertRow();
@@ -144,7 +192,9 @@ function buildTable(entries, caption, className, onToggle, selected) {
     head.appendChild(th);
   }
   const body = table.createTBody();
-  rank(entries).forEach((entry, i) => body.appendChild(buildRow(entry, i + 1, onToggle, selected.has(entry))));
+  const ranked = className === "ranked";
+  rank(entries).forEach((entry, i) =>
+    body.appendChild(buildRow(entry, i + 1, ranked, onToggle, selected.has(entry), rankingKeyId)));
   return table;
 }
 
@@ -204,18 +254,15 @@ function drawCurves(svg, legend, entries) {
   });
 }
 
-function renderEnv(envId, entries) {
+function renderEnv(envId, entries, rankingKeyId) {
   const section = el("section");
   section.dataset.env = envId;
   section.appendChild(el("h2", envId));
   const p = entries[0].protocol;
   section.appendChild(el("p", `${p.n_envs} ${p.split} environments × ${p.steps} steps, tasks capped at ${p.task_max_steps} steps.`));
-  const failed = entries.filter(failedVerification);
-  const humans = entries.filter((e) => e.human && !failedVerification(e));
-  const agents = entries.filter((e) => !e.human && !failedVerification(e));
-  const ranked = agents.filter((e) => !e.privileged);
-  const bounds = agents.filter((e) => e.privileged);
-  const selected = new Set(rank(ranked).slice(0, 4).concat(bounds));
+  const groups = new Map(STANDINGS.map(([group]) => [group, []]));
+  for (const entry of entries) groups.get(standing(entry, rankingKeyId)).push(entry);
+  const selected = new Set(rank(groups.get("ranked")).slice(0, 4).concat(groups.get("privileged")));
   const svg = document.createElementNS(SVG_NS, "svg");
   svg.setAttribute("viewBox", "0 0 640 300");
   svg.setAttribute("width", "640");
@@ -223,11 +270,14 @@ function renderEnv(envId, entries) {
   const legend = el("div", null, "legend");
   const redraw = () => drawCurves(svg, legend, entries.filter((e) => selected.has(e)));
   const onToggle = (entry, on) => { if (on) selected.add(entry); else selected.delete(entry); redraw(); };
-  section.appendChild(buildTable(ranked, "Ranked", "ranked", onToggle, selected));
-  if (bounds.length) section.appendChild(buildTable(bounds, "Reference bounds (privileged, not ranked)", "bounds", onToggle, selected));
-  if (humans.length) section.appendChild(buildTable(humans, "Human baseline (not ranked: shorter streams)", "humans", onToggle, selected));
-  if (failed.length) section.appendChild(buildTable(failed, "Failed verification (not ranked)", "failed", onToggle, selected));
-  section.appendChild(el("h3", "Success rate vs context length"));
+  for (const [group, caption] of STANDINGS) {
+    const members = groups.get(group);
+    if (group !== "ranked" && !members.length) continue;
+    const className = group === "ranked" ? "ranked" : group === "privileged" ? "bounds" : group === "human" ? "humans"
+      : group === "failed" ? "failed" : "awaiting";
+    section.appendChild(buildTable(members, caption, className, onToggle, selected, rankingKeyId));
+  }
+  section.appendChild(el("h3", "Success rate vs context length (public test scenes)"));
   section.appendChild(svg);
   section.appendChild(legend);
   redraw();
@@ -243,7 +293,11 @@ async function main() {
     if (!data || !Array.isArray(data.entries)) throw new Error("no 'entries' list");
     const boards = document.getElementById("boards");
     const envs = Array.from(new Set(data.entries.map((e) => e.env_id))).sort();
-    for (const envId of envs) boards.appendChild(renderEnv(envId, data.entries.filter((e) => e.env_id === envId)));
+    const rankingKeyId = data.ranking_key_id || null;
+    for (const envId of envs) {
+      boards.appendChild(renderEnv(envId, data.entries.filter((e) => e.env_id === envId), rankingKeyId));
+    }
+    document.getElementById("ranking-key").textContent = rankingKeyId || "none yet";
     status.textContent = envs.length ? "" : "no entries yet";
     document.body.dataset.ready = "true";
   } catch (error) {

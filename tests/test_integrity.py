@@ -20,11 +20,12 @@ from con_bench.integrity import (
     IntegrityError,
     agent_seed,
     hidden_seeds,
+    key_id,
     load_key,
     sign,
     signature_valid,
 )
-from con_bench.leaderboard import Leaderboard, LeaderboardError
+from con_bench.leaderboard import Leaderboard, LeaderboardError, standing
 from con_bench.splits import SPLITS, Protocol
 from con_bench.verify import VerifySettings, build_record, rerun_choice, verify
 
@@ -294,6 +295,7 @@ def record_for(board: Leaderboard, hidden_sr: float, key: bytes = KEY) -> dict:
         "identical_tasks": 1,
         "platform": "test",
         "submitted_platform": "test",
+        "judged": True,
         "pass": True,
     }
     return build_record(results, entry["results_sha256"], rerun, hidden, key)
@@ -303,16 +305,20 @@ def test_a_version_1_leaderboard_is_read_and_migrated(board, capsys):
     entries = board.load()
     assert board.migrated and entries[0]["verification"] is None
     assert main(["leaderboard", "--migrate", "--check", "--leaderboard", str(board.directory)]) == 0
-    assert json.loads(board.path.read_text())["schema_version"] == 2
-    assert "unverified" in capsys.readouterr().out
+    assert json.loads(board.path.read_text())["schema_version"] == 3
+    assert json.loads(board.path.read_text())["ranking_key_id"] is None
+    out = capsys.readouterr().out
+    assert "awaiting verification (not ranked)" in out and "unverified" in out
 
 
 def test_verified_and_failed_records_are_stored_checked_and_shown(board, capsys):
     passed = board.attach(record_for(board, hidden_sr=0.28), KEY)
     assert passed["verification"]["verdict"] == "verified"
     board.check(KEY)
+    assert json.loads(board.path.read_text())["ranking_key_id"] == key_id(KEY)  # the first record names the key
     main(["leaderboard", "--leaderboard", str(board.directory)])
-    assert "0.280 (verified)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "ranked (verified; ordered by the hidden scenes)" in out and "0.280 [" in out
     board.attach(record_for(board, hidden_sr=0.01), KEY)
     main(["leaderboard", "--leaderboard", str(board.directory)])
     out = capsys.readouterr().out
@@ -341,9 +347,56 @@ def test_tampered_or_forged_records_are_caught(board):
     assert sign(forged, KEY) != forged["signature"]
 
 
-def test_the_committed_leaderboard_is_schema_2():
+def test_a_record_of_another_key_is_reported_as_such_and_unranked_until_re_verified(board, tmp_path, capsys):
+    new_key = b"the next maintainers' test key"
+    board.attach(record_for(board, hidden_sr=0.28), KEY)
+    # rotating: the board ranks by the new key, the old record waits
+    waiting = board.rotate_key(new_key)
+    assert [e["name"] for e in waiting] == ["random"]
+    assert standing(board.load()[0], board.ranking_key_id) == "awaiting re-verification"
+    board.check(new_key)  # reported, not refused as a forgery
+    assert board.notes and "verified with another key" in board.notes[0]
+    with pytest.raises(LeaderboardError, match="ranks by key"):
+        board.check(KEY)  # the retired key is not the one the board ranks by
+    with pytest.raises(LeaderboardError, match="ranks by key"):
+        board.attach(record_for(board, hidden_sr=0.28), KEY)
+    # re-verified with the new key: ranked again, and the CLI shows what happened
+    record = record_for(board, hidden_sr=0.27, key=new_key)
+    (tmp_path / "record.json").write_text(json.dumps(record))
+    (tmp_path / "new.key").write_bytes(new_key)
+    common = ["--leaderboard", str(board.directory), "--key-file", str(tmp_path / "new.key")]
+    assert main(["leaderboard", "--attach", str(tmp_path / "record.json"), "--check", *common]) == 0
+    out = capsys.readouterr().out
+    assert standing(board.load()[0], board.ranking_key_id) == "ranked"
+    assert "stored the record" in out and "0.270 [" in out and "note:" not in out
+
+
+def test_rotate_and_attach_need_the_key(board, capsys):
+    assert main(["leaderboard", "--rotate-key", "--leaderboard", str(board.directory)]) == 2
+    assert "need the maintainers' key" in capsys.readouterr().err
+
+
+def test_a_missing_leaderboard_folder_is_an_error(tmp_path, capsys, monkeypatch):
+    missing = tmp_path / "nowhere"
+    assert main(["leaderboard", "--check", "--leaderboard", str(missing)]) == 2
+    assert f"leaderboard folder {missing} does not exist" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)  # outside a checkout: no ./leaderboard
+    assert main(["leaderboard"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not missing.exists()
+
+
+def test_a_public_only_record_cannot_be_attached(board):
+    entry = board.load()[0]
+    results = json.loads((board.directory / entry["results_file"]).read_text())
+    rerun = record_for(board, 0.28)["public_rerun"]
+    with pytest.raises(LeaderboardError, match="no hidden-scene figures"):
+        board.attach(build_record(results, entry["results_sha256"], rerun, None, None), KEY)
+
+
+def test_the_committed_leaderboard_is_schema_3():
     data = json.loads((REPO_BOARD / "leaderboard.json").read_text())
-    assert data["schema_version"] == 2
+    assert data["schema_version"] == 3
     assert all("verification" in e for e in data["entries"])
 
 
@@ -367,3 +420,18 @@ def test_an_agent_failing_on_hidden_scenes_is_not_verified_and_their_seeds_stay_
     assert "failed on the hidden scenes" in captured.err and "<hidden scene 0>" in captured.err
     assert not any(str(s) in captured.err + captured.out for s in hidden_seeds(KEY, 3))
     assert not out.exists()
+
+
+def test_a_re_run_on_another_platform_is_counted_not_judged(tmp_path):
+    results_path = run(AGENTS / "random_agent.py", tmp_path / "run")
+    results = json.loads(results_path.read_text())
+    results["run"]["platform"] = "another OS; other libraries"
+    results["tasks"][0]["steps"] += 1  # as if the other platform's floating point had changed a step
+    moved = tmp_path / "moved.json"
+    moved.write_text(json.dumps(results))
+    record = verify(VerifySettings(moved, AGENTS / "random_agent.py", None, rerun_streams=3), show_progress=False)
+    rerun = record["public_rerun"]
+    assert rerun["judged"] is False and rerun["pass"] is True
+    assert rerun["identical_streams"] == 2 and rerun["streams"] == 3
+    same = verify(VerifySettings(results_path, AGENTS / "random_agent.py", None), show_progress=False)
+    assert same["public_rerun"]["judged"] is True and same["public_rerun"]["pass"] is True

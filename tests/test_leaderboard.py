@@ -10,7 +10,7 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.leaderboard import Leaderboard, LeaderboardError, rank
+from con_bench.leaderboard import Leaderboard, LeaderboardError, rank, standing
 from con_bench.splits import Protocol
 
 REPO_BOARD = Path(__file__).resolve().parent.parent / "leaderboard"
@@ -50,6 +50,29 @@ def test_the_committed_leaderboard_checks_out(capsys):
     for table in out.split("ConRoom-v0:"):  # each env: the random agent ranked, the experts apart
         ranked, bounds = table.split("reference bounds")
         assert "random" in ranked and "oracle" in bounds and "exploring expert" in bounds
+    assert "awaiting" not in out and "failed verification" not in out
+
+
+def test_every_committed_entry_is_verified_with_the_ranking_key():
+    data = json.loads((REPO_BOARD / "leaderboard.json").read_text())
+    assert data["schema_version"] == 3 and data["ranking_key_id"]
+    for entry in data["entries"]:
+        record = entry["verification"]
+        assert record is not None and record["verdict"] == "verified", entry["name"]
+        assert record["key_id"] == data["ranking_key_id"], entry["name"]
+
+
+def test_every_committed_entry_names_an_agent_file_that_loads():
+    from con_bench.agent_api import file_sha256, load_agent
+    from con_bench.evaluate import agent_spec
+    from con_bench.splits import official_protocol
+
+    files = {file_sha256(path): path for path in AGENTS.glob("*.py")}
+    for entry in committed_entries():
+        path = files.get(entry["agent_sha256"])
+        assert path is not None, f"{entry['name']} ({entry['env_id']}): no file in agents/ has its SHA-256"
+        loaded = load_agent(path, agent_spec(entry["env_id"], official_protocol(entry["env_id"])))
+        assert loaded.sha256 == entry["agent_sha256"] and loaded.privileged == entry["privileged"]
 
 
 def test_submit_then_list(board, random_results, capsys):
@@ -187,21 +210,57 @@ def test_a_failed_write_leaves_the_old_file_intact(board, random_results, monkey
     assert [e["name"] for e in board.check()] == ["first"]
 
 
-def test_rank_orders_by_success_then_spl_then_steps():
-    def entry(name, sr, spl, steps):
-        m = lambda v: {"value": v, "ci": None}  # noqa: E731
-        return {"name": name, "summary": {"success_rate": m(sr), "spl": m(spl), "steps_to_goal": m(steps)}}
+def _ranked_entry(name, sr, spl, steps, hidden=None):
+    m = lambda v: {"value": v, "ci": None}  # noqa: E731
+    figures = lambda f: {"success_rate": m(f[0]), "spl": m(f[1]), "steps_to_goal": m(f[2])}  # noqa: E731
+    record = None if hidden is None else {"hidden": figures(hidden)}
+    return {"name": name, "summary": figures((sr, spl, steps)), "verification": record}
 
+
+def test_rank_orders_by_success_then_spl_then_steps():
     entries = [
-        entry("c", 0.5, 0.4, 100),
-        entry("a", 0.7, 0.1, 300),
-        entry("b", 0.5, 0.4, 90),
-        entry("d", None, None, None),
+        _ranked_entry("c", 0.5, 0.4, 100),
+        _ranked_entry("a", 0.7, 0.1, 300),
+        _ranked_entry("b", 0.5, 0.4, 90),
+        _ranked_entry("d", None, None, None),
     ]
     assert [e["name"] for e in rank(entries)] == ["a", "b", "c", "d"]
+
+
+def test_rank_uses_the_hidden_figures_and_an_exact_tie_keeps_the_earlier_submission():
+    honest = _ranked_entry("honest", 0.95, 0.32, 122.0, hidden=(0.93, 0.30, 132.0))
+    # public figures it could not have earned, hidden ones copied from the honest agent's play
+    cheat = _ranked_entry("cheat", 1.0, 0.9, 115.0, hidden=(0.93, 0.30, 132.0))
+    better = _ranked_entry("better", 0.90, 0.20, 150.0, hidden=(0.94, 0.10, 200.0))
+    assert [e["name"] for e in rank([honest, cheat, better])] == ["better", "honest", "cheat"]
+    assert [e["name"] for e in rank([cheat, honest])] == ["cheat", "honest"]  # the order of submission decides
+
+
+def test_standing_ranks_only_entries_verified_with_the_ranking_key():
+    def entry(verdict=None, key="k1", privileged=False, human=False):
+        record = None if verdict is None else {"verdict": verdict, "key_id": key}
+        return {"verification": record, "privileged": privileged, "human": human}
+
+    assert standing(entry("verified"), "k1") == "ranked"
+    assert standing(entry("verified", key="k0"), "k1") == "awaiting re-verification"
+    assert standing(entry(), "k1") == "awaiting verification"
+    assert standing(entry("failed", key="k0"), "k1") == "failed"
+    assert standing(entry("verified", privileged=True), "k1") == "privileged"
+    assert standing(entry(privileged=True), "k1") == "privileged"
+    assert standing(entry("verified", human=True), "k1") == "human"
+    assert standing(entry("verified"), None) == "awaiting re-verification"  # a board that names no key ranks none
 
 
 def test_cli_submit_reports_problems(board, tmp_path, capsys):
     missing = tmp_path / "missing.json"
     assert main(["submit", str(missing), "--name", "x", "--leaderboard", str(board.directory)]) == 2
     assert "cannot read results file" in capsys.readouterr().err
+
+
+def test_a_run_of_an_agent_object_cannot_be_submitted(board, random_results):
+    results = json.loads(random_results.read_text())
+    results["agent"].update(file=None, sha256=None)  # what con_bench.evaluate_agent writes for an object
+    random_results.write_text(json.dumps(results))
+    with pytest.raises(LeaderboardError, match="names no agent file"):
+        board.submit(random_results, "object", [])
+    assert not board.path.exists()

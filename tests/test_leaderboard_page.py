@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from con_bench.integrity import key_id
 from con_bench.leaderboard import Leaderboard
 
 REPO_BOARD = Path(__file__).resolve().parent.parent / "leaderboard"
@@ -44,37 +45,58 @@ def _entries() -> list[dict]:
     return out
 
 
-def _verified_entries() -> list[dict]:
-    """alpha verified (hidden SR 0.55), gamma failed (hidden SR 0.05), the rest unverified."""
+KEY, OTHER_KEY = b"k" * 16, b"o" * 16
+
+
+def _verify(entry: dict, hidden_sr: float, key: bytes = KEY, platform: str = "p") -> None:
+    """Attach a signed record with hidden SR ``hidden_sr`` (other hidden figures as the public ones)."""
     from con_bench.verify import build_record
 
-    entries = _entries()
     rerun = {
         "chosen_streams": [2000000],
         "streams": 1,
         "identical_streams": 1,
         "tasks": 3,
         "identical_tasks": 3,
-        "platform": "p",
+        "platform": platform,
         "submitted_platform": "p",
+        "judged": platform == "p",
         "pass": True,
     }
-    for entry, hidden_sr in ((entries[0], 0.55), (entries[2], 0.05)):
-        hidden = copy.deepcopy(entry["summary"])
-        hidden["success_rate"]["value"] = hidden_sr
-        results = {
-            "agent": {"sha256": entry["agent_sha256"]},
-            "env": {"id": entry["env_id"]},
-            "summary": entry["summary"],
-        }
-        entry["verification"] = build_record(results, entry["results_sha256"], rerun, hidden, b"k" * 16)
+    hidden = copy.deepcopy(entry["summary"])
+    hidden["success_rate"] = {"value": hidden_sr, "ci": [hidden_sr - 0.05, hidden_sr + 0.05]}
+    results = {"agent": {"sha256": entry["agent_sha256"]}, "env": {"id": entry["env_id"]}, "summary": entry["summary"]}
+    entry["verification"] = build_record(results, entry["results_sha256"], rerun, hidden, key)
+
+
+def _ranked_entries() -> list[dict]:
+    """alpha, the XSS name and gamma verified; on the hidden scenes the order is gamma, XSS, alpha
+    (the reverse of the public one); the oracle unverified."""
+    entries = _entries()
+    for entry, hidden_sr in ((entries[0], 0.52), (entries[1], 0.53), (entries[2], 0.55)):
+        _verify(entry, hidden_sr)
     return entries
 
 
-def _serve_entries(tmp_path, entries, schema_version=2):
+def _mixed_entries() -> list[dict]:
+    """alpha verified (hidden SR 0.55, re-run on another platform), gamma failed (hidden SR 0.05),
+    the XSS name verified with another key, the oracle unverified."""
+    entries = _entries()
+    _verify(entries[0], 0.55, platform="q")
+    _verify(entries[2], 0.05)
+    _verify(entries[1], 0.45, key=OTHER_KEY)
+    return entries
+
+
+def _serve_entries(tmp_path, entries, schema_version=3):
+    from con_bench.integrity import key_id
+
     for name in ("index.html", "leaderboard.js", "schema.json"):
         shutil.copy(REPO_BOARD / name, tmp_path / name)
-    (tmp_path / "leaderboard.json").write_text(json.dumps({"schema_version": schema_version, "entries": entries}))
+    data = {"schema_version": schema_version, "entries": entries}
+    if schema_version == 3:
+        data["ranking_key_id"] = key_id(KEY)
+    (tmp_path / "leaderboard.json").write_text(json.dumps(data))
     assert len(Leaderboard(tmp_path).load()) == len(entries)  # the fixture itself follows the schema
     handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
     handler.log_message = lambda *args: None
@@ -83,18 +105,30 @@ def _serve_entries(tmp_path, entries, schema_version=2):
     return server
 
 
+def _url(server) -> str:
+    return f"http://127.0.0.1:{server.server_address[1]}/index.html"
+
+
 @pytest.fixture
 def served(tmp_path):
-    server = _serve_entries(tmp_path, _entries(), schema_version=1)  # an old file: read as version 2
-    yield f"http://127.0.0.1:{server.server_address[1]}/index.html"
+    server = _serve_entries(tmp_path, _ranked_entries())
+    yield _url(server)
     server.shutdown()
     server.server_close()
 
 
 @pytest.fixture
-def served_verified(tmp_path):
-    server = _serve_entries(tmp_path, _verified_entries())
-    yield f"http://127.0.0.1:{server.server_address[1]}/index.html"
+def served_mixed(tmp_path):
+    server = _serve_entries(tmp_path, _mixed_entries())
+    yield _url(server)
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture
+def served_old(tmp_path):
+    server = _serve_entries(tmp_path, _entries(), schema_version=1)  # an old file: nothing verified
+    yield _url(server)
     server.shutdown()
     server.server_close()
 
@@ -132,25 +166,41 @@ def _names(driver, table_class):
     ]
 
 
-@pytest.mark.slow
-@needs_browser
-def test_page_ranks_sorts_and_shows_names_as_text(served, browser):
-    from selenium.common.exceptions import NoAlertPresentException
+def _load(browser, url):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    browser.get(served)
+    browser.get(url)
     WebDriverWait(browser, 20).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
     assert browser.find_element(By.TAG_NAME, "body").get_attribute("data-ready") == "true"
 
-    assert _names(browser, "ranked") == ["alpha", "gamma", XSS_NAME]  # by success rate
+
+def _column(browser, table_class, title):
+    """The cells (their lines) of the column headed ``title`` in the table of ``table_class``."""
+    from selenium.webdriver.common.by import By
+
+    headers = [th.text for th in browser.find_elements(By.CSS_SELECTOR, f"table.{table_class} th")]
+    n = headers.index(title) + 1
+    cells = browser.find_elements(By.CSS_SELECTOR, f"table.{table_class} tbody td:nth-child({n})")
+    return [c.text.split("\n") for c in cells]
+
+
+@pytest.mark.slow
+@needs_browser
+def test_page_ranks_by_the_hidden_figures_sorts_and_shows_names_as_text(served, browser):
+    from selenium.common.exceptions import NoAlertPresentException
+    from selenium.webdriver.common.by import By
+
+    _load(browser, served)
+    assert _names(browser, "ranked") == ["gamma", XSS_NAME, "alpha"]  # by hidden SR (public: alpha, gamma, XSS)
     assert _names(browser, "bounds") == ["oracle"]
     ranks = [c.text for c in browser.find_elements(By.CSS_SELECTOR, "table.ranked tbody td.rank")]
     assert ranks == ["1", "2", "3"]
+    assert [c[0] for c in _column(browser, "ranked", "Hidden SR")] == ["0.550", "0.530", "0.520"]
+    assert [c[0] for c in _column(browser, "ranked", "Public SR")] == ["0.500", "0.400", "0.600"]
+    assert browser.find_element(By.ID, "ranking-key").text == key_id(KEY)
 
-    header = next(
-        th for th in browser.find_elements(By.CSS_SELECTOR, "table.ranked th") if th.text.startswith("Steps to goal")
-    )
+    header = next(th for th in browser.find_elements(By.CSS_SELECTOR, "table.ranked th") if th.text == "Public steps")
     header.click()
     assert _names(browser, "ranked") == [XSS_NAME, "alpha", "gamma"]  # fewest steps first
     header.click()
@@ -169,19 +219,29 @@ def test_page_ranks_sorts_and_shows_names_as_text(served, browser):
 
 @pytest.mark.slow
 @needs_browser
-def test_page_shows_the_hidden_sr_and_lists_failed_entries_apart(served_verified, browser):
+def test_page_lists_unverified_other_key_and_failed_entries_apart(served_mixed, browser):
     from selenium.webdriver.common.by import By
-    from selenium.webdriver.support.ui import WebDriverWait
 
-    browser.get(served_verified)
-    WebDriverWait(browser, 20).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
-    assert _names(browser, "ranked") == ["alpha", XSS_NAME]
+    _load(browser, served_mixed)
+    assert _names(browser, "ranked") == ["alpha"]
+    assert _names(browser, "awaiting") == [XSS_NAME]  # verified, but with another key
     assert _names(browser, "failed") == ["gamma"]
-    hidden = [c.text.split("\n") for c in browser.find_elements(By.CSS_SELECTOR, "table.ranked tbody td:nth-child(6)")]
-    assert hidden == [["0.550", "✓ verified"], ["unverified"]]
-    failed = browser.find_element(By.CSS_SELECTOR, "table.failed tbody td:nth-child(6)").text.split("\n")
-    assert failed == ["0.050", "✗ failed"]
+    assert _names(browser, "bounds") == ["oracle"]  # privileged, unverified
+    assert _column(browser, "ranked", "Hidden SR") == [["0.550", "[0.500, 0.600]"]]
+    assert _column(browser, "ranked", "Verification") == [["✓ verified", "public re-run not judged: other platform"]]
+    assert _column(browser, "awaiting", "Verification") == [["✓ verified", f"other key ({key_id(OTHER_KEY)})"]]
+    assert _column(browser, "failed", "Hidden SR")[0][0] == "0.050"
+    assert _column(browser, "failed", "Verification") == [["✗ failed"]]
+    assert _column(browser, "bounds", "Verification") == [["unverified"]]
     assert browser.find_element(By.CSS_SELECTOR, "table.failed tbody td.rank").text == "–"
+
+
+@pytest.mark.slow
+@needs_browser
+def test_page_ranks_nothing_on_an_old_unverified_board(served_old, browser):
+    _load(browser, served_old)
+    assert _names(browser, "ranked") == []
+    assert sorted(_names(browser, "awaiting")) == sorted(["alpha", "gamma", XSS_NAME])
 
 
 def test_leaderboard_serve_serves_the_page():

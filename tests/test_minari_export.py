@@ -1,5 +1,6 @@
 """con-bench export-minari: the Minari dataset reads back equal to the shards; bad input writes nothing."""
 
+import hashlib
 import json
 
 import numpy as np
@@ -62,7 +63,11 @@ def test_a_corrupt_shard_is_caught_and_nothing_is_left(tiny_dataset, tmp_path, c
     arrays = load_trajectory(copy, record)
     arrays["images"][30] = 255 - arrays["images"][30]
     np.savez_compressed(copy / record["file"], **arrays)
+    # The manifest is made to vouch for the changed shard, so the replay check is what catches it.
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["trajectories"][1]["sha256"] = hashlib.sha256((copy / record["file"]).read_bytes()).hexdigest()
+    (copy / "manifest.json").write_text(json.dumps(manifest))
     root = tmp_path / "minari"
     assert main(["export-minari", str(copy), "--dataset-id", "con-bench/bad-v0", "--minari-dir", str(root)]) == 2
     assert "step 30 of the replay does not show the shard's image" in capsys.readouterr().err
-    assert not (root / "con-bench").exists() and not any(p.name.startswith(".con-bench-export") for p in root.iterdir())
+    assert not root.exists()  # not even the Minari root the export made for itself

@@ -1,6 +1,7 @@
 """Stream videos (rollout --video, evaluate --video-streams) and the keyboard play mode."""
 
 import json
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -176,6 +177,36 @@ def test_play_without_a_screen_says_so(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "cannot open a window" in err and "no DISPLAY" in err
     assert not (tmp_path / "p" / "results.json").exists()
+
+
+def test_play_without_a_screen_refuses_at_once_instead_of_waiting_for_keys(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("pygame")
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)  # SDL would fall back to "offscreen"
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    assert main(["play", "--env", "ConMaze-v0", "--out", str(tmp_path / "p")]) == 2
+    assert "no DISPLAY is set" in capsys.readouterr().err
+    assert not (tmp_path / "p" / "results.json").exists()
+
+
+def test_play_refuses_an_invisible_fallback_driver_but_not_one_the_user_chose(tmp_path, monkeypatch, capsys):
+    import pygame
+
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
+    monkeypatch.setenv("DISPLAY", ":99")  # a display is named, yet SDL ends up drawing into memory
+    monkeypatch.setattr(pygame.display, "init", lambda: None)
+    monkeypatch.setattr(pygame.display, "get_driver", lambda: "offscreen")
+    assert main(["play", "--env", "ConMaze-v0", "--out", str(tmp_path / "p")]) == 2
+    assert "only its 'offscreen' driver" in capsys.readouterr().err
+    monkeypatch.undo()
+    # chosen explicitly (as the other play tests do with "dummy"), the same driver is used
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setenv("SDL_AUDIODRIVER", "dummy")
+    from con_bench.play import PlaySettings, play
+
+    results = play(PlaySettings("ConMaze-v0", tmp_path / "q", steps=3), next_events=scripted([pygame.K_UP] * 3))
+    assert sum(t["steps"] for t in results["tasks"]) == 3
 
 
 def test_human_results_can_be_submitted_and_are_listed_apart(tmp_path, dummy_display, capsys):

@@ -23,7 +23,7 @@ jobs:
           pip install -e ".[models]"
       - name: the leaderboard checks out (schema, re-scoring, records)
         run: con-bench leaderboard --check
-      - name: verify every unverified entry
+      - name: verify every entry not yet verified with the board's ranking key
         env:
           CON_BENCH_HIDDEN_KEY: ${{ secrets.CON_BENCH_HIDDEN_KEY }}
         run: |
@@ -31,11 +31,13 @@ jobs:
           # Each unverified entry's agent file is found in the pull request by its SHA-256.
           python - <<'PY' > to_verify.txt
           import hashlib, json, pathlib
-          entries = json.loads(pathlib.Path("leaderboard/leaderboard.json").read_text())["entries"]
+          board = json.loads(pathlib.Path("leaderboard/leaderboard.json").read_text())
+          entries, ranking = board["entries"], board.get("ranking_key_id")
           files = {hashlib.sha256(p.read_bytes()).hexdigest(): p for p in pathlib.Path(".").rglob("*.py")
                    if ".git" not in p.parts}
           for e in entries:
-              if e["verification"] is None:
+              # unverified, or verified with a retired key (awaiting re-verification after a rotation)
+              if e["verification"] is None or e["verification"]["key_id"] != ranking:
                   agent = files.get(e["agent_sha256"])
                   if agent is None:
                       raise SystemExit(f"entry {e['name']!r}: no agent file with SHA-256 {e['agent_sha256']}")
