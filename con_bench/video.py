@@ -7,7 +7,9 @@ task index, the task step and the running success rate. When a task ends, a gree
 ``render_top_down``: it never touches what the agent is given.
 
 Videos are H.264 MP4 through imageio-ffmpeg (it ships its own ffmpeg binary; ``pip install
-'con-bench[video]'``), or GIF (Pillow) for a ``.gif`` path or when imageio-ffmpeg is missing.
+'con-bench[video]'``), or GIF (Pillow) for a ``.gif`` path or when imageio-ffmpeg is missing. The
+static part of the map is drawn once per scene and goal (``con_bench.map_cache``): a frame costs its
+agent, trail and caption, the scaling and the encoding.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 VIEW_HEIGHT = 256  # pixels of the first-person view and of the map in a frame
 CAPTION_HEIGHT = 44
+GAP = 6  # white pixels between the view and the map
 TRAIL = 60  # steps of recent path drawn on the map
 FLASH_FRAMES = 8  # frames a task's end stays visible
 FPS = 10
@@ -27,6 +30,10 @@ SUCCESS_RGB = (40, 190, 70)
 TIMEOUT_RGB = (220, 50, 40)
 TRAIL_RGB = (255, 200, 0)
 VIDEO_SUFFIXES = (".mp4", ".gif")
+# about half the encoding CPU of libx264's default preset ("medium"), for files of the same size on
+# ConRoom and 1.5x on ConMaze (benchmarks/video_speed.py); one thread, as the stream steps on another
+# core meanwhile and evaluate may film several streams at once
+X264_OPTIONS = ("-preset", "veryfast", "-threads", "1")
 GIF_VIEW_HEIGHT = 180  # GIFs are for pages and READMEs: smaller frames, fewer colours
 GIF_COLOURS = 64
 
@@ -66,9 +73,10 @@ class VideoWriter:
     """Frames to an MP4 (H.264, through imageio-ffmpeg) or a GIF; frames are written as they come for
     MP4, so a long stream never sits in memory, and ``close`` always leaves a playable file."""
 
-    def __init__(self, path: str | Path, fps: int = FPS):
+    def __init__(self, path: str | Path, fps: int = FPS, x264_options: tuple[str, ...] = X264_OPTIONS):
         self.path = check_video_path(path)
         self.fps = fps
+        self.x264_options = x264_options
         self.gif = self.path.suffix.lower() == ".gif" or not _ffmpeg_available()
         if self.gif and self.path.suffix.lower() != ".gif":
             self.path = self.path.with_suffix(".gif")  # the fallback: say so in the file name
@@ -77,25 +85,31 @@ class VideoWriter:
         self.frames = 0
 
     def add(self, frame: np.ndarray) -> None:
+        """Append an RGB uint8 frame (even width and height for MP4: H.264 halves the colour planes)."""
         if self.gif:
             self._frames.append(frame)
         else:
+            height, width = frame.shape[:2]
+            if height % 2 or width % 2:
+                raise VideoError(f"MP4 frames need an even width and height, got {width}x{height} for {self.path}")
             if self._ffmpeg is None:
                 import imageio_ffmpeg
 
-                height, width = frame.shape[:2]
                 self._ffmpeg = imageio_ffmpeg.write_frames(
                     str(self.path),
                     (width, height),
                     fps=self.fps,
                     codec="libx264",
+                    pix_fmt_in="yuv420p",
                     pix_fmt_out="yuv420p",
                     macro_block_size=1,
                     quality=7,
-                    output_params=["-movflags", "+faststart"],
+                    output_params=[*self.x264_options, "-movflags", "+faststart"],
                 )
                 self._ffmpeg.send(None)
-            self._ffmpeg.send(np.ascontiguousarray(frame))
+            # converted here (BT.601, limited range, as ffmpeg would): cv2 is quicker at it than ffmpeg,
+            # it runs on this core while the encoder runs on its own, and the pipe carries half the bytes
+            self._ffmpeg.send(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2YUV_I420))
         self.frames += 1
 
     def close(self) -> Path | None:
@@ -146,6 +160,10 @@ def _fit_height(image: np.ndarray, height: int) -> np.ndarray:
     return cv2.resize(image, (width, height), interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
 
 
+def _caption_line(caption: np.ndarray, text: str, row: int) -> None:
+    cv2.putText(caption, text, (8, 17 + 20 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
+
+
 def _even(image: np.ndarray) -> np.ndarray:
     h, w = image.shape[:2]
     return image[: h - h % 2, : w - w % 2]
@@ -154,14 +172,18 @@ def _even(image: np.ndarray) -> np.ndarray:
 class StreamVideo:
     """Records one stream of a (single or vector) env: call ``step`` after every env step."""
 
-    def __init__(self, path: str | Path, env, stream: int = 0, fps: int = FPS):
-        self.writer = VideoWriter(path, fps)
+    def __init__(
+        self, path: str | Path, env, stream: int = 0, fps: int = FPS, x264_options: tuple[str, ...] = X264_OPTIONS
+    ):
+        self.writer = VideoWriter(path, fps, x264_options)
         self.scene = _StreamMap(env, stream)
         self.view_height = GIF_VIEW_HEIGHT if self.writer.gif else VIEW_HEIGHT
         self.trail: list[tuple[int, int]] = []
         self.tasks = self.successes = 0
         self.flash: tuple[tuple[int, int, int], str] | None = None
         self.flash_left = 0
+        self._caption_key: tuple[str, int] | None = None
+        self._caption = np.empty((0, 0, 3), np.uint8)
 
     def step(self, observation: dict, info: dict) -> None:
         scene = self.scene
@@ -179,7 +201,7 @@ class StreamVideo:
     def _frame(self, scene, observation: dict, info: dict) -> np.ndarray:
         height = self.view_height
         view = _fit_height(np.asarray(observation["image"]), height)
-        top_down = np.ascontiguousarray(scene.render_top_down())
+        top_down = np.ascontiguousarray(scene.render_top_down())  # the static map is cached: see map_cache
         if len(self.trail) > 1:
             cv2.polylines(top_down, [np.array(self.trail, dtype=np.int32)], False, TRAIL_RGB, 2, cv2.LINE_AA)
         top_down = _fit_height(top_down, height)
@@ -188,18 +210,29 @@ class StreamVideo:
             cv2.rectangle(view, (0, 0), (view.shape[1] - 1, view.shape[0] - 1), colour, max(4, height // 32))
             origin, scale = (12, 12 + height // 8), height / 280
             cv2.putText(view, label, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 2, cv2.LINE_AA)
-        gap = np.full((height, 6, 3), 255, np.uint8)
-        body = np.concatenate([view, gap, top_down], axis=1)
-        caption = np.full((CAPTION_HEIGHT, body.shape[1], 3), 250, np.uint8)
+        width = view.shape[1] + GAP + top_down.shape[1]
+        frame = np.empty((height + CAPTION_HEIGHT, width, 3), np.uint8)
+        frame[:height, : view.shape[1]] = view
+        frame[:height, view.shape[1] : view.shape[1] + GAP] = 255
+        frame[:height, view.shape[1] + GAP :] = top_down
         rate = f"{self.successes / self.tasks:.2f} ({self.successes}/{self.tasks})" if self.tasks else "-"
-        lines = (
-            f"goal: {info['goal_text']}",
+        caption = self._goal_caption(info["goal_text"], width).copy()
+        text = (
             f"task {info['task_index']}  task step {info['task_step']}  stream step {info['stream_step']}"
-            f"  success rate {rate}",
+            f"  success rate {rate}"
         )
-        for row, text in enumerate(lines):
-            cv2.putText(caption, text, (8, 17 + 20 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
-        return _even(np.concatenate([body, caption], axis=0))
+        _caption_line(caption, text, 1)
+        frame[height:] = caption
+        return _even(frame)
+
+    def _goal_caption(self, goal_text: str, width: int) -> np.ndarray:
+        """The caption's background and goal line, drawn once per goal (its second line changes every step)."""
+        key = (goal_text, width)
+        if self._caption_key != key:
+            caption = np.full((CAPTION_HEIGHT, width, 3), 250, np.uint8)
+            _caption_line(caption, f"goal: {goal_text}", 0)
+            self._caption_key, self._caption = key, caption
+        return self._caption
 
     def close(self) -> Path | None:
         return self.writer.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from con_bench.map_cache import StaticLayers
 from con_bench.maze.layout import GRID_SIZE, HEADING_DELTAS, LANDMARKS, NUM_HEADINGS, MazeLayout
 
 
@@ -17,6 +18,13 @@ def map_point(pose: int, cell_pixels: int = 16) -> tuple[int, int]:
 def render_top_down(layout: MazeLayout, pose: int, goal: int | None = None, cell_pixels: int = 16) -> np.ndarray:
     """RGB (15 * cell_pixels, 15 * cell_pixels, 3): walls in the maze's wall colour, landmarks as
     discs (the current goal ringed in white), the agent as a triangle pointing along its heading."""
+    image = _static_maps(layout, goal, cell_pixels).copy()
+    _draw_agent(image, pose, cell_pixels)
+    return image
+
+
+def render_map(layout: MazeLayout, goal: int | None = None, cell_pixels: int = 16) -> np.ndarray:
+    """``render_top_down`` without the agent: what stays put while the agent seeks one goal."""
     c = cell_pixels
     size = GRID_SIZE * c
     wall_rgb = layout.wall_texture.reshape(-1, 3).mean(axis=0)
@@ -29,6 +37,14 @@ def render_top_down(layout: MazeLayout, pose: int, goal: int | None = None, cell
         cv2.circle(image, centre, max(2, int(c * 0.38)), LANDMARKS[landmark_id].rgb, -1, cv2.LINE_AA)
         if goal is not None and landmark_id == goal:
             cv2.circle(image, centre, max(3, int(c * 0.48)), (255, 255, 255), max(1, c // 10), cv2.LINE_AA)
+    assert image.shape == (size, size, 3)
+    return image
+
+
+_static_maps = StaticLayers(render_map)
+
+
+def _draw_agent(image: np.ndarray, pose: int, c: int) -> None:
     cell, heading = pose // NUM_HEADINGS, pose % NUM_HEADINGS
     centre = np.array([cell % GRID_SIZE + 0.5, cell // GRID_SIZE + 0.5]) * c
     forward = HEADING_DELTAS[heading][::-1].astype(np.float64)  # (x, y) in image coordinates
@@ -37,5 +53,3 @@ def render_top_down(layout: MazeLayout, pose: int, goal: int | None = None, cell
     triangle = np.array([tip, back + side * c * 0.3, back - side * c * 0.3]).astype(np.int32)
     cv2.fillPoly(image, [triangle], (250, 250, 250), cv2.LINE_AA)
     cv2.polylines(image, [triangle], True, (20, 20, 20), 1, cv2.LINE_AA)
-    assert image.shape == (size, size, 3)
-    return image
