@@ -7,6 +7,10 @@ ConMaze runs are whole 5000-step streams including their resets (maze generation
 every pose), so the figures are what a user gets over a real evaluation, not a warm best case.
 MiniGrid uses gym.make("MiniGrid-FourRooms-v0") with RGBImgPartialObsWrapper (56x56 RGB partial
 view), reset whenever an episode ends. Ratios are to the MiniGrid figure from the same run.
+
+Rows marked "(numpy reference renderer)" load mazes with ``MazeRenderer(reference=True)``, the
+all-numpy renderer that the compiled one replaced and must equal bit for bit
+(tests/test_speed_equivalence.py): the before and after figures of the same run, side by side.
 """
 
 from __future__ import annotations
@@ -32,12 +36,15 @@ def random_steps_per_second(env: gym.Env, actions: np.ndarray, seed: int) -> flo
     return len(actions) / (time.perf_counter() - start)
 
 
-def conmaze_single(steps: int, image_size: int, rng: np.random.Generator) -> float:
+def conmaze_single(steps: int, image_size: int, rng: np.random.Generator, reference: bool = False) -> float:
     env = gym.make("ConMaze-v0", image_size=image_size)
+    env.unwrapped.core.renderer.reference = reference
     return random_steps_per_second(env, rng.integers(3, size=steps), int(rng.integers(1 << 30)))
 
 
-def conmaze_vector(num_envs: int, stream_steps: int, image_size: int, rng: np.random.Generator) -> float:
+def conmaze_vector(
+    num_envs: int, stream_steps: int, image_size: int, rng: np.random.Generator, reference: bool = False
+) -> float:
     envs = gym.make_vec(
         "ConMaze-v0",
         num_envs=num_envs,
@@ -45,6 +52,7 @@ def conmaze_vector(num_envs: int, stream_steps: int, image_size: int, rng: np.ra
         image_size=image_size,
         max_steps=stream_steps,
     )
+    envs.unwrapped.core.renderer.reference = reference
     actions = rng.integers(envs.single_action_space.n, size=(stream_steps, num_envs))
     envs.reset(seed=0)  # first touch of the view tables, not counted
     start = time.perf_counter()
@@ -54,11 +62,12 @@ def conmaze_vector(num_envs: int, stream_steps: int, image_size: int, rng: np.ra
     return stream_steps * num_envs / (time.perf_counter() - start)
 
 
-def conmaze_renderer(views: int, image_size: int) -> float:
+def conmaze_renderer(views: int, image_size: int, reference: bool = False) -> float:
     from con_bench.maze.core import ConMazeCore
 
     core = ConMazeCore(1, (image_size, image_size), 90.0, 500, 5000, False)
     core.load(np.arange(1), [np.random.default_rng(0)])
+    core.renderer.reference = reference
     cells = np.resize(np.flatnonzero(~core.walls[0].ravel()), views)
     headings = np.arange(views) % 4
     rep = lambda a: np.repeat(a[:1], views, axis=0)  # noqa: E731
@@ -75,16 +84,20 @@ def conmaze_renderer(views: int, image_size: int) -> float:
     return views / (time.perf_counter() - start)
 
 
-def conmaze_reset_ms(image_size: int, resets: int = 5) -> float:
-    """Median time of reset() to a new maze (generation, goal distances, every pose's view)."""
+def conmaze_reset_ms(image_size: int, resets: int = 5) -> tuple[float, float]:
+    """Median times (numpy reference renderer, compiled renderer) of reset() to a new maze
+    (generation, goal distances, every pose's view), interleaved."""
     env = gym.make("ConMaze-v0", image_size=image_size)
+    renderer = env.unwrapped.core.renderer
     env.reset(seed=0)
-    times = []
+    times: dict[bool, list[float]] = {True: [], False: []}
     for seed in range(1, resets + 1):
-        start = time.perf_counter()
-        env.reset(seed=seed)
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+        for reference in (True, False):
+            renderer.reference = reference
+            start = time.perf_counter()
+            env.reset(seed=seed)
+            times[reference].append(time.perf_counter() - start)
+    return 1000 * statistics.median(times[True]), 1000 * statistics.median(times[False])
 
 
 def minigrid_rgb(steps: int, rng: np.random.Generator) -> float:
@@ -106,19 +119,24 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=64)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
+    conmaze_renderer(16, args.image_size)  # loads the compiled kernels (compiles them on a first run), untimed
 
     runs: dict[str, list[float]] = {}
     for _ in range(args.repeats):  # interleaved, so machine noise hits every env alike
         runs.setdefault("MiniGrid-FourRooms-v0, RGB partial view 56x56", []).append(
             minigrid_rgb(args.minigrid_steps, rng)
         )
-        runs.setdefault(f"ConMaze-v0 single env (gym.make), {args.image_size}x{args.image_size}", []).append(
-            conmaze_single(args.single_steps, args.image_size, rng)
-        )
-        runs.setdefault(f"ConMaze-v0 vector env x{args.num_envs} (one process)", []).append(
-            conmaze_vector(args.num_envs, args.stream_steps, args.image_size, rng)
-        )
-        runs.setdefault("ConMaze renderer alone, uncached views/s", []).append(conmaze_renderer(512, args.image_size))
+        for reference in (True, False):
+            tag = " (numpy reference renderer)" if reference else ""
+            runs.setdefault(f"ConMaze-v0 single env (gym.make), {args.image_size}x{args.image_size}{tag}", []).append(
+                conmaze_single(args.single_steps, args.image_size, rng, reference)
+            )
+            runs.setdefault(f"ConMaze-v0 vector env x{args.num_envs} (one process){tag}", []).append(
+                conmaze_vector(args.num_envs, args.stream_steps, args.image_size, rng, reference)
+            )
+            runs.setdefault(f"ConMaze renderer alone, uncached views/s{tag}", []).append(
+                conmaze_renderer(512, args.image_size, reference)
+            )
 
     baseline = statistics.median(next(iter(runs.values())))
     width = max(len(name) for name in runs)
@@ -130,7 +148,11 @@ def main() -> None:
         )
     print(f"({args.repeats} repeats; ConMaze figures include every reset; renderer row is views rendered per second)")
     for size in (64, 128):
-        print(f"ConMaze-v0 reset to a new maze at {size}x{size}: {conmaze_reset_ms(size):.0f} ms (median of 5)")
+        before, after = conmaze_reset_ms(size)
+        print(
+            f"ConMaze-v0 reset to a new maze at {size}x{size}: {after:.0f} ms "
+            f"({before:.0f} ms with the numpy reference renderer; medians of 5, interleaved)"
+        )
 
 
 if __name__ == "__main__":

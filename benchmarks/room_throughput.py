@@ -10,6 +10,9 @@ by getCameraImage with default settings (TinyRenderer, segmentation mask on), wi
 collision check and a pixel count per step. ``--renderers`` adds ConRoom's own pybullet paths
 ("tiny": TinyRenderer with shadows off; "egl": the EGL plugin, where a GPU driver loads it).
 Every figure is the median over --repeats houses; ratios are to the naive figure of the same run.
+The "reference kernels" row is the same env with ``env.rasteriser.reference = True``: the first
+rasteriser kernels, which render the same frames bit for bit (tests/test_speed_equivalence.py), run
+on the same houses and actions interleaved with the current ones, so before and after come from one run.
 
 The last figures are ``con-bench generate``'s per process: labelled steps/s of one trajectory of
 --label-steps steps (``datasets.record_trajectory``: the privileged env, the noisy behaviour explorer
@@ -100,12 +103,22 @@ def main() -> None:
 
     env = ConRoomEnv()
     env.reset(seed=0)  # compiles the rasteriser (cached on disk after the first run)
-    runs = [conroom_steps_per_second(env, actions, s) for s in seeds]
+    runs, reference_runs = [], []
+    for s in seeds:  # interleaved, so machine noise hits both kernels alike
+        env.rasteriser.reference = True
+        reference_runs.append(conroom_steps_per_second(env, actions, s)[0])
+        env.rasteriser.reference = False
+        runs.append(conroom_steps_per_second(env, actions, s))
     conroom = statistics.median(r[0] for r in runs)
+    reference = statistics.median(reference_runs)
     reset_ms = statistics.median(r[1] for r in runs) * 1000
     naive = statistics.median(naive_steps_per_second(env, actions[: args.naive_steps], s) for s in seeds)
 
-    rows = [("naive pybullet scene (plane.urdf + the house, defaults)", naive), ("ConRoom-v0 (rasteriser)", conroom)]
+    rows = [
+        ("naive pybullet scene (plane.urdf + the house, defaults)", naive),
+        ("ConRoom-v0 (rasteriser, reference kernels: before)", reference),
+        ("ConRoom-v0 (rasteriser)", conroom),
+    ]
     for name in args.renderers:
         try:
             other = ConRoomEnv(renderer=name)
@@ -118,6 +131,7 @@ def main() -> None:
     print(f"{'':58s} {'steps/s':>9s} {'vs naive':>9s}")
     for name, fig in rows:
         print(f"{name:58s} {fig:9.1f} {fig / naive:8.1f}x")
+    print(f"ConRoom-v0 rasteriser, current kernels / reference kernels: {conroom / reference:.2f}x")
     print(f"ConRoom reset (house generation, pybullet scene, lattice, success poses): {reset_ms:.0f} ms median")
     if args.label_steps:
         labelled = [labelled_steps_per_second(args.label_steps, s) for s in seeds[:3]]

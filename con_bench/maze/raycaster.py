@@ -2,17 +2,21 @@
 
 One call renders N views at once (any mix of mazes and poses): a DDA ray march per image column
 finds the wall hit, walls are textured and shaded by side and distance, and landmarks are drawn as
-billboard sprites clipped against the per-column wall depth, so walls occlude them. Everything is
-numpy over all rays of all views together; the env renders every pose on a free cell once, when
-the maze is loaded (see core.py), so a step never calls it.
+billboard sprites clipped against the per-column wall depth, so walls occlude them. The ray march
+and the per-pixel texturing are numba kernels over all rays of all views together, the rest numpy;
+``MazeRenderer(reference=True)`` renders with the all-numpy version they replaced (the same views, bit
+for bit). The env renders every pose on a free cell once, when the maze is loaded (see core.py), so a
+step never calls it.
 
 Coordinates are (row, col) in cell units; a cell's centre is (r + 0.5, c + 0.5).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from con_bench.maze.layout import (
@@ -110,12 +114,15 @@ def cast_rays(
 class MazeRenderer:
     """Renders first-person views of grid mazes at a fixed resolution and field of view."""
 
-    def __init__(self, width: int = 64, height: int = 64, fov_degrees: float = 90.0):
+    def __init__(self, width: int = 64, height: int = 64, fov_degrees: float = 90.0, reference: bool = False):
         if width < 8 or height < 8:
             raise ValueError(f"image must be at least 8x8, got {width}x{height}")
         if not 20.0 <= fov_degrees <= 150.0:
             raise ValueError(f"fov_degrees must be in [20, 150], got {fov_degrees}")
         self.width, self.height, self.fov_degrees = width, height, fov_degrees
+        # True: render with the original all-numpy path that the compiled one must equal bit for bit
+        # (tests/test_speed_equivalence.py compares them; benchmarks/env_throughput.py times both).
+        self.reference = reference
         tan_half = np.tan(np.radians(fov_degrees) / 2)
         self.focal = (width / 2) / tan_half  # square pixels: the same focal length both ways
         self.column_offset = ((np.arange(width) + 0.5) / width * 2 - 1) * tan_half  # (W,)
@@ -164,16 +171,47 @@ class MazeRenderer:
         n, w, h = len(cells), self.width, self.height
         grid = walls.shape[-1]
         ray_origin, ray_dir, origin, forward, right = self._rays(cells, headings, self.column_offset, grid)
-        hits = cast_rays(walls, np.repeat(np.arange(n), w), ray_origin, ray_dir)
-        depth = hits.depth.reshape(n, w)
+        scene = np.repeat(np.arange(n), w)
+        if self.reference:
+            hits = cast_rays(walls, scene, ray_origin, ray_dir)
+            ray_depth, ray_side, ray_frac = hits.depth, hits.side, hits.frac
+        else:
+            ray_depth, ray_side, ray_frac = np.empty(n * w), np.empty(n * w, dtype=np.int64), np.empty(n * w)
+            flat_walls = np.ascontiguousarray(walls, dtype=np.bool_).reshape(len(walls), -1)
+            _march(flat_walls, grid, scene, ray_origin, np.ascontiguousarray(ray_dir), ray_depth, ray_side, ray_frac)
+        depth = ray_depth.reshape(n, w)
 
-        # Walls: each column is one textured vertical strip centred on the horizon. Every pixel is
-        # looked up in a per-view palette holding each column's shaded texture strip followed by
-        # the background column, so the whole frame is one integer index pass and one gather.
+        # Walls: each column is one textured vertical strip centred on the horizon, whose texel row
+        # at image row i is (i + 0.5 - top) * texels_per_pixel in float32 (both paths alike).
         half_height = (0.5 * self.focal / depth).astype(np.float32)  # wall is 1 high, eye at 0.5
-        top = (h / 2 - half_height)[:, None, :]
-        texels_per_pixel = (TEXTURE_SIZE / (2 * half_height))[:, None, :]
-        tex_row = (self.row_centre[None, :, None] - top) * texels_per_pixel  # (N, H, W)
+        top = h / 2 - half_height  # (N, W)
+        texels_per_pixel = TEXTURE_SIZE / (2 * half_height)
+        tex_col = np.minimum((ray_frac * TEXTURE_SIZE).astype(np.int64), TEXTURE_SIZE - 1).reshape(n, w)
+        shade = (wall_brightness(depth) * np.where(ray_side.reshape(n, w) == 1, SIDE_SHADE, 1.0)).astype(np.float32)
+        if self.reference:
+            image = self._compose_reference(top, texels_per_pixel, textures, tex_col, shade, backgrounds)
+        else:
+            image = np.empty((n, h, w, 3), dtype=np.uint8)
+            _compose(
+                top,
+                texels_per_pixel,
+                self.row_centre,
+                np.ascontiguousarray(textures, dtype=np.uint8),
+                tex_col,
+                shade,
+                backgrounds.astype(np.uint8),
+                image,
+            )
+        self._draw_landmarks(image, landmark_ids, landmark_cells, origin, forward, right, depth, grid)
+        return image
+
+    def _compose_reference(self, top, texels_per_pixel, textures, tex_col, shade, backgrounds) -> np.ndarray:
+        # Every pixel is looked up in a per-view palette holding each column's shaded texture strip
+        # followed by the background column: one integer index pass and one gather.
+        n, w, h = len(top), self.width, self.height
+        strips = textures[np.arange(n)[:, None], :, tex_col]  # (N, W, T, 3), small: W * T per view
+        strips = (strips * shade[:, :, None, None]).astype(np.uint8)
+        tex_row = (self.row_centre[None, :, None] - top[:, None, :]) * texels_per_pixel[:, None, :]  # (N, H, W)
         inside = (tex_row >= 0) & (tex_row < TEXTURE_SIZE)
         palette_size = w * TEXTURE_SIZE + h
         pixel = np.where(
@@ -182,17 +220,10 @@ class MazeRenderer:
             self._background_base,
         )
         pixel += (np.arange(n, dtype=np.int32) * palette_size)[:, None, None]
-
-        tex_col = np.minimum((hits.frac * TEXTURE_SIZE).astype(np.int64), TEXTURE_SIZE - 1).reshape(n, w)
-        shade = wall_brightness(depth) * np.where(hits.side.reshape(n, w) == 1, SIDE_SHADE, 1.0)
-        strips = textures[np.arange(n)[:, None], :, tex_col]  # (N, W, T, 3), small: W * T per view
-        strips = (strips * shade[:, :, None, None].astype(np.float32)).astype(np.uint8)
         palette = np.concatenate([strips.reshape(n, w * TEXTURE_SIZE, 3), backgrounds.astype(np.uint8)], axis=1)
         # Gathering 3-byte items as one opaque dtype is ~7x faster than fancy-indexing (M, 3) rows.
         rgb_items = palette.reshape(-1, 3).view(np.dtype((np.void, 3))).ravel()
-        image = np.take(rgb_items, pixel).view(np.uint8).reshape(n, h, w, 3)
-        self._draw_landmarks(image, landmark_ids, landmark_cells, origin, forward, right, depth, grid)
-        return image
+        return np.take(rgb_items, pixel).view(np.uint8).reshape(n, h, w, 3)
 
     def _draw_landmarks(self, image, landmark_ids, landmark_cells, origin, forward, right, column_depth, grid):
         n, h, w = image.shape[:3]
@@ -235,6 +266,72 @@ class MazeRenderer:
             ci, row = np.nonzero(covered[sel])
             s = sel[ci]
             image[view[sprite[s]], row, column[s]] = (colour[s] * light[s, row][:, None]).astype(np.uint8)
+
+
+@numba.njit(cache=True)
+def _axis_setup(o, d):
+    """(first cell, step, distance between boundaries, distance to the first boundary) on one axis."""
+    cell = int(math.floor(o))
+    if d == 0.0:
+        return cell, 1, math.inf, math.inf
+    delta = abs(1.0 / d)
+    frac = o - cell
+    return cell, (-1 if d < 0 else 1), delta, (frac if d < 0 else 1.0 - frac) * delta
+
+
+@numba.njit(cache=True)
+def _march(flat_walls, size, scene, origin, direction, depth, side, frac):
+    """``cast_rays`` without cell recording, one ray at a time: the same DDA in the same float64
+    operations, so depth, side and frac are bit-for-bit those of the numpy march."""
+    for r in range(len(scene)):
+        row, step_row, delta_row, next_row = _axis_setup(origin[r, 0], direction[r, 0])
+        col, step_col, delta_col, next_col = _axis_setup(origin[r, 1], direction[r, 1])
+        walls = flat_walls[scene[r]]
+        while True:
+            if next_row < next_col:  # crossing a row boundary: moving along rows, side 1
+                row += step_row
+                next_row += delta_row
+                if walls[row * size + col]:
+                    hit = next_row - delta_row
+                    side[r] = 1
+                    along = origin[r, 1] + hit * direction[r, 1]
+                    break
+            else:
+                col += step_col
+                next_col += delta_col
+                if walls[row * size + col]:
+                    hit = next_col - delta_col
+                    side[r] = 0
+                    along = origin[r, 0] + hit * direction[r, 0]
+                    break
+        depth[r] = max(hit, 1e-6)
+        frac[r] = along - math.floor(along)
+
+
+@numba.njit(cache=True)
+def _compose(top, texels_per_pixel, row_centre, textures, tex_col, shade, backgrounds, image):
+    """Fill ``image`` (N, H, W, 3): each column's shaded texture strip where the wall covers the row,
+    the background elsewhere. The reference's palette gather in one pass, with the same float32
+    arithmetic (no fastmath), so the pixels are bit-for-bit equal."""
+    n, h, w = image.shape[0], image.shape[1], image.shape[2]
+    texture_size = textures.shape[1]
+    strips = np.empty((w, texture_size, 3), dtype=np.uint8)
+    for v in range(n):
+        for j in range(w):
+            for t in range(texture_size):
+                for c in range(3):
+                    strips[j, t, c] = np.uint8(np.float32(textures[v, t, tex_col[v, j], c]) * shade[v, j])
+        for i in range(h):
+            row = row_centre[i]
+            for j in range(w):
+                tex_row = (row - top[v, j]) * texels_per_pixel[v, j]
+                if tex_row >= 0 and tex_row < texture_size:
+                    t = int(tex_row)
+                    for c in range(3):
+                        image[v, i, j, c] = strips[j, t, c]
+                else:
+                    for c in range(3):
+                        image[v, i, j, c] = backgrounds[v, i, c]
 
 
 def _shape_mask(shape: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

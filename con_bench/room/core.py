@@ -306,7 +306,7 @@ class House:
 
     def instance_pixels(self, ids: np.ndarray) -> np.ndarray:
         """(num_items,) pixels of each instance in an id image."""
-        return id_counts(ids, len(self.layout.items) + 1)[1:]
+        return id_counts(ids, len(self.layout.items) + 1, self._rasteriser.reference)[1:]
 
     def instances_found(self, x: float, y: float, ids: np.ndarray) -> np.ndarray:
         """(num_items,) bool: each instance is near enough to (x, y) and covers enough of the view

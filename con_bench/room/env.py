@@ -170,6 +170,12 @@ class ConRoomEnv(gym.Env):
         super().close()
 
     @property
+    def rasteriser(self) -> Rasteriser:
+        """The renderer of every house of this env (``rasteriser.reference = True`` switches it to
+        the reference kernels, which render the same frames: for equivalence tests and benchmarks)."""
+        return self._rasteriser
+
+    @property
     def layout(self) -> HouseLayout | None:
         return None if self.house is None else self.house.layout
 

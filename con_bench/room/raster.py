@@ -99,10 +99,15 @@ def build_raster_scene(groups, floor_texture, texel, ceiling_height, ceiling_rgb
 
 
 class Rasteriser:
-    """Renders RGB, depth and instance ids of one RasterScene from any camera pose."""
+    """Renders RGB, depth and instance ids of one RasterScene from any camera pose.
 
-    def __init__(self, camera: Camera):
+    ``reference=True`` renders with the first version of the kernels, kept as the specification
+    that the faster ones must equal bit for bit (tests/test_speed_equivalence.py compares them;
+    benchmarks/room_throughput.py times one against the other)."""
+
+    def __init__(self, camera: Camera, reference: bool = False):
         self.camera = camera
+        self.reference = reference
         h, w = camera.height, camera.width
         self.rgb = np.zeros((h, w, 3), dtype=np.uint8)
         self.depth = np.zeros((h, w), dtype=np.float32)
@@ -138,22 +143,34 @@ class Rasteriser:
             self.rgb,
             self.depth,
             self.ids,
+            not self.reference,
         )
         return self.rgb, self.depth, self.ids
 
 
 @numba.njit(cache=True)
-def id_counts(ids: np.ndarray, n: int) -> np.ndarray:
-    """(n,) pixels of each id 0..n-1 in an id image (np.bincount converts the image to intp first: half the speed)."""
+def id_counts(ids: np.ndarray, n: int, reference: bool = False) -> np.ndarray:
+    """(n,) pixels of each id 0..n-1 in an id image (np.bincount converts the image to intp first: half the speed).
+    ``reference`` counts as the first version did (the benchmark's "before" path); the counts are the same."""
     counts = np.zeros(n, dtype=np.int64)
     flat = ids.ravel()
+    if reference:
+        for k in range(flat.size):
+            counts[flat[k]] += 1
+        return counts
+    # Most pixels are structure (id 0): counting them one by one is a chain of dependent increments.
+    others = 0
     for k in range(flat.size):
-        counts[flat[k]] += 1
+        v = flat[k]
+        if v != 0:
+            counts[v] += 1
+            others += 1
+    counts[0] = flat.size - others
     return counts
 
 
 @numba.njit(cache=True)
-def _background(
+def _background_reference(
     floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, rgb, depth, ids
 ):
     height, width = depth.shape
@@ -189,7 +206,7 @@ def _background(
 
 
 @numba.njit(cache=True)
-def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
+def _draw_triangle_reference(p, colour, tri_id, focal, rgb, depth, ids):
     """Rasterise one camera-space triangle p (3, 3), already in front of the near plane."""
     height, width = depth.shape
     cx, cy = width / 2.0, height / 2.0
@@ -212,6 +229,187 @@ def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
     for i in range(y_lo, y_hi + 1):
         py = i + 0.5
         for j in range(x_lo, x_hi + 1):
+            px = j + 0.5
+            w0 = ((sx1 - px) * (sy2 - py) - (sx2 - px) * (sy1 - py)) * inv_area
+            w1 = ((sx2 - px) * (sy0 - py) - (sx0 - px) * (sy2 - py)) * inv_area
+            w2 = 1.0 - w0 - w1
+            if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+                continue
+            z = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
+            if z < depth[i, j]:
+                depth[i, j] = z
+                ids[i, j] = tri_id
+                rgb[i, j, 0] = r
+                rgb[i, j, 1] = g
+                rgb[i, j, 2] = b
+
+
+# The fast kernels below compute every pixel with exactly the reference's floating-point operations
+# (so frames, depth and ids are bit-for-bit the same); they only skip or hoist work whose result
+# is known: a row's ray elevation, its floor distance, and the bounding-box pixels far outside a
+# triangle's edges.
+
+
+@numba.njit(cache=True)
+def _background(
+    floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, rgb, depth, ids
+):
+    height, width = depth.shape
+    ny, nx = floor_texture.shape[0], floor_texture.shape[1]
+    cx, cy = width / 2.0, height / 2.0
+    # forward[k] + a * right[k] + b * up[k] evaluates as (forward[k] + a * right[k]) + b * up[k]:
+    # the bracket depends on the column only, b * up[k] on the row only.
+    column_x = np.empty(width)
+    column_y = np.empty(width)
+    column_z = np.empty(width)
+    for j in range(width):
+        a = (j + 0.5 - cx) / focal
+        column_x[j] = forward[0] + a * right[0]
+        column_y[j] = forward[1] + a * right[1]
+        column_z[j] = forward[2] + a * right[2]
+    for j in range(width):
+        if column_z[j] != column_z[0]:  # a rolled camera: dz varies along rows
+            _background_reference(
+                floor_texture,
+                texel,
+                ceiling_height,
+                ceiling_rgb,
+                outside_rgb,
+                eye,
+                forward,
+                right,
+                up,
+                focal,
+                rgb,
+                depth,
+                ids,
+            )
+            return
+    # A level camera (right[2] == 0, as Camera.basis builds it) sees one ray elevation dz per row, so
+    # one floor distance t per row; only the floor point and its texel vary along it.
+    inverse_texel = 1.0 / texel
+    tex_x = np.empty(width, dtype=np.int64)
+    tex_y = np.empty(width, dtype=np.int64)
+    for i in range(height):
+        b = -(i + 0.5 - cy) / focal
+        bx, by = b * up[0], b * up[1]
+        dz = column_z[0] + b * up[2]
+        ids[i, :] = 0
+        if dz < -1e-9:
+            t = -eye[2] / dz
+            depth[i, :] = t
+            for j in range(width):
+                px = eye[0] + t * (column_x[j] + bx)
+                py = eye[1] + t * (column_y[j] + by)
+                # floor(px / texel) from the product by the inverse, which is within 1e-9 of the quotient
+                # here: where it is that close to an integer, divide as the reference does.
+                qx, qy = px * inverse_texel, py * inverse_texel
+                kx, ky = math.floor(qx), math.floor(qy)
+                tex_x[j], tex_y[j] = int(kx), int(ky)
+                if not (1e-6 < qx - kx < 1.0 - 1e-6 and abs(qx) < 1e6):
+                    tex_x[j] = int(math.floor(px / texel))
+                if not (1e-6 < qy - ky < 1.0 - 1e-6 and abs(qy) < 1e6):
+                    tex_y[j] = int(math.floor(py / texel))
+            for j in range(width):
+                tx, ty = tex_x[j], tex_y[j]
+                if 0 <= tx < nx and 0 <= ty < ny:
+                    for c in range(3):
+                        rgb[i, j, c] = floor_texture[ty, tx, c]
+                else:
+                    for c in range(3):
+                        rgb[i, j, c] = np.uint8(outside_rgb[c])
+        elif dz > 1e-9:
+            depth[i, :] = (ceiling_height - eye[2]) / dz
+            for j in range(width):
+                for c in range(3):
+                    rgb[i, j, c] = np.uint8(ceiling_rgb[c])
+        else:
+            depth[i, :] = 1e9
+            for j in range(width):
+                for c in range(3):
+                    rgb[i, j, c] = np.uint8(outside_rgb[c])
+
+
+# Unit roundoff of float64, for the error bound of the edge weights.
+_ROUNDOFF = 2.0**-53
+_NARROW_MIN_WIDTH = 8  # narrower bounding boxes are scanned whole: the span arithmetic costs more
+
+
+@numba.njit(cache=True)
+def _edge_span(lo, hi, empty, weight, slope, err):
+    """Narrow the column offsets [lo, hi] to those d where weight + d * slope >= -2 * err."""
+    bound = -(weight + 2.0 * err)
+    if slope > 0.0:
+        lo = max(lo, bound / slope)
+    elif slope < 0.0:
+        hi = min(hi, bound / slope)
+    elif bound > 0.0:
+        empty = True
+    return lo, hi, empty
+
+
+@numba.njit(cache=True)
+def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
+    """``_draw_triangle_reference`` with each bounding-box row cut to a span that provably holds
+    every pixel the reference draws: pixels outside it fail an edge test by more than the rounding
+    error of the weights, so they are skipped without changing any pixel."""
+    height, width = depth.shape
+    cx, cy = width / 2.0, height / 2.0
+    sx0 = cx + focal * p[0, 0] / p[0, 2]
+    sy0 = cy - focal * p[0, 1] / p[0, 2]
+    sx1 = cx + focal * p[1, 0] / p[1, 2]
+    sy1 = cy - focal * p[1, 1] / p[1, 2]
+    sx2 = cx + focal * p[2, 0] / p[2, 2]
+    sy2 = cy - focal * p[2, 1] / p[2, 2]
+    area = (sx1 - sx0) * (sy2 - sy0) - (sx2 - sx0) * (sy1 - sy0)
+    if abs(area) < 1e-12:
+        return
+    iz0, iz1, iz2 = 1.0 / p[0, 2], 1.0 / p[1, 2], 1.0 / p[2, 2]
+    x_lo = max(int(math.floor(min(sx0, min(sx1, sx2)) - 0.5)), 0)
+    x_hi = min(int(math.ceil(max(sx0, max(sx1, sx2)) - 0.5)), width - 1)
+    y_lo = max(int(math.floor(min(sy0, min(sy1, sy2)) - 0.5)), 0)
+    y_hi = min(int(math.ceil(max(sy0, max(sy1, sy2)) - 0.5)), height - 1)
+    inv_area = 1.0 / area
+    r, g, b = np.uint8(colour[0]), np.uint8(colour[1]), np.uint8(colour[2])
+    narrow = x_hi - x_lo >= _NARROW_MIN_WIDTH
+    # Within the box every |sx_k - px| and |sy_k - py| is below the triangle's extent + 1, which
+    # bounds each computed weight's error (a few roundings of products below 2 * extent_x *
+    # extent_y * |inv_area|) by far less than ``err``.
+    extent_x = max(sx0, max(sx1, sx2)) - min(sx0, min(sx1, sx2)) + 1.0
+    extent_y = max(sy0, max(sy1, sy2)) - min(sy0, min(sy1, sy2)) + 1.0
+    err = 64.0 * _ROUNDOFF * (2.0 * extent_x * extent_y * abs(inv_area) + 1.0)
+    # Change of each weight per pixel along a row (exact weights are linear in px).
+    slope0 = (sy1 - sy2) * inv_area
+    slope1 = (sy2 - sy0) * inv_area
+    slope2 = (sy0 - sy1) * inv_area
+    reach = x_hi - x_lo
+    # No pixel of the triangle is nearer than its nearest corner (the computed z of a pixel that
+    # passes the edge tests is at least that corner's z less a few roundings): pixels already
+    # nearer than that cannot change, whatever the weights say.
+    z_floor = min(p[0, 2], min(p[1, 2], p[2, 2])) * (1.0 - 1e-9)
+    for i in range(y_lo, y_hi + 1):
+        py = i + 0.5
+        j_start, j_end = x_lo, x_hi
+        if narrow:
+            # Weights at the row's first pixel, computed as the reference computes them (within err
+            # of exact); a pixel d columns on is drawn only if c_k + d * slope_k >= -2 * err for all k.
+            pc = x_lo + 0.5
+            c0 = ((sx1 - pc) * (sy2 - py) - (sx2 - pc) * (sy1 - py)) * inv_area
+            c1 = ((sx2 - pc) * (sy0 - py) - (sx0 - pc) * (sy2 - py)) * inv_area
+            c2 = 1.0 - c0 - c1
+            lo, hi = 0.0, float(reach)
+            empty = False
+            lo, hi, empty = _edge_span(lo, hi, empty, c0, slope0, err)
+            lo, hi, empty = _edge_span(lo, hi, empty, c1, slope1, err)
+            lo, hi, empty = _edge_span(lo, hi, empty, c2, slope2, err)
+            if empty or lo > hi + 2.0:
+                continue
+            # One column of slack each side covers the rounding of the bounds themselves.
+            j_start = x_lo + max(int(math.floor(lo)) - 1, 0)
+            j_end = x_lo + min(int(math.ceil(hi)) + 1, reach)
+        for j in range(j_start, j_end + 1):
+            if depth[i, j] < z_floor:
+                continue
             px = j + 0.5
             w0 = ((sx1 - px) * (sy2 - py) - (sx2 - px) * (sy1 - py)) * inv_area
             w1 = ((sx2 - px) * (sy0 - py) - (sx0 - px) * (sy2 - py)) * inv_area
@@ -251,10 +449,40 @@ def _render(
     rgb,
     depth,
     ids,
+    fast,
 ):
-    _background(
-        floor_texture, texel, ceiling_height, ceiling_rgb, outside_rgb, eye, forward, right, up, focal, rgb, depth, ids
-    )
+    if fast:
+        _background(
+            floor_texture,
+            texel,
+            ceiling_height,
+            ceiling_rgb,
+            outside_rgb,
+            eye,
+            forward,
+            right,
+            up,
+            focal,
+            rgb,
+            depth,
+            ids,
+        )
+    else:
+        _background_reference(
+            floor_texture,
+            texel,
+            ceiling_height,
+            ceiling_rgb,
+            outside_rgb,
+            eye,
+            forward,
+            right,
+            up,
+            focal,
+            rgb,
+            depth,
+            ids,
+        )
     slack_x = math.sqrt(1.0 + tan_x * tan_x)
     slack_y = math.sqrt(1.0 + tan_y * tan_y)
     cam = np.empty((3, 3))
@@ -290,7 +518,10 @@ def _render(
             if n_front == 0:
                 continue
             if n_front == 3:
-                _draw_triangle(cam, colours[t], group_id[g], focal, rgb, depth, ids)
+                if fast:
+                    _draw_triangle(cam, colours[t], group_id[g], focal, rgb, depth, ids)
+                else:
+                    _draw_triangle_reference(cam, colours[t], group_id[g], focal, rgb, depth, ids)
                 continue
             # Clip against the near plane (Sutherland-Hodgman): the polygon has 3 or 4 corners.
             n = 0
@@ -309,4 +540,7 @@ def _render(
                 tri[0] = poly[0]
                 tri[1] = poly[k]
                 tri[2] = poly[k + 1]
-                _draw_triangle(tri, colours[t], group_id[g], focal, rgb, depth, ids)
+                if fast:
+                    _draw_triangle(tri, colours[t], group_id[g], focal, rgb, depth, ids)
+                else:
+                    _draw_triangle_reference(tri, colours[t], group_id[g], focal, rgb, depth, ids)
