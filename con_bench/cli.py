@@ -14,7 +14,7 @@ from con_bench.report import context_table, results_table, revisit_table, rollou
 from con_bench.results import ResultsError, load_results, read_json, write_json_atomic
 from con_bench.rollout import EXPERTS
 from con_bench.splits import OFFICIAL, SPLITS, Protocol
-from con_bench.workers import Stopped, stop_on_signals
+from con_bench.workers import BACKENDS, BackendError, Stopped, stop_on_signals
 
 
 def image_size_arg(text: str) -> int | tuple[int, int]:
@@ -86,11 +86,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         agent_path=Path(args.agent),
         protocol=protocol,
         out_dir=out,
-        workers=args.workers,
+        workers=_workers(args),
         step_time_limit=args.step_time_limit or None,
         context_bin=args.context_bin,
         batch_size=args.batch_size,
         video_streams=args.video_streams,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
     try:
         protocol.seeds()
@@ -197,13 +199,13 @@ def _verify(args: argparse.Namespace) -> int:
         key = None if args.public_only else load_key(args.key_file)
         if args.public_only and args.leaderboard:
             raise IntegrityError("--leaderboard needs the hidden scenes: drop --public-only")
-        if args.workers < 1:
+        if args.workers is not None and args.workers < 1:
             raise IntegrityError(f"--workers must be >= 1, got {args.workers}")
+        settings = VerifySettings(
+            Path(args.results), Path(args.agent), key, args.streams, _workers(args), args.backend, args.ray_address
+        )
         with stop_on_signals():
-            record = verify(
-                VerifySettings(Path(args.results), Path(args.agent), key, args.streams, args.workers),
-                show_progress=True,
-            )
+            record = verify(settings, show_progress=True)
         out = Path(args.out) if args.out else Path("runs") / "verify" / f"{record['results_sha256'][:16]}.json"
         write_json_atomic(out, record)
         if args.leaderboard:
@@ -216,7 +218,7 @@ def _verify(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return stop.exit_code
-    except (IntegrityError, ResultsError, LeaderboardError, AgentError, EvaluationError) as error:
+    except (IntegrityError, ResultsError, LeaderboardError, AgentError, EvaluationError, BackendError) as error:
         print(f"con-bench verify: {error}", file=sys.stderr)
         return 2
     print(verification_table(record))
@@ -262,8 +264,10 @@ def _generate(args: argparse.Namespace) -> int:
         traj_len=args.traj_len,
         label_policy=args.label_policy,
         seed_offset=args.seed_offset,
-        workers=args.workers,
+        workers=_workers(args),
         image_size=args.image_size,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
     try:
         with stop_on_signals():
@@ -275,7 +279,7 @@ def _generate(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return stop.exit_code
-    except (ResultsError, ValueError) as error:
+    except (ResultsError, ValueError, BackendError) as error:
         print(f"con-bench generate: {error}", file=sys.stderr)
         return 2
     records = manifest["trajectories"]
@@ -389,6 +393,28 @@ def _analyze_memory(args: argparse.Namespace) -> int:
     return 0
 
 
+WORKERS_HELP = "{what} at once: local processes (default {local}); with --backend ray, the most tasks (default: no cap)"
+
+
+def _backend_arguments(command: argparse.ArgumentParser) -> None:
+    command.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="local: a process pool on this machine; ray: Ray tasks on a cluster (docs/cluster.md)",
+    )
+    command.add_argument(
+        "--ray-address", help="the Ray cluster (default $RAY_ADDRESS; none: a new local cluster); with --backend ray"
+    )
+
+
+def _workers(args: argparse.Namespace) -> int:
+    """--workers, or its default: 1 process locally, no cap on Ray tasks (0)."""
+    if args.workers is not None:
+        return args.workers
+    return 0 if args.backend == "ray" else 1
+
+
 def default(settings: type, name: str):
     """A settings dataclass's default for field ``name``: argparse repeats no default."""
     return next(f.default for f in dataclasses.fields(settings) if f.name == name)
@@ -400,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     from con_bench.integrity import KEY_ENV_VAR
     from con_bench.memory_analysis import MemorySettings
     from con_bench.play import PlaySettings
-    from con_bench.verify import DEFAULT_RERUN_STREAMS
+    from con_bench.verify import DEFAULT_RERUN_STREAMS, VerifySettings
 
     parser = argparse.ArgumentParser(prog="con-bench", description=con_bench.__doc__)
     parser.add_argument("--version", action="version", version=f"con-bench {con_bench.__version__}")
@@ -415,8 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--task-max-steps", type=int, help="step cap per task (default: official)")
     evaluate.add_argument("--seed-offset", type=int, default=0, help="skip this many seeds of the split")
     evaluate.add_argument(
-        "--workers", type=int, default=default(EvalSettings, "workers"), help="processes running streams in parallel"
+        "--workers", type=int, help=WORKERS_HELP.format(what="streams", local=default(EvalSettings, "workers"))
     )
+    _backend_arguments(evaluate)
     evaluate.add_argument("--out", help="output folder (default runs/AGENT-ENV); re-running resumes")
     evaluate.add_argument(
         "--step-time-limit",
@@ -480,7 +507,10 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--key-file", help=f"the hidden-split key (default: ${KEY_ENV_VAR})")
     ver.add_argument("--public-only", action="store_true", help="no key: only the agent file and public re-run")
     ver.add_argument("--streams", type=int, default=DEFAULT_RERUN_STREAMS, help="public streams to re-run")
-    ver.add_argument("--workers", type=int, default=1, help="processes running streams in parallel")
+    ver.add_argument(
+        "--workers", type=int, help=WORKERS_HELP.format(what="streams", local=default(VerifySettings, "workers"))
+    )
+    _backend_arguments(ver)
     ver.add_argument("--out", help="verification record (default runs/verify/<results sha256>.json)")
     ver.add_argument("--leaderboard", help="also store the record in this leaderboard's entry of the results file")
     ver.set_defaults(run=_verify)
@@ -500,7 +530,10 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--traj-len", type=int, default=default(GenerateSettings, "traj_len"))
     gen.add_argument("--out", required=True)
     gen.add_argument("--label-policy", choices=LABEL_POLICIES, default=default(GenerateSettings, "label_policy"))
-    gen.add_argument("--workers", type=int, default=default(GenerateSettings, "workers"))
+    gen.add_argument(
+        "--workers", type=int, help=WORKERS_HELP.format(what="trajectories", local=default(GenerateSettings, "workers"))
+    )
+    _backend_arguments(gen)
     gen.add_argument(
         "--seed-offset", type=int, default=default(GenerateSettings, "seed_offset"), help="skip this many train scenes"
     )

@@ -38,7 +38,6 @@ import hashlib
 import io
 import json
 import zipfile
-from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,7 +49,7 @@ from con_bench.experts import ExploringExpert, OracleExpert
 from con_bench.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.splits import split_seeds
 from con_bench.streams import run_streams
-from con_bench.workers import worker_pool
+from con_bench.workers import BACKENDS, fault_point, make_backend
 
 DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
@@ -69,6 +68,11 @@ class GenerateSettings:
     workers: int = 1
     image_size: int | tuple[int, int] | None = None  # the env's default when None
     task_max_steps: int | None = None  # the env's default when None
+    # Where trajectories are made: "local" (this machine's process pool) or "ray" (one Ray task each, on
+    # the cluster at ray_address / RAY_ADDRESS, else a new local one; shards come back to this process,
+    # which writes them; workers then caps the tasks at once, 0: no cap). See docs/cluster.md.
+    backend: str = "local"
+    ray_address: str | None = None
 
 
 def _env_kwargs(settings: GenerateSettings) -> dict:
@@ -146,6 +150,7 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
 
 
 def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
+    fault_point(args[2], 0)
     return generate_trajectory(*args)
 
 
@@ -235,8 +240,15 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
 
     if settings.label_policy not in LABEL_POLICIES:
         raise ValueError(f"label policy must be one of {LABEL_POLICIES}, got {settings.label_policy!r}")
-    if settings.traj_len < 1 or settings.workers < 1:
-        raise ValueError("traj_len and workers must be >= 1")
+    if settings.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
+    on_ray = settings.backend == "ray"
+    if settings.ray_address is not None and not on_ray:
+        raise ValueError(f"a Ray address ({settings.ray_address!r}) needs backend 'ray', not {settings.backend!r}")
+    if settings.traj_len < 1 or settings.workers < (0 if on_ray else 1):
+        raise ValueError(
+            "traj_len and workers must be >= 1" + (" (workers >= 0 on Ray: 0 is no cap)" if on_ray else "")
+        )
     seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
     out = Path(settings.out_dir)
     if out.exists() and not out.is_dir():
@@ -277,19 +289,18 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         disable=not show_progress,
     )
     try:
-        if settings.workers == 1 or len(todo) <= 1:
+        if not on_ray and (settings.workers == 1 or len(todo) <= 1):
             for job in todo:
                 add(*_worker(job))
                 bar.update(1)
-        else:
-            # Each shard is written as soon as it is done (the manifest orders them), so a stop
-            # (SIGTERM, Ctrl-C: con_bench.workers ends the workers) keeps every finished one.
-            with worker_pool(min(settings.workers, len(todo))) as pool:
-                pending = {pool.submit(_worker, job) for job in todo}
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in done:
-                        add(*future.result())
+        elif todo:
+            # Each shard is written here as soon as it is done (the manifest orders them), so a stop
+            # (SIGTERM, Ctrl-C: the backend ends its workers) keeps every finished one.
+            backend = make_backend(settings.backend, settings.workers, settings.ray_address)
+            with backend.dispatch(_worker, todo) as running:
+                while running.pending:
+                    for data, record in running.done():
+                        add(data, record)
                         bar.update(1)
     finally:
         bar.close()

@@ -15,7 +15,6 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -32,7 +31,7 @@ from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.splits import OFFICIAL, Protocol
 from con_bench.streams import run_streams
 from con_bench.task_stream import public_info
-from con_bench.workers import spawn_context, worker_pool
+from con_bench.workers import BACKENDS, BackendError, fault_point, location, make_backend
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
 PROGRESS_EVERY = 50  # steps between progress reports from worker processes
@@ -58,6 +57,11 @@ class EvalSettings:
     # The Python API's agent object, run in place of agent_path's make_agent(spec) and in this process
     # only (workers cannot rebuild it); agent_path is then the file defining its class.
     agent_object: Any = None
+    # Where the streams run: "local" (this machine's process pool) or "ray" (one Ray task per stream or
+    # lockstep group, on the cluster at ray_address / RAY_ADDRESS, else a new local one; workers then
+    # caps the tasks at once, 0: no cap). See docs/cluster.md.
+    backend: str = "local"
+    ray_address: str | None = None
 
 
 class AgentFailure(Exception):
@@ -250,24 +254,26 @@ _worker: dict = {}
 
 def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter) -> None:
     # Signals, thread counts and the parent watch are con_bench.workers' (the pool's initializer).
+    _worker.clear()  # a Ray worker process serves one run after another
     _worker["counter"] = counter
     try:
         _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos)
     except AgentError as error:
-        _worker["error"] = str(error)
+        _worker["error"] = f"{error}{location()}"
 
 
 def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]:
     if "error" in _worker:
         return {}, _worker["error"]
-    counter, pending = _worker["counter"], [0]
+    counter, pending, done = _worker["counter"], [0], [0]
 
     def progress(n: int) -> None:
         pending[0] += n
         if pending[0] >= PROGRESS_EVERY:
-            with counter.get_lock():
-                counter.value += pending[0]
+            done[0] += pending[0]
             pending[0] = 0
+            counter.report(seeds[0], done[0])
+            fault_point(seeds[0], done[0] // len(seeds))
 
     try:
         return _worker["runner"].run(seeds, progress), None
@@ -304,18 +310,26 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
 
     protocol, out_dir = settings.protocol, Path(settings.out_dir)
     env_id = protocol.env_id
+    if settings.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
+    on_ray = settings.backend == "ray"
+    if settings.ray_address is not None and not on_ray:
+        raise ValueError(f"a Ray address ({settings.ray_address!r}) needs backend 'ray', not {settings.backend!r}")
     for name in ("workers", "batch_size"):
-        if getattr(settings, name) < 1:
-            raise ValueError(f"{name} must be >= 1, got {getattr(settings, name)}")
+        least = 0 if on_ray and name == "workers" else 1  # Ray's workers=0: no cap on the tasks at once
+        if getattr(settings, name) < least:
+            raise ValueError(f"{name} must be >= {least}, got {getattr(settings, name)}")
     seeds = protocol.seeds() if settings.scene_seeds is None else [int(s) for s in settings.scene_seeds]
     if settings.video_streams < 0:
         raise ValueError(f"video_streams must be >= 0, got {settings.video_streams}")
     videos = {seed: out_dir / "videos" / f"{seed}.mp4" for seed in seeds[: settings.video_streams]}
-    if settings.agent_object is not None and settings.workers != 1:
+    if settings.agent_object is not None and (settings.workers != 1 or on_ray):
         raise ValueError(
             f"an agent object runs in this process only: workers must be 1, got {settings.workers} "
-            "(pass an agent file to spread streams over worker processes)"
+            f"with backend {settings.backend!r} (pass an agent file to spread streams over worker processes)"
         )
+    if on_ray and videos:
+        raise ValueError("video_streams needs the local backend: a Ray worker would write the videos on its own node")
     local = AgentRunner(
         Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos, settings.agent_object
     )
@@ -360,7 +374,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
 
     try:
-        if len(jobs) == 1 or (jobs and settings.workers == 1):
+        if not on_ray and (len(jobs) == 1 or (jobs and settings.workers == 1)):
             for job in jobs:
                 try:
                     record(local.run(job, bar.update))
@@ -368,7 +382,10 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
                     error = str(failure)
                     break
         elif jobs:
-            error = _run_pool(settings, protocol, jobs, bar, record, videos)
+            try:
+                error = _run_pool(settings, protocol, jobs, bar, record, videos)
+            except BackendError as failure:  # the streams finished so far are kept, as for an agent's error
+                error = str(failure)
     finally:
         bar.n = len(finished) * protocol.steps
         bar.close()
@@ -381,6 +398,8 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         "workers": settings.workers,
         "platform": platform_description(),
     }
+    if on_ray:
+        results["run"]["backend"] = "ray"
     write_json_atomic(out_dir / "results.json", results)
     plot_runs([results], out_dir)
     if error is not None:
@@ -389,28 +408,27 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
 
 
 def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
-    """Run ``jobs`` in worker processes (con_bench.workers: a share of the cores each, ended on
-    SIGTERM or Ctrl-C, which raise ``Stopped`` here once the streams that finished are recorded)."""
-    counter = spawn_context().Value("q", 0)
-    workers = min(settings.workers, len(jobs))
+    """Run ``jobs`` on the settings' backend (con_bench.workers: the local pool gives each worker a
+    share of the cores and ends them on SIGTERM or Ctrl-C, which raise ``Stopped`` here once the
+    streams that finished are recorded; con_bench.ray_backend: Ray tasks, the same job functions)."""
+    agent_path = Path(settings.agent_path).resolve()
+    backend = make_backend(settings.backend, settings.workers, settings.ray_address, files=agent_path.parent)
+    counter = backend.progress_counter()
     error = None
-    initargs = (Path(settings.agent_path), protocol.env_id, protocol, settings.step_time_limit, videos, counter)
-    with worker_pool(workers, _init_worker, initargs) as pool:
-        pending = {pool.submit(_run_in_worker, job) for job in jobs}
-        reported = bar.n
-        while pending:
-            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-            for future in done:
-                streams, failure = future.result()
-                record(streams)
-                if failure and error is None:
-                    error = failure
-                    for other in pending:
-                        other.cancel()
-            with counter.get_lock():
-                total = reported + counter.value
-            bar.update(max(0, total - bar.n))
-            pending = {f for f in pending if not f.cancelled()}
+    initargs = (agent_path, protocol.env_id, protocol, settings.step_time_limit, videos, counter)
+    try:
+        with backend.dispatch(_run_in_worker, jobs, _init_worker, initargs) as running:
+            reported = bar.n
+            while running.pending:
+                for streams, failure in running.done(timeout=0.25):
+                    record(streams)
+                    if failure and error is None:
+                        error = failure
+                        running.cancel()
+                # A stream run again after its worker died reports from zero: the bar never goes back.
+                bar.update(max(0, min(bar.total, reported + counter.total()) - bar.n))
+    finally:
+        counter.close()
     return error
 
 

@@ -50,6 +50,8 @@ class VerifySettings:
     key: bytes | None  # None: steps 1 and 2 only (no verdict on the hidden scenes)
     rerun_streams: int = DEFAULT_RERUN_STREAMS
     workers: int = 1
+    backend: str = "local"  # or "ray": the re-runs as Ray tasks (con_bench.evaluate.EvalSettings.backend)
+    ray_address: str | None = None
 
 
 def rerun_choice(results_sha256: str, seeds: list[int], k: int) -> list[int]:
@@ -76,6 +78,8 @@ def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_
                 workers=settings.workers,
                 batch_size=batch_size or 16,
                 scene_seeds=tuple(scenes),
+                backend=settings.backend,
+                ray_address=settings.ray_address,
             ),
             show_progress=show,
         )

@@ -14,6 +14,9 @@
   ending it (SIGKILL) notices within a second and exits.
 
 Workers ignore SIGINT: Ctrl-C reaches the whole foreground process group, and the parent decides.
+
+``make_backend`` picks where the jobs run: ``LocalBackend`` (this pool) or ``con_bench.ray_backend``'s
+``RayBackend`` (Ray tasks, ``--backend ray``); both run the same job functions and differ only in dispatch.
 """
 
 from __future__ import annotations
@@ -25,8 +28,9 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
+from pathlib import Path
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
 FALLING_BACK_TO_OMP = ("MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")  # each reads OMP_NUM_THREADS when unset
@@ -171,3 +175,131 @@ def end_workers(pool: ProcessPoolExecutor, grace: float = 2.0) -> None:
             process.kill()
             process.join()
     pool.shutdown(wait=True, cancel_futures=True)
+
+
+# --- Backends: where the jobs of evaluate, verify and generate run ---------------------------------
+#
+# A job is one unit of work (a stream, a batched agent's lockstep group, a trajectory) and a job
+# function runs it wherever the backend puts it: the same function, with the same initializer, in a
+# local pool's process or in a Ray task. Only dispatch differs, and the bytes a job returns do not.
+
+BACKENDS = ("local", "ray")
+FAULT_VARIABLE = "CON_BENCH_KILL_ONCE"  # a test hook: "<job key>:<step>:<marker file>" (fault_point)
+
+
+class BackendError(RuntimeError):
+    """The backend could not run a job (a worker lost past its retries, a cluster that cannot be
+    reached, a package missing on a worker); the message names what and where."""
+
+
+class ProgressCounter:
+    """Steps the pool's workers have done, summed across its processes (one shared integer).
+    ``report(key, done)`` takes a job's steps so far; the Ray backend's counter has the same face."""
+
+    def __init__(self):
+        self._value = spawn_context().Value("q", 0)
+        self._last: dict = {}  # per process: what each of its jobs reported last
+
+    def report(self, key, done: int) -> None:
+        delta, self._last[key] = done - self._last.get(key, 0), done
+        with self._value.get_lock():
+            self._value.value += delta
+
+    def total(self) -> int:
+        with self._value.get_lock():
+            return self._value.value
+
+    def close(self) -> None:
+        pass
+
+
+class Dispatch:
+    """Jobs handed to a backend: ``done(timeout)`` returns the results of jobs that finished since the
+    last call (a job function's exception is raised here), ``cancel()`` drops the jobs not started."""
+
+    pending: int
+
+    def done(self, timeout: float | None = None) -> list:
+        raise NotImplementedError
+
+    def cancel(self) -> None:
+        raise NotImplementedError
+
+
+class _PoolDispatch(Dispatch):
+    def __init__(self, pool: ProcessPoolExecutor, fn: Callable, jobs: list):
+        self._futures = {pool.submit(fn, job) for job in jobs}
+
+    @property
+    def pending(self) -> int:
+        return len(self._futures)
+
+    def done(self, timeout: float | None = None) -> list:
+        finished, self._futures = wait(self._futures, timeout=timeout, return_when=FIRST_COMPLETED)
+        return [future.result() for future in finished]
+
+    def cancel(self) -> None:
+        for future in self._futures:
+            future.cancel()
+        self._futures = {f for f in self._futures if not f.cancelled()}  # running ones still finish
+
+
+class LocalBackend:
+    """Today's pool: ``workers`` spawned processes on this machine (``worker_pool``)."""
+
+    name = "local"
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1 with the local backend, got {workers}")
+        self.workers = workers
+
+    def progress_counter(self) -> ProgressCounter:
+        return ProgressCounter()
+
+    @contextmanager
+    def dispatch(
+        self, fn: Callable, jobs: list, initializer: Callable | None = None, initargs: tuple = ()
+    ) -> Iterator[Dispatch]:
+        """Run ``fn(job)`` for every job; yields the ``Dispatch``."""
+        with worker_pool(min(self.workers, len(jobs)), initializer, initargs) as pool:
+            yield _PoolDispatch(pool, fn, jobs)
+
+
+def make_backend(backend: str, workers: int, address: str | None = None, files: Path | None = None):
+    """The backend named ``backend`` ("local" or "ray"). ``workers``: processes of the local pool, or
+    the most Ray tasks at once (0: as many as the cluster schedules); ``address``: the Ray cluster;
+    ``files``: a folder the jobs read (the agent's), which Ray ships to workers on other machines."""
+    if backend == "local":
+        if address is not None:
+            raise ValueError(f"a Ray address ({address!r}) needs backend 'ray', not 'local'")
+        return LocalBackend(workers)
+    if backend == "ray":
+        from con_bench.ray_backend import RayBackend
+
+        return RayBackend(workers, address, files)
+    raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+
+
+_location = {"where": ""}
+
+
+def location() -> str:
+    """Where this job runs, for error messages: "" here or in the local pool, " on Ray node <ip>" in a Ray task."""
+    return _location["where"]
+
+
+def fault_point(key, step: int) -> None:
+    """Fault injection for tests: the job ``key`` kills its own process at ``step`` once (a marker file
+    says it happened), as a machine lost mid-job would. Off unless ``CON_BENCH_KILL_ONCE`` is set."""
+    spec = os.environ.get(FAULT_VARIABLE)
+    if not spec:
+        return
+    want_key, want_step, marker = spec.split(":", 2)
+    if str(key) != want_key or step < int(want_step):
+        return
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return
+    os._exit(70)
