@@ -268,6 +268,7 @@ def _generate(args: argparse.Namespace) -> int:
         image_size=args.image_size,
         backend=args.backend,
         ray_address=args.ray_address,
+        compress_level=args.compress_level,
     )
     try:
         with stop_on_signals():
@@ -421,7 +422,7 @@ def default(settings: type, name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from con_bench.datasets import LABEL_POLICIES, GenerateSettings
+    from con_bench.datasets import FAST_COMPRESS_LEVEL, LABEL_POLICIES, LEGACY_COMPRESS_LEVEL, GenerateSettings
     from con_bench.evaluate import EvalSettings
     from con_bench.integrity import KEY_ENV_VAR
     from con_bench.memory_analysis import MemorySettings
@@ -538,6 +539,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed-offset", type=int, default=default(GenerateSettings, "seed_offset"), help="skip this many train scenes"
     )
     gen.add_argument("--image-size", type=image_size_arg, help="N or HxW (default: the env's own)")
+    gen.add_argument(
+        "--compress-level",
+        type=int,
+        help="deflate level of the shards, 0 (stored) to 9 (smallest); lossless at any level "
+        f"(default: {LEGACY_COMPRESS_LEVEL} for ConMaze-v0, {FAST_COMPRESS_LEVEL} for other envs)",
+    )
     gen.set_defaults(run=_generate)
 
     tr = commands.add_parser("train", help="train StateLinFormer (stateful/stateless) or SPOC on a dataset")

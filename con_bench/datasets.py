@@ -9,7 +9,8 @@ labelled at every step by a label policy looking at the same state:
 - ``oracle``: the privileged full-map planner, as in the paper authors' maze data.
 
 On disk (format version 1): ``manifest.json`` plus one shard per trajectory, ``traj_<index>.npz``
-(numpy's zip of arrays, deflate-compressed: lossless) with its record ``traj_<index>.json``, holding
+(numpy's zip of arrays, deflate-compressed: lossless, frames at the env's own resolution) with its
+record ``traj_<index>.json``, holding
 
 | array | shape, dtype | meaning |
 |---|---|---|
@@ -21,10 +22,13 @@ On disk (format version 1): ``manifest.json`` plus one shard per trajectory, ``t
 | ``task_success`` | (T,) bool | the task succeeded on step t's action |
 | ``task_timeout`` | (T,) bool | the task timed out on step t's action |
 
-The manifest records the env and its settings, the label policy, whether all requested trajectories
-are there (``complete``), and per shard its seed, length, the behaviour knobs drawn for it and its
-SHA-256; each shard's record is also written beside it (``traj_<index>.json``) as soon as the shard is
-done. Generation is resumable (shards whose record matches are kept) and parallel over trajectories.
+The manifest records the env and its settings, the label policy, the shards' deflate level
+(``compress_level``; absent: 6, numpy's ``savez_compressed``, as for every dataset made before the
+field existed), whether all requested trajectories are there (``complete``), and per shard its
+seed, length, the behaviour knobs drawn for it and its SHA-256; each shard's record is also written
+beside it (``traj_<index>.json``) as soon as the shard is done. Generation is resumable (shards whose
+record matches are kept) and parallel over trajectories; within a trajectory, frames are compressed
+on a writer thread while the rest of it records.
 
 Readers check what they read: ``read_manifest`` the manifest's fields and that every shard is there
 and ends as a zip file does (O(1) per shard: a copy cut short lacks its zip directory), and
@@ -37,7 +41,10 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import queue
+import threading
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +62,14 @@ DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
 LABEL_POLICIES = ("explorer", "oracle")
 ARRAYS = ("images", "goals", "behaviour_actions", "label_actions", "task_index", "task_success", "task_timeout")
+# numpy's savez_compressed level: every dataset made before compress_level existed, and ConMaze's default,
+# so ConMaze shards (and the manifest hash the shipped checkpoints cite) stay byte for byte what they were.
+LEGACY_COMPRESS_LEVEL = 6
+# Elsewhere (ConRoom's 394x224 frames) level 6 took about as long as recording: level 1 compresses 3.5x
+# faster for 1.3-1.6x the bytes (benchmarks/generate_speed.py). ConMaze's 64x64 frames cost little either way.
+FAST_COMPRESS_LEVEL = 1
+LEGACY_LEVEL_ENVS = ("ConMaze-v0",)
+STREAM_CHUNK_BYTES = 4 << 20  # frames handed to the writer thread at a time (in a few reused buffers)
 
 
 @dataclass(frozen=True)
@@ -73,6 +88,23 @@ class GenerateSettings:
     # which writes them; workers then caps the tasks at once, 0: no cap). See docs/cluster.md.
     backend: str = "local"
     ray_address: str | None = None
+    # Deflate level of the shards, 0 (stored) to 9 (smallest); None: default_compress_level(env_id).
+    compress_level: int | None = None
+
+
+def default_compress_level(env_id: str) -> int:
+    return LEGACY_COMPRESS_LEVEL if env_id in LEGACY_LEVEL_ENVS else FAST_COMPRESS_LEVEL
+
+
+def compress_level(settings: GenerateSettings) -> int:
+    """The deflate level ``settings`` write shards at."""
+    level = settings.compress_level
+    return default_compress_level(settings.env_id) if level is None else level
+
+
+def check_compress_level(level) -> None:
+    if type(level) is not int or not 0 <= level <= 9:
+        raise ValueError(f"compress level must be an integer from 0 (stored) to 9 (smallest), got {level!r}")
 
 
 def _env_kwargs(settings: GenerateSettings) -> dict:
@@ -86,10 +118,12 @@ def _env_kwargs(settings: GenerateSettings) -> dict:
 
 def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tuple[bytes, dict]:
     """One trajectory as compressed .npz bytes, and its manifest record."""
-    arrays, behaviour = record_trajectory(settings, seed)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    data = buffer.getvalue()
+    writer = ShardWriter(compress_level(settings))
+    try:
+        arrays, behaviour = record_trajectory(settings, seed, writer)
+        data = writer.finish(arrays)
+    finally:
+        writer.stop()
     t_len = settings.traj_len
     record = {
         "index": index,
@@ -110,9 +144,12 @@ def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tu
     return data, record
 
 
-def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, np.ndarray], ExploringExpert]:
+def record_trajectory(
+    settings: GenerateSettings, seed: int, writer: ShardWriter | None = None
+) -> tuple[dict[str, np.ndarray], ExploringExpert]:
     """Run the behaviour policy for ``settings.traj_len`` steps of the scene ``seed``, with the
-    label policy's action at every step: the trajectory's arrays, and the behaviour policy."""
+    label policy's action at every step: the trajectory's arrays, and the behaviour policy. With a
+    ``writer``, the frames go to it as they are recorded instead, and the arrays hold no ``images``."""
     env = gym.make(settings.env_id, **_env_kwargs(settings))
     rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
     behaviour = ExploringExpert.behaviour(rng)
@@ -122,7 +159,6 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
     t_len = settings.traj_len
     h, w = env.observation_space["image"].shape[:2]
     arrays = {
-        "images": np.empty((t_len, h, w, 3), dtype=np.uint8),
         "goals": np.empty(t_len, dtype=np.int16),
         "behaviour_actions": np.empty(t_len, dtype=np.int8),
         "label_actions": np.empty(t_len, dtype=np.int8),
@@ -130,9 +166,14 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
         "task_success": np.empty(t_len, dtype=bool),
         "task_timeout": np.empty(t_len, dtype=bool),
     }
+    if writer is None:
+        arrays = {"images": np.empty((t_len, h, w, 3), dtype=np.uint8), **arrays}
+        put_image = arrays["images"].__setitem__
+    else:
+        put_image = writer.start((t_len, h, w, 3))
 
     def act(t: int, observation: dict, info: dict) -> int:
-        arrays["images"][t] = observation["image"]
+        put_image(t, observation["image"])
         arrays["goals"][t] = observation["goal"]
         arrays["task_index"][t] = info["task_index"]
         arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
@@ -149,12 +190,100 @@ def record_trajectory(settings: GenerateSettings, seed: int) -> tuple[dict[str, 
     return arrays, behaviour
 
 
+class ShardWriter:
+    """A trajectory's .npz as ``np.savez_compressed`` writes it (the same members in the same order:
+    the same bytes at the same level, as deflate's output does not depend on how its input is cut),
+    with the frames compressed on a thread while the trajectory records (zlib and crc32 release the
+    GIL, so the two overlap where a second core is free).
+
+    The frames pass through a few buffers of ``chunk_bytes``, reused, rather than one (T, H, W, 3)
+    array: a fresh 530 MB array (2000 ConRoom frames) cost ~1 ms per frame in page faults as it was
+    first written, about a sixth of the recording, and recording waits for a buffer when compression lags.
+
+    ``start(shape)`` -> ``put(t, image)`` for t = 0, 1, ...; ``finish(arrays)``: the shard's bytes with
+    the other arrays; ``stop()``: end the thread (idempotent; after an error too)."""
+
+    BUFFERS = 3  # one filling, one compressing, one spare
+
+    def __init__(self, level: int, chunk_bytes: int = STREAM_CHUNK_BYTES):
+        check_compress_level(level)
+        self.level, self.chunk_bytes, self.error = level, chunk_bytes, None
+        self.thread: threading.Thread | None = None
+
+    def start(self, shape: tuple[int, ...]) -> Callable[[int, np.ndarray], None]:
+        """Begin the images member for frames of ``shape`` (T, H, W, 3): the function to put them with."""
+        self.shape, self.count = tuple(int(n) for n in shape), 0  # Python ints: the header holds their repr
+        self.buffer = io.BytesIO()
+        self.zip = zipfile.ZipFile(
+            self.buffer, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=self.level, allowZip64=True
+        )
+        self.member = self.zip.open("images.npy", "w", force_zip64=True)  # numpy forces zip64 too (gh-10776)
+        header = {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)), "fortran_order": False}
+        np.lib.format.write_array_header_1_0(self.member, {**header, "shape": self.shape})
+        frame = self.shape[1:]
+        rows = max(1, self.chunk_bytes // int(np.prod(frame)))
+        self.free: queue.SimpleQueue = queue.SimpleQueue()
+        for _ in range(self.BUFFERS):
+            self.free.put(np.empty((rows, *frame), dtype=np.uint8))
+        self.todo: queue.SimpleQueue = queue.SimpleQueue()
+        self.current, self.filled = None, 0
+        self.thread = threading.Thread(target=self._compress, name="shard-writer", daemon=True)
+        self.thread.start()
+        return self.put
+
+    def put(self, t: int, image: np.ndarray) -> None:
+        if t != self.count:
+            raise ValueError(f"ShardWriter.put: frame {t} out of order (expected frame {self.count})")
+        if self.current is None:
+            self.current = self.free.get()  # waits while all buffers are being compressed
+        self.current[self.filled] = image
+        self.filled += 1
+        self.count += 1
+        if self.filled == len(self.current):
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        if self.filled:
+            self.todo.put((self.current, self.filled))
+        self.current, self.filled = None, 0
+
+    def _compress(self) -> None:
+        while (item := self.todo.get()) is not None:
+            frames, n = item
+            if self.error is None:
+                try:
+                    self.member.write(frames[:n].data)
+                except BaseException as error:  # re-raised by finish, in the recording thread
+                    self.error = error
+            self.free.put(frames)  # even after an error: the recording thread never waits forever
+
+    def stop(self) -> None:
+        if self.thread is not None and self.thread.is_alive():
+            self.todo.put(None)
+            self.thread.join()
+
+    def finish(self, arrays: dict[str, np.ndarray]) -> bytes:
+        self._hand_over()
+        self.stop()
+        if self.error is not None:
+            raise self.error
+        if self.count != self.shape[0]:
+            raise ValueError(f"ShardWriter.finish: {self.count} frames put, the header says {self.shape[0]}")
+        self.member.close()
+        for name in ARRAYS[1:]:
+            with self.zip.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(arrays[name]))
+        self.zip.close()
+        return self.buffer.getvalue()
+
+
 def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
     fault_point(args[2], 0)
     return generate_trajectory(*args)
 
 
 def _header(settings: GenerateSettings) -> dict:
+    level = compress_level(settings)
     return {
         "format": DATASET_FORMAT,
         "format_version": DATASET_FORMAT_VERSION,
@@ -165,7 +294,14 @@ def _header(settings: GenerateSettings) -> dict:
         "label_policy": settings.label_policy,
         "traj_len": settings.traj_len,
         "arrays": list(ARRAYS),
+        # Recorded only when not the legacy level, so a default ConMaze manifest is what it always was.
+        **({} if level == LEGACY_COMPRESS_LEVEL else {"compress_level": level}),
     }
+
+
+def stored_compress_level(manifest: dict) -> int:
+    """The deflate level a dataset's shards were written at (read_manifest checks the field)."""
+    return manifest.get("compress_level", LEGACY_COMPRESS_LEVEL)
 
 
 RECORD_FIELDS = {"index": int, "file": str, "seed": int, "length": int, "sha256": str}
@@ -193,6 +329,11 @@ def read_manifest(directory: str | Path, check_shards: bool = True) -> dict:
     for field, kind in (("env_id", str), ("env_kwargs", dict), ("traj_len", int), ("trajectories", list)):
         if not isinstance(manifest.get(field), kind):
             raise ResultsError(f"dataset manifest {path}: field '{field}' is missing or not a {kind.__name__}")
+    if "compress_level" in manifest:
+        try:
+            check_compress_level(manifest["compress_level"])
+        except ValueError as error:
+            raise ResultsError(f"dataset manifest {path}: field 'compress_level': {error}") from None
     for i, record in enumerate(manifest["trajectories"]):
         fields = record if isinstance(record, dict) else {}
         bad = [f for f, kind in RECORD_FIELDS.items() if not isinstance(fields.get(f), kind)]
@@ -221,9 +362,12 @@ def repair_hint(directory: Path, manifest: dict | None = None) -> str:
             raise KeyError("task_max_steps")
         size = manifest["env_kwargs"].get("image_size")
         size = "" if size is None else f" --image-size {size if isinstance(size, int) else 'x'.join(map(str, size))}"
+        level = stored_compress_level(manifest)
+        level = "" if level == default_compress_level(manifest["env_id"]) else f" --compress-level {level}"
         command = (
             f"con-bench generate --env {manifest['env_id']} --n-envs {count} --seed-offset {first} "
-            f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size} --out {directory}"
+            f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size}{level} "
+            f"--out {directory}"
         )
     except (ResultsError, KeyError, TypeError, ValueError):
         command = f"the con-bench generate command (or generate() call) that made it, with --out {directory},"
@@ -249,6 +393,8 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         raise ValueError(
             "traj_len and workers must be >= 1" + (" (workers >= 0 on Ray: 0 is no cap)" if on_ray else "")
         )
+    if settings.compress_level is not None:
+        check_compress_level(settings.compress_level)
     seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
     out = Path(settings.out_dir)
     if out.exists() and not out.is_dir():
@@ -257,10 +403,15 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     if (out / "manifest.json").exists():
         existing = read_manifest(out, check_shards=False)  # damaged shards are what a re-run repairs
         for key, value in header.items():
-            if key != "con_bench_version" and existing.get(key) != value:
+            if key not in ("con_bench_version", "compress_level") and existing.get(key) != value:
                 raise ResultsError(
                     f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out"
                 )
+        if stored_compress_level(existing) != compress_level(settings):  # one level per dataset: shards reproduce
+            raise ResultsError(
+                f"{out} holds a dataset compressed at another level ({stored_compress_level(existing)}); "
+                f"pass --compress-level {stored_compress_level(existing)} to complete it, or use another --out"
+            )
     out.mkdir(parents=True, exist_ok=True)
     # Each shard's record sits beside it (traj_<index>.json, written after the shard), so progress
     # costs O(1) per trajectory; the manifest is assembled from the records that match their shards.

@@ -108,3 +108,106 @@ def test_a_crash_mid_generation_keeps_finished_shards_and_resumes(tmp_path, monk
     resumed, _ = _make(tmp_path, "crashed", n_envs=3, traj_len=120)
     assert resumed["complete"] and calls[0] == 2
     assert [r["sha256"] for r in resumed["trajectories"]] == [r["sha256"] for r in clean["trajectories"]]
+
+
+def test_the_shard_writer_reproduces_numpys_savez_compressed_byte_for_byte(tmp_path):
+    """ConMaze's default shards are what they were before the writer thread (np.savez_compressed at
+    its level 6), so the manifest hash the shipped checkpoints cite still reproduces."""
+    import io
+
+    from con_bench.datasets import ShardWriter, generate_trajectory, record_trajectory
+
+    settings = GenerateSettings("ConMaze-v0", tmp_path / "unused", n_envs=1, traj_len=700)
+    arrays, _ = record_trajectory(settings, 3)
+    numpy_bytes = io.BytesIO()
+    np.savez_compressed(numpy_bytes, **arrays)
+    writer = ShardWriter(6, chunk_bytes=5 * arrays["images"][0].nbytes + 1)  # 140 buffers' worth, reused
+    put = writer.start(arrays["images"].shape)
+    for t, image in enumerate(arrays["images"]):
+        put(t, image)
+    assert writer.finish(arrays) == numpy_bytes.getvalue()
+    writer = ShardWriter(6)
+    put = writer.start((2, 4, 4, 3))
+    with pytest.raises(ValueError, match="frame 1 out of order \\(expected frame 0\\)"):
+        put(1, arrays["images"][0][:4, :4])
+    writer.stop()
+    data, record = generate_trajectory(settings, 0, 3)
+    assert data == numpy_bytes.getvalue() and record["sha256"] == hashlib.sha256(data).hexdigest()
+
+
+def test_old_and_new_shard_formats_round_trip(tmp_path):
+    import io
+
+    old, old_dir = _make(tmp_path, "old", n_envs=1)
+    assert "compress_level" not in old  # the format of every dataset made before the field existed
+    old_arrays = load_trajectory(old_dir, old["trajectories"][0])
+    again = io.BytesIO()
+    np.savez_compressed(again, **old_arrays)
+    assert again.getvalue() == (old_dir / old["trajectories"][0]["file"]).read_bytes()
+
+    new, new_dir = _make(tmp_path, "new", n_envs=1, compress_level=1)
+    assert new["compress_level"] == 1 and read_manifest(new_dir)["compress_level"] == 1
+    assert new["trajectories"][0]["sha256"] != old["trajectories"][0]["sha256"]
+    new_arrays = load_trajectory(new_dir, new["trajectories"][0])
+    for name in old_arrays:  # lossless at any level
+        np.testing.assert_array_equal(new_arrays[name], old_arrays[name])
+        assert new_arrays[name].dtype == old_arrays[name].dtype
+    # Resuming at the same level keeps the shard; another level is refused, naming the way out.
+    shard = new_dir / new["trajectories"][0]["file"]
+    written = shard.stat().st_mtime_ns
+    assert _make(tmp_path, "new", n_envs=1, compress_level=1)[0] == new and shard.stat().st_mtime_ns == written
+    with pytest.raises(ResultsError, match="another level \\(1\\); pass --compress-level 1"):
+        _make(tmp_path, "new", n_envs=1)
+    with pytest.raises(ResultsError, match="another level \\(6\\); pass --compress-level 6"):
+        _make(tmp_path, "old", n_envs=1, compress_level=1)
+    shard.write_bytes(b"damaged")
+    with pytest.raises(ResultsError, match="--compress-level 1 --out"):
+        load_trajectory(new_dir, new["trajectories"][0])
+
+
+@pytest.mark.parametrize("level", [-1, 10, 1.5, "1", True, None])
+def test_a_bad_compress_level_is_a_clear_error(tmp_path, level):
+    from con_bench.datasets import ShardWriter
+
+    pattern = f"compress level must be an integer from 0 \\(stored\\) to 9 \\(smallest\\), got {level!r}"
+    if level is not None:
+        with pytest.raises(ValueError, match=pattern):
+            _make(tmp_path, compress_level=level)
+        assert not (tmp_path / "ds").exists()  # refused before anything is written
+    with pytest.raises(ValueError, match=pattern):
+        ShardWriter(level)
+
+
+def test_a_bad_compress_level_in_a_manifest_or_on_the_command_line_is_a_clear_error(tmp_path, capsys):
+    manifest, out = _make(tmp_path, n_envs=1)
+    (out / "manifest.json").write_text(json.dumps({**manifest, "compress_level": "fast"}))
+    with pytest.raises(ResultsError, match="field 'compress_level': compress level must be an integer"):
+        read_manifest(out)
+    command = ["generate", "--n-envs", "1", "--traj-len", "10", "--out", str(tmp_path / "cli")]
+    assert main([*command, "--compress-level", "12"]) == 2
+    assert "con-bench generate: compress level must be an integer from 0 (stored) to 9 (smallest), got 12" in (
+        capsys.readouterr().err
+    )
+    with pytest.raises(SystemExit):
+        main([*command, "--compress-level", "fast"])
+    assert "--compress-level: invalid int value: 'fast'" in capsys.readouterr().err
+    assert main([*command, "--compress-level", "0"]) == 0  # stored: no compression, still a valid shard
+    assert read_manifest(tmp_path / "cli")["compress_level"] == 0
+
+
+def test_an_error_while_recording_ends_the_writer_thread(tmp_path, monkeypatch):
+    import threading
+
+    import con_bench.datasets as datasets
+
+    real = datasets.run_streams
+
+    def fails_midway(env, seeds, act, steps, on_step):
+        real(env, seeds, act, steps=steps // 2, on_step=on_step)  # the writer has frames by then
+        raise RuntimeError("the env broke")
+
+    monkeypatch.setattr(datasets, "run_streams", fails_midway)
+    settings = GenerateSettings("ConMaze-v0", tmp_path, n_envs=1, traj_len=2000)
+    with pytest.raises(RuntimeError, match="the env broke"):
+        datasets.generate_trajectory(settings, 0, 0)
+    assert not [t for t in threading.enumerate() if t.name == "shard-writer"]
