@@ -354,6 +354,7 @@ class Leaderboard:
         record is made with another key."""
         entries = self.load()
         self._write(entries, key_id(key))
+        self.ranking_key_id = key_id(key)
         return [e for e in entries if e["verification"] is not None and e["verification"]["key_id"] != key_id(key)]
 
     def attach(self, record: dict, key: bytes) -> dict:

@@ -352,7 +352,7 @@ def test_a_record_of_another_key_is_reported_as_such_and_unranked_until_re_verif
     board.attach(record_for(board, hidden_sr=0.28), KEY)
     # rotating: the board ranks by the new key, the old record waits
     waiting = board.rotate_key(new_key)
-    assert [e["name"] for e in waiting] == ["random"]
+    assert [e["name"] for e in waiting] == ["random"] and board.ranking_key_id == key_id(new_key)
     assert standing(board.load()[0], board.ranking_key_id) == "awaiting re-verification"
     board.check(new_key)  # reported, not refused as a forgery
     assert board.notes and "verified with another key" in board.notes[0]
