@@ -7,9 +7,16 @@ Per-step acting latency (one stream, batch 1, CPU, small presets, median over a 
 - StateLinFormer is stepped for real through a 5000-step stream; its cost per step is the RWKV-7
   recurrence, so it should not depend on how much it has seen. (It does, by ~1.3-1.5x, unless
   denormal floats are flushed: its decaying memory fills with them. ``--keep-denormals`` shows that.)
-- SPOC keeps at most 100 steps of context, so its latency stops growing at 100.
-- "Transformer, unbounded window" is the same SPOC network allowed to attend to the whole stream
-  (recomputed every step, no KV cache): what a fixed-window model avoids and a memory model does not need.
+- SPOC keeps at most 100 steps of its task as context, so its latency stops growing at 100. It is
+  timed with its key/value cache (how the agent acts) beside the full recompute of the window
+  (``act_step(cache=False)``), interleaved in the same run: while a task's window grows (context 50)
+  a cached step is one new query per layer; once it slides (context >= 101: the oldest step leaves
+  and every layer >= 2 key/value changes) the cached path recomputes the window too, minus the last
+  layer's work for the earlier steps (see con_bench/models/spoc.py). The same pairs at the
+  evaluator's batch of 16 streams follow the table.
+- "Transformer, unbounded window" is the same SPOC network allowed to attend to the whole stream,
+  with the cache (never slides: one query per step, attention over all of it) and recomputed every
+  step: what a fixed-window model avoids and a memory model does not need.
 
 Training throughput: labelled frames per second of forward + backward + AdamW on the small presets,
 StateLinFormer on B x 64-step segments (stateful), SPOC on B x 100-step windows (B = ``--batch``, the
@@ -30,7 +37,7 @@ from con_bench.models import spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 from con_bench.models.policy import flush_denormals
 
-CONTEXTS = (100, 1000, 5000)
+CONTEXTS = (50, 100, 1000, 5000)
 
 
 def _inputs(batch: int, t_len: int = 1):
@@ -58,23 +65,36 @@ def statelinformer_latency(window: int) -> dict[int, float]:
     return out
 
 
+def _spoc_context(model: spoc.SpocPolicy, batch: int, held: int, cache: bool) -> spoc.SpocContext:
+    """A context holding ``held`` steps (random: the cost does not depend on the values)."""
+    context = model.initial_context(batch, cache=cache)
+    context.tokens[:, :held] = torch.randn(batch, held, model.config.d_model)
+    context.length[:] = held
+    for cached in (context.keys or []) + (context.values or []):
+        cached[:, :, :held] = torch.randn_like(cached[:, :, :held])
+    return context
+
+
 @torch.no_grad()
-def spoc_latency(window_steps: int, context_window: int) -> dict[int, float]:
+def spoc_latency(window_steps: int, context_window: int, batch: int = 1) -> dict[str, dict[int, float]]:
+    """Per-step latency at each context length, with the cache and with the full recompute, interleaved."""
     config = spoc.preset("small", window=context_window, max_task_steps=max(CONTEXTS))
     model = spoc.SpocPolicy(config).eval()
-    images, goals, previous = _inputs(1, 1)
-    out = {}
+    images, goals, previous = _inputs(batch, 1)
+    out = {"cache": {}, "full recompute": {}}
     for length in CONTEXTS:
-        context = model.initial_context(1)
-        held = min(length, context_window) - 1  # the window as it stands after `length` steps of one task
-        context.tokens[:, :held] = torch.randn(1, held, config.d_model)
-        context.length[:] = held
-        times = []
+        # The step at task step length - 1: the window holds the task's earlier steps, at most a window.
+        held = min(length - 1, context_window)
+        task_steps = torch.full((batch,), length - 1)
+        contexts = {name: _spoc_context(model, batch, held, name == "cache") for name in out}
+        times = {name: [] for name in out}
         for _ in range(window_steps):
-            start = time.perf_counter()
-            model.act_step(context, images[:, 0], goals[:, 0], previous[:, 0], torch.tensor([length - 1]))
-            times.append(time.perf_counter() - start)
-        out[length] = statistics.median(times)
+            for name, context in contexts.items():
+                start = time.perf_counter()
+                model.act_step(context, images[:, 0], goals[:, 0], previous[:, 0], task_steps, cache=name == "cache")
+                times[name].append(time.perf_counter() - start)
+        for name in out:
+            out[name][length] = statistics.median(times[name])
     return out
 
 
@@ -136,6 +156,7 @@ def main() -> None:
     parser.add_argument("--window", type=int, default=100, help="steps per latency median")
     parser.add_argument("--train-steps", type=int, default=10)
     parser.add_argument("--batch", type=int, default=16, help="training batch rows (the trainer's default)")
+    parser.add_argument("--act-batch", type=int, default=16, help="streams per SPOC act_batch call (the evaluator's)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--keep-denormals", action="store_true", help="measure without flushing denormal floats")
     args = parser.parse_args()
@@ -144,10 +165,14 @@ def main() -> None:
     if not args.keep_denormals:
         flush_denormals()  # as PolicyAgent and the trainer do
     assert EncoderConfig().num_actions == 3
+    window_spoc = spoc_latency(args.window, 100)
+    unbounded = spoc_latency(max(5, args.window // 10), max(CONTEXTS))
     rows = {
         "StateLinFormer (RWKV-7), memory across the stream": statelinformer_latency(args.window),
-        "SPOC-style Transformer, 100-step window": spoc_latency(args.window, 100),
-        "Transformer, unbounded window (no cache)": spoc_latency(max(5, args.window // 10), max(CONTEXTS)),
+        "SPOC-style Transformer, 100-step window, KV cache": window_spoc["cache"],
+        "SPOC-style Transformer, 100-step window, full recompute": window_spoc["full recompute"],
+        "Transformer, unbounded window, KV cache": unbounded["cache"],
+        "Transformer, unbounded window (full recompute)": unbounded["full recompute"],
     }
     width = max(map(len, rows))
     print(f"per-step acting latency, ms (batch 1, CPU, {torch.get_num_threads()} threads, small presets)")
@@ -155,6 +180,15 @@ def main() -> None:
     for name, latency in rows.items():
         cells = "  ".join(f"{latency[c] * 1e3:>9.2f}" for c in CONTEXTS)
         print(f"{name:<{width}}  {cells}  {latency[5000] / latency[100]:>8.2f}")
+    print()
+    batched = spoc_latency(max(5, args.window // 5), 100, batch=args.act_batch)
+    print(f"SPOC per act_batch call at the evaluator's batch of {args.act_batch} streams, ms (all at one context)")
+    for name, latency in batched.items():
+        print(f"  {name:<16} " + "  ".join(f"ctx {c}: {latency[c] * 1e3:>7.2f}" for c in CONTEXTS))
+    print(
+        "  cache / full recompute  "
+        + "  ".join(f"ctx {c}: {batched['cache'][c] / batched['full recompute'][c]:>7.2f}" for c in CONTEXTS)
+    )
     print()
     print(f"training throughput, labelled frames/s (forward + backward + AdamW, batch {args.batch}, CPU)")
     for kind, label in (

@@ -44,8 +44,9 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[to
         model_class, config_class, _ = MODELS[payload["kind"]]
         model = model_class(config_class.from_dict(payload["config"]))
         model.load_state_dict(payload["state_dict"])
-    except (KeyError, RuntimeError, ValueError, TypeError) as error:
-        raise ValueError(f"checkpoint {path} is not a con-bench model checkpoint: {error}") from error
+    except Exception as error:  # noqa: BLE001 - a damaged file makes torch.load raise any of many kinds
+        what = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(f"checkpoint {path} is damaged or not a con-bench model checkpoint: {what}") from error
     return model.to(device).eval(), payload
 
 
