@@ -22,7 +22,6 @@ load average is printed, and only ratios from one run should be compared.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import io
 import os
 import resource
@@ -41,29 +40,13 @@ ENV = "ConRoom-v0"
 
 def before_generate_trajectory(settings, index: int, seed: int) -> tuple[bytes, dict]:
     """datasets.generate_trajectory as it was: record, then compress on the same core."""
-    from con_bench.datasets import record_trajectory
+    from con_bench.datasets import record_trajectory, shard_record
 
     arrays, behaviour = record_trajectory(settings, seed)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     data = buffer.getvalue()
-    record = {
-        "index": index,
-        "file": f"traj_{index:06d}.npz",
-        "seed": seed,
-        "length": settings.traj_len,
-        "tasks": int(arrays["task_index"][-1]) + 1,
-        "successes": int(arrays["task_success"].sum()),
-        "behaviour": {
-            "keep_ratio": behaviour.keep_ratio,
-            "noise_start": behaviour.noise_start,
-            "noise_end": behaviour.noise_end,
-            "noise_decay_steps": behaviour.noise_decay_steps,
-        },
-        "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
-        "sha256": hashlib.sha256(data).hexdigest(),
-    }
-    return data, record
+    return data, shard_record(index, seed, settings.traj_len, arrays, behaviour, data)
 
 
 def run_before(out: str, traj_len: int, seed_offset: int) -> None:

@@ -124,12 +124,16 @@ def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tu
         data = writer.finish(arrays)
     finally:
         writer.stop()
-    t_len = settings.traj_len
-    record = {
+    return data, shard_record(index, seed, settings.traj_len, arrays, behaviour, data)
+
+
+def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, data: bytes) -> dict:
+    """The manifest record of trajectory ``index``: what it holds, how it was recorded, its hash."""
+    return {
         "index": index,
         "file": f"traj_{index:06d}.npz",
         "seed": seed,
-        "length": t_len,
+        "length": length,
         "tasks": int(arrays["task_index"][-1]) + 1,
         "successes": int(arrays["task_success"].sum()),
         "behaviour": {
@@ -141,7 +145,6 @@ def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tu
         "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
         "sha256": hashlib.sha256(data).hexdigest(),
     }
-    return data, record
 
 
 def record_trajectory(
