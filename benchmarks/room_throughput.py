@@ -14,10 +14,11 @@ The "reference kernels" row is the same env with ``env.rasteriser.reference = Tr
 rasteriser kernels, which render the same frames bit for bit (tests/test_speed_equivalence.py), run
 on the same houses and actions interleaved with the current ones, so before and after come from one run.
 
-The last figures are ``con-bench generate``'s per process: labelled steps/s of one trajectory of
---label-steps steps (``datasets.record_trajectory``: the privileged env, the noisy behaviour explorer
-and the label explorer all stepping), beside the env's own rate, and the seconds that the
-trajectory's .npz compression (``np.savez_compressed``, as ``generate`` writes it) adds.
+The last figures are the recording of a ``con-bench generate`` trajectory per process: labelled
+steps/s of one trajectory of --label-steps steps (``datasets.record_trajectory``: the privileged env,
+the noisy behaviour explorer and the label explorer all stepping), beside the env's own rate, and the
+seconds a level-6 ``np.savez_compressed`` of it adds afterwards. ``generate`` itself compresses on a
+writer thread while it records; ``benchmarks/generate_speed.py`` times it end to end.
 """
 
 from __future__ import annotations
@@ -138,7 +139,7 @@ def main() -> None:
         rate = statistics.median(r[0] for r in labelled)
         compress = statistics.median(r[1] for r in labelled)
         print(
-            f"con-bench generate, one process, median of 3 trajectories of {args.label_steps} steps: "
+            f"generate's recorder, one process, median of 3 trajectories of {args.label_steps} steps: "
             f"{rate:.1f} labelled steps/s ({rate / conroom:.2f}x the env's own {conroom:.1f} steps/s), "
             f"then {compress:.1f} s to compress the trajectory ({args.label_steps / compress:.0f} frames/s)"
         )
