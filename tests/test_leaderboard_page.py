@@ -109,28 +109,26 @@ def _url(server) -> str:
     return f"http://127.0.0.1:{server.server_address[1]}/index.html"
 
 
-@pytest.fixture
-def served(tmp_path):
-    server = _serve_entries(tmp_path, _ranked_entries())
+def _serving(tmp_path, entries, schema_version=3):
+    server = _serve_entries(tmp_path, entries, schema_version)
     yield _url(server)
     server.shutdown()
     server.server_close()
+
+
+@pytest.fixture
+def served(tmp_path):
+    yield from _serving(tmp_path, _ranked_entries())
 
 
 @pytest.fixture
 def served_mixed(tmp_path):
-    server = _serve_entries(tmp_path, _mixed_entries())
-    yield _url(server)
-    server.shutdown()
-    server.server_close()
+    yield from _serving(tmp_path, _mixed_entries())
 
 
 @pytest.fixture
 def served_old(tmp_path):
-    server = _serve_entries(tmp_path, _entries(), schema_version=1)  # an old file: nothing verified
-    yield _url(server)
-    server.shutdown()
-    server.server_close()
+    yield from _serving(tmp_path, _entries(), schema_version=1)  # an old file: nothing verified
 
 
 @pytest.fixture
