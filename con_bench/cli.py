@@ -66,6 +66,12 @@ def _rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stopped(command: str, stop: Stopped, kept: str, again: str = "to resume") -> int:
+    """SIGTERM or Ctrl-C ended a run: say what was kept and how to go on; the shell's exit status."""
+    print(f"con-bench {command}: {stop}; {kept}: run the same command again {again}", file=sys.stderr)
+    return stop.exit_code
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from con_bench.evaluate import EvalSettings, EvaluationError, evaluate
 
@@ -99,13 +105,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         with stop_on_signals():
             results = evaluate(settings)
     except Stopped as stop:
-        journal = out / "journal.jsonl"
-        print(
-            f"con-bench evaluate: {stop}; the finished streams are kept in {journal}: run the same command "
-            "again to resume",
-            file=sys.stderr,
-        )
-        return stop.exit_code
+        return _stopped("evaluate", stop, f"the finished streams are kept in {out / 'journal.jsonl'}")
     except (AgentError, ResultsError, ValueError) as error:
         print(f"con-bench evaluate: {error}", file=sys.stderr)
         return 2
@@ -212,12 +212,7 @@ def _verify(args: argparse.Namespace) -> int:
             entry = Leaderboard(args.leaderboard).attach(record, key)
             print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
     except Stopped as stop:
-        print(
-            f"con-bench verify: {stop} before a verdict; nothing was written: run the same command again "
-            "to verify from the start",
-            file=sys.stderr,
-        )
-        return stop.exit_code
+        return _stopped("verify", stop, "nothing was written before a verdict", "to verify from the start")
     except (IntegrityError, ResultsError, LeaderboardError, AgentError, EvaluationError, BackendError) as error:
         print(f"con-bench verify: {error}", file=sys.stderr)
         return 2
@@ -274,12 +269,7 @@ def _generate(args: argparse.Namespace) -> int:
         with stop_on_signals():
             manifest = generate(settings)
     except Stopped as stop:
-        print(
-            f"con-bench generate: {stop}; the finished trajectories are kept in {args.out}: run the same "
-            "command again to resume",
-            file=sys.stderr,
-        )
-        return stop.exit_code
+        return _stopped("generate", stop, f"the finished trajectories are kept in {args.out}")
     except (ResultsError, ValueError, BackendError) as error:
         print(f"con-bench generate: {error}", file=sys.stderr)
         return 2
