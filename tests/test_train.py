@@ -27,6 +27,22 @@ def dataset(tmp_path_factory):
     return out
 
 
+def _train_until_a_crash(config: TrainConfig, monkeypatch, crash_at_step: int) -> None:
+    """Train ``config`` until its ``crash_at_step``-th optimiser step raises, as a killed run stops."""
+    real_step, calls = torch.optim.AdamW.step, [0]
+
+    def crashing_step(self, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == crash_at_step:
+            raise KeyboardInterrupt
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", crashing_step)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, show_progress=False)
+    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+
+
 def test_segment_plan_reads_every_trajectory_once_in_order():
     lengths = [130, 64, 200, 10, 90]
     rows = segment_plan(lengths, batch_size=2, segment_len=64, epoch=0, seed=0)
@@ -232,19 +248,9 @@ def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, 
     )
     train(TrainConfig(out=str(tmp_path / "straight"), **base), show_progress=False)
 
-    real_step, calls = torch.optim.AdamW.step, [0]
-
-    def crashing_step(self, *args, **kwargs):
-        calls[0] += 1
-        if calls[0] == 13:  # after the step-10 checkpoint, mid-epoch, with memory being carried
-            raise KeyboardInterrupt
-        return real_step(self, *args, **kwargs)
-
-    monkeypatch.setattr(torch.optim.AdamW, "step", crashing_step)
     crashed = TrainConfig(out=str(tmp_path / "resumed"), **base)
-    with pytest.raises(KeyboardInterrupt):
-        train(crashed, show_progress=False)
-    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+    # after the step-10 checkpoint, mid-epoch, with memory being carried
+    _train_until_a_crash(crashed, monkeypatch, crash_at_step=13)
     assert torch.load(tmp_path / "resumed" / "latest.pt", weights_only=False)["step"] == 10
     train(crashed, resume=True, show_progress=False)
     a, _ = load_model(tmp_path / "straight" / "model.pt")
@@ -258,19 +264,8 @@ def test_a_latest_pt_from_before_per_process_memory_still_resumes(dataset, tmp_p
     one process's memory under ``memory``; they resume as before."""
     base = dict(data=str(dataset), epochs=1, segment_len=40, batch_size=2, checkpoint_every=3)
     train(TrainConfig(out=str(tmp_path / "straight"), **base), show_progress=False)
-    real_step, calls = torch.optim.AdamW.step, [0]
-
-    def crashing_step(self, *args, **kwargs):
-        calls[0] += 1
-        if calls[0] == 5:  # after the step-3 checkpoint, with memory being carried
-            raise KeyboardInterrupt
-        return real_step(self, *args, **kwargs)
-
-    monkeypatch.setattr(torch.optim.AdamW, "step", crashing_step)
     crashed = TrainConfig(out=str(tmp_path / "resumed"), **base)
-    with pytest.raises(KeyboardInterrupt):
-        train(crashed, show_progress=False)
-    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+    _train_until_a_crash(crashed, monkeypatch, crash_at_step=5)  # after the step-3 checkpoint
     latest = tmp_path / "resumed" / "latest.pt"
     saved = torch.load(latest, weights_only=False)
     assert saved["world_size"] == 1 and saved["ranks"][0]["memory"][1] is saved["memory"][1]
