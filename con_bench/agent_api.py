@@ -12,6 +12,8 @@ An agent file is a Python file defining ``make_agent(spec)``. It returns an obje
 - optionally ``act_batch(observations, infos) -> actions`` — steps B streams at once: ``observations``
   is a dict of batched arrays (as a Gymnasium vector env returns them), ``infos`` a list of B info
   dicts. ``reset()`` then starts all B streams, which run in lockstep to the end;
+- optionally ``forget(streams)`` — wipe the memory of those streams (indices into the batch) back to a
+  fresh stream's; called only by memory-horizon analyses (``--forget-every``, con_bench.forgetting);
 - optionally ``name`` (shown in results; default: the file's name) and ``privileged = True`` to
   receive ``info["privileged"]`` (ground truth; such results are reference bounds, not rankable).
 

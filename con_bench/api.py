@@ -18,6 +18,7 @@ from typing import Any
 
 from con_bench.agent_api import AgentError, AgentSpec
 from con_bench.evaluate import EvalSettings, EvaluationError, agent_spec, evaluate
+from con_bench.forgetting import ForgetSchedule
 from con_bench.results import read_json
 from con_bench.splits import Protocol
 
@@ -73,6 +74,8 @@ def evaluate_agent(
     context_bin: int = _DEFAULTS["context_bin"],
     batch_size: int = _DEFAULTS["batch_size"],
     video_streams: int = _DEFAULTS["video_streams"],
+    forget_every: int | None = None,
+    forget_at_task_start: bool = False,
     show_progress: bool = False,
 ) -> dict:
     """Evaluate ``agent`` on ``env_id`` and return the results dict (the content of results.json).
@@ -84,7 +87,9 @@ def evaluate_agent(
     With ``out_dir`` the run's folder is written there (journal.jsonl, results.json, plots) and a
     re-run with the same agent file resumes it; without, nothing is kept. ``workers`` > 1 needs an
     agent file (each worker process loads it); an agent object runs in this process, and a folder
-    it started is not resumed. ``step_time_limit`` None: no limit.
+    it started is not resumed. ``step_time_limit`` None: no limit. ``forget_every`` (N steps) and
+    ``forget_at_task_start`` wipe the agent's memory on that schedule (``con_bench.forgetting``: a
+    memory-horizon analysis; the run is then unofficial and cannot be submitted).
 
     Raises AgentError (the agent cannot be loaded), ResultsError (``out_dir`` holds another run),
     ValueError (a bad setting) or EvaluationError (the agent failed mid-run; its ``results``
@@ -103,6 +108,7 @@ def evaluate_agent(
         raise ValueError("video_streams needs an out_dir to write the videos into")
     if step_time_limit is not None and step_time_limit <= 0:
         raise ValueError(f"step_time_limit must be > 0 seconds or None (no limit), got {step_time_limit}")
+    forget = ForgetSchedule(forget_every, forget_at_task_start)
     with tempfile.TemporaryDirectory(prefix="con-bench-eval-") as scratch:
         folder = Path(out_dir) if out_dir is not None else Path(scratch)
         settings = EvalSettings(
@@ -115,6 +121,7 @@ def evaluate_agent(
             batch_size=batch_size,
             video_streams=video_streams,
             agent_object=agent_object,
+            forget=forget if forget.active else None,
         )
         try:
             return evaluate(settings, show_progress=show_progress)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import con_bench
 from con_bench.agent_api import AgentError
+from con_bench.forgetting import ForgetSchedule
 from con_bench.progress import progress_bar
 from con_bench.report import context_table, results_table, revisit_table, rollout_summary, task_table
 from con_bench.results import ResultsError, load_results, read_json, write_json_atomic
@@ -88,6 +89,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         seed_offset=args.seed_offset,
     )
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.agent).stem}-{args.env}"
+    try:
+        forget = ForgetSchedule(args.forget_every, args.forget_at_task_start)
+    except ValueError as error:
+        print(f"con-bench evaluate: --forget-every: {error}", file=sys.stderr)
+        return 2
     settings = EvalSettings(
         agent_path=Path(args.agent),
         protocol=protocol,
@@ -99,6 +105,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         video_streams=args.video_streams,
         backend=args.backend,
         ray_address=args.ray_address,
+        forget=forget if forget.active else None,
     )
     try:
         protocol.seeds()
@@ -456,6 +463,15 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=default(EvalSettings, "video_streams"),
         help="also film the first K streams (OUT/videos/<seed>.mp4)",
+    )
+    evaluate.add_argument(
+        "--forget-every",
+        type=int,
+        metavar="N",
+        help="analysis: wipe the agent's memory every N stream steps (its forget(streams), see docs/agents.md)",
+    )
+    evaluate.add_argument(
+        "--forget-at-task-start", action="store_true", help="analysis: wipe the agent's memory at every task start"
     )
     evaluate.set_defaults(run=_evaluate)
 

@@ -26,6 +26,7 @@ import numpy as np
 
 import con_bench
 from con_bench.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent, wrap_agent
+from con_bench.forgetting import ForgetSchedule, streams_due
 from con_bench.results import RESULTS_FORMAT, RESULTS_FORMAT_VERSION, Journal, ResultsError, write_json_atomic
 from con_bench.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.splits import OFFICIAL, Protocol
@@ -62,6 +63,8 @@ class EvalSettings:
     # caps the tasks at once, 0: no cap). See docs/cluster.md.
     backend: str = "local"
     ray_address: str | None = None
+    # Forced forgetting (con_bench.forgetting): an analysis of the agent's memory horizon, not an entry.
+    forget: ForgetSchedule | None = None
 
 
 class AgentFailure(Exception):
@@ -141,12 +144,31 @@ def _call_agent(loaded: LoadedAgent, seed: int | list[int], step: int, limit: fl
 class GuardedAgent:
     """The evaluator's ``act`` for ``streams.run_streams``: the agent sees public info only, and a
     raise, a hang past the time limit or an invalid action stops the run with a message naming the
-    agent file, the stream(s) and the step."""
+    agent file, the stream(s) and the step. With a ``forget`` schedule, the streams due are wiped
+    (``forget(streams)``, see con_bench.forgetting) before the agent acts."""
 
-    def __init__(self, loaded: LoadedAgent, seeds: list[int], limit: float | None, action_space: gym.Space):
+    def __init__(
+        self,
+        loaded: LoadedAgent,
+        seeds: list[int],
+        limit: float | None,
+        action_space: gym.Space,
+        forget: ForgetSchedule | None = None,
+    ):
         self.loaded, self.limit, self.action_space = loaded, limit, action_space
         self.seeds = list(seeds)
         self.where = seeds[0] if len(seeds) == 1 and not loaded.batched else self.seeds
+        self.forget = forget if forget is not None and forget.active else None
+
+    def _wipe(self, step: int, infos: list[dict]) -> None:
+        due = streams_due(self.forget, infos)
+        if not due:
+            return
+        loaded = self.loaded
+        if callable(getattr(loaded.agent, "forget", None)):
+            _call_agent(loaded, self.where, step, self.limit, lambda: loaded.agent.forget(due))
+        else:  # a single-stream agent without forget(): start its stream afresh (check_forgettable)
+            _call_agent(loaded, self.where, step, self.limit, lambda: loaded.reset(self.seeds))
 
     def start(self) -> None:
         """Start the agent's stream(s), under the same guard as its steps."""
@@ -154,6 +176,8 @@ class GuardedAgent:
 
     def __call__(self, step: int, observations: dict, infos):
         loaded, privileged = self.loaded, self.loaded.privileged
+        if self.forget is not None:
+            self._wipe(step, infos if loaded.batched else [infos])
         if not loaded.batched:
             public = public_info(infos, privileged)
             action = _call_agent(loaded, self.where, step, self.limit, lambda: loaded.agent.act(observations, public))
@@ -188,6 +212,7 @@ class AgentRunner:
         limit: float | None,
         videos: dict[int, Path] | None = None,
         agent_object: Any = None,
+        forget: ForgetSchedule | None = None,
     ):
         self.spec = agent_spec(env_id, protocol)
         if agent_object is None:
@@ -195,6 +220,9 @@ class AgentRunner:
         else:
             kind = type(agent_object).__name__
             self.loaded = wrap_agent(agent_object, Path(agent_path), None, f"agent object {kind}", kind)
+        self.forget = forget if forget is not None and forget.active else None
+        if self.forget is not None:
+            check_forgettable(self.loaded)
         self.env_id, self.protocol, self.limit = env_id, protocol, limit
         self.videos = videos or {}  # env seed -> video file, for the streams to film
         self._env = None
@@ -212,7 +240,7 @@ class AgentRunner:
         done = {}
         for group in groups:
             space = env.single_action_space if self.loaded.batched else env.action_space
-            act = GuardedAgent(self.loaded, group, self.limit, space)
+            act = GuardedAgent(self.loaded, group, self.limit, space, self.forget)
             videos = self._videos(env, group)
             try:
                 act.start()
@@ -249,15 +277,26 @@ class AgentRunner:
         return on_step
 
 
+def check_forgettable(loaded: LoadedAgent) -> None:
+    """A batched agent can only be wiped stream by stream, through its own forget(streams)."""
+    if loaded.batched and not callable(getattr(loaded.agent, "forget", None)):
+        raise AgentError(
+            f"agent {loaded.label} has act_batch but no forget(streams) method, so its memory cannot be wiped "
+            "stream by stream (see con_bench.forgetting); define forget, or drop --forget-every/--forget-at-task-start"
+        )
+
+
 _worker: dict = {}
 
 
-def _init_worker(agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter) -> None:
+def _init_worker(
+    agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter, forget=None
+) -> None:
     # Signals, thread counts and the parent watch are con_bench.workers' (the pool's initializer).
     _worker.clear()  # a Ray worker process serves one run after another
     _worker["counter"] = counter
     try:
-        _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos)
+        _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos, forget=forget)
     except AgentError as error:
         _worker["error"] = f"{error}{location()}"
 
@@ -290,8 +329,10 @@ def _jobs(seeds: list[int], finished: dict, batched: bool, batch_size: int) -> l
     return [g for g in groups if any(s not in finished for s in g)]
 
 
-def _header(loaded: LoadedAgent, env_id: str, protocol: Protocol, batch_size: int) -> dict:
-    return {
+def _header(
+    loaded: LoadedAgent, env_id: str, protocol: Protocol, batch_size: int, forget: ForgetSchedule | None = None
+) -> dict:
+    header = {
         "batch_size": batch_size if loaded.batched else None,
         "format_version": RESULTS_FORMAT_VERSION,
         "agent_sha256": loaded.sha256,
@@ -300,6 +341,9 @@ def _header(loaded: LoadedAgent, env_id: str, protocol: Protocol, batch_size: in
         "env_id": env_id,
         "protocol": protocol.to_dict(),
     }
+    if forget is not None:
+        header["forget"] = forget.to_dict()
+    return header
 
 
 def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
@@ -331,9 +375,15 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     if on_ray and videos:
         raise ValueError("video_streams needs the local backend: a Ray worker would write the videos on its own node")
     local = AgentRunner(
-        Path(settings.agent_path), env_id, protocol, settings.step_time_limit, videos, settings.agent_object
+        Path(settings.agent_path),
+        env_id,
+        protocol,
+        settings.step_time_limit,
+        videos,
+        settings.agent_object,
+        settings.forget,
     )
-    loaded = local.loaded
+    loaded, forget = local.loaded, local.forget
 
     journal = Journal(out_dir / "journal.jsonl")
     header, finished = journal.read()
@@ -342,11 +392,11 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
             f"{journal.path} holds a run, and an agent object cannot resume one (no file identifies it): "
             "use a fresh out_dir"
         )
-    wanted = _header(loaded, env_id, protocol, settings.batch_size)
+    wanted = _header(loaded, env_id, protocol, settings.batch_size, forget)
     if header is None:
         journal.start(wanted)
     else:
-        for key, value in wanted.items():
+        for key, value in {"forget": None, **wanted}.items():
             if key != "agent_name" and header.get(key) != value:
                 raise ResultsError(
                     f"{journal.path} belongs to another run ({key}: {header.get(key)!r}, this run: {value!r}); "
@@ -391,6 +441,8 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         bar.close()
 
     agent = agent_record(loaded, settings.batch_size)
+    if forget is not None:
+        agent["forget"] = forget.to_dict()
     results = build_results(agent, env_id, protocol, seeds, finished, error, settings.context_bin)
     results["run"] = {
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -415,7 +467,7 @@ def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
     backend = make_backend(settings.backend, settings.workers, settings.ray_address, files=agent_path.parent)
     counter = backend.progress_counter()
     error = None
-    initargs = (agent_path, protocol.env_id, protocol, settings.step_time_limit, videos, counter)
+    initargs = (agent_path, protocol.env_id, protocol, settings.step_time_limit, videos, counter, settings.forget)
     try:
         with backend.dispatch(_run_in_worker, jobs, _init_worker, initargs) as running:
             reported = bar.n
@@ -473,7 +525,7 @@ def build_results(
         "agent": agent,
         "env": {"id": env_id, "version": gym.spec(env_id).version},
         "protocol": protocol.to_dict(),
-        "official_protocol": OFFICIAL.get(env_id) == protocol and seeds == protocol.seeds(),
+        "official_protocol": OFFICIAL.get(env_id) == protocol and seeds == protocol.seeds() and not agent.get("forget"),
         "seeds": seeds,
         "finished_seeds": scored_seeds,
         "complete": error is None and len(scored_seeds) == len(seeds),

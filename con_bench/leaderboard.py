@@ -76,6 +76,11 @@ def check_results(results: dict, origin: str) -> None:
             f"{origin}: the run names no agent file (an agent object evaluated from Python): evaluate the "
             "agent file with con-bench evaluate, so the maintainers can verify it"
         )
+    if results["agent"].get("forget"):
+        raise LeaderboardError(
+            f"{origin}: the run wiped the agent's memory on a schedule ({results['agent']['forget']}); "
+            "such a run is a memory analysis, not an entry: evaluate without --forget-every/--forget-at-task-start"
+        )
     if results["protocol"] != official.to_dict():
         raise LeaderboardError(
             f"{origin}: protocol {results['protocol']} is not the official one for {env_id} ({official.to_dict()})"

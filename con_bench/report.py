@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from con_bench.forgetting import ForgetSchedule
 from con_bench.scoring import METRICS, task_spl
 from con_bench.streams import TaskRecord
 
@@ -117,7 +118,9 @@ def results_table(runs: list[dict], sources: Sequence[str | Path] | None = None)
             notes.append("privileged")
         if not r["complete"]:
             notes.append(f"incomplete ({len(r['finished_seeds'])}/{len(r['seeds'])} envs)")
-        if not r["official_protocol"]:
+        if r["agent"].get("forget"):
+            notes.append(ForgetSchedule(**r["agent"]["forget"]).describe())
+        elif not r["official_protocol"]:
             notes.append("unofficial protocol")
         rows.append(
             [

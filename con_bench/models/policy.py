@@ -91,6 +91,16 @@ class PolicyAgent:
             raise RuntimeError(f"{self.name}: no step taken yet, so there is no memory state")
         return self.model.memory_norms(self.context).cpu().numpy()
 
+    def forget(self, streams: list[int]) -> None:
+        """Wipe the memory of ``streams`` (indices into the batch) back to a fresh stream's: the model
+        context and the previous action; the streams' random draws carry on (con_bench.forgetting)."""
+        if self.context is None or not len(streams):
+            return
+        rows = torch.zeros(len(self.previous_actions), dtype=torch.bool)
+        rows[list(streams)] = True
+        self.context = self.model.forget_rows(self.context, rows.to(self.device))
+        self.previous_actions = self.previous_actions.masked_fill(rows, self.model.encoder.no_action)
+
     def act(self, observation, info) -> int:
         batched = {k: np.asarray(v)[None] for k, v in observation.items()}
         return int(self.act_batch(batched, [info])[0])

@@ -200,6 +200,13 @@ class SpocPolicy(nn.Module):
             context.values = [torch.zeros(shape, device=device, dtype=dtype) for _ in self.blocks]
         return context
 
+    @staticmethod
+    def forget_rows(context: SpocContext, rows: torch.Tensor) -> SpocContext:
+        """The context with the windows of the streams where ``rows`` (B,) is True emptied (a cached
+        row's slots are rewritten as its window grows again, so they need no clearing)."""
+        length = torch.where(rows.to(context.length.device), torch.zeros_like(context.length), context.length)
+        return SpocContext(context.tokens, length, context.keys, context.values)
+
     @torch.no_grad()
     def act_step(self, context: SpocContext, images, goals, previous_actions, task_steps, cache: bool | None = None):
         """One step of B streams. Rows whose task just started (task_step 0) begin an empty window.

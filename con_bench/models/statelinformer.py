@@ -80,6 +80,11 @@ class StateLinFormer(nn.Module):
         return self.initial_state(batch, device)
 
     @staticmethod
+    def forget_rows(context: RWKV7State, rows: torch.Tensor) -> RWKV7State:
+        """The context with the streams where ``rows`` (B,) is True back at the initial (zero) state."""
+        return context.reset_rows(rows)
+
+    @staticmethod
     def memory_norms(context: RWKV7State) -> torch.Tensor:
         """(L, B): the Frobenius norm of each layer's WKV state, all heads together."""
         return torch.linalg.vector_norm(context.wkv.flatten(2), dim=-1)

@@ -1,0 +1,156 @@
+"""How far back does an agent remember what it uses? Wipe its memory every N steps and watch.
+
+For each agent file, evaluates the protocol with the memory kept, wiped every N stream steps for
+each N of ``--every``, and wiped at every task start (``con-bench evaluate --forget-every N`` /
+``--forget-at-task-start``, see con_bench/forgetting.py), then prints steps to goal, SPL and SR with
+95% CIs against N, and writes OUT/horizon.json, OUT/horizon.md and OUT/horizon.png. The smallest N
+at which an agent's figures reach their unwiped values is its memory horizon: it uses nothing older.
+Every run keeps its folder under OUT, so a stopped sweep resumes where it stopped.
+
+    python benchmarks/memory_horizon.py agents/statelinformer.py agents/statelinformer_stateless.py \\
+        [--every 32,64,128,256,512,1000,2000,4000] [--env ConMaze-v0] [--n-envs 16] [--steps 5000] \\
+        [--workers 1] [--out runs/horizon]
+
+The agent must be single-stream or define ``forget(streams)`` (the bundled trained agents do).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from con_bench.api import make_protocol
+from con_bench.evaluate import EvalSettings, evaluate
+from con_bench.forgetting import ForgetSchedule
+from con_bench.report import figure
+from con_bench.results import write_json_atomic
+
+KEPT = "kept"
+TASK_START = "task start"
+
+
+def settings_of(every: list[int], task_start: bool) -> list[tuple[str, ForgetSchedule | None]]:
+    settings = [(KEPT, None)] + [(str(n), ForgetSchedule(every=n)) for n in every]
+    return settings + ([(TASK_START, ForgetSchedule(at_task_start=True))] if task_start else [])
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("agents", nargs="+", type=Path)
+    parser.add_argument("--every", default="32,64,128,256,512,1000,2000,4000", help="wipe periods, comma-separated")
+    parser.add_argument("--no-task-start", action="store_true", help="skip the wipe at task starts")
+    parser.add_argument("--env", default="ConMaze-v0")
+    parser.add_argument("--split", default=None, help="default: the official protocol's (test)")
+    parser.add_argument("--n-envs", type=int)
+    parser.add_argument("--steps", type=int)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("runs/horizon"))
+    args = parser.parse_args()
+    every = sorted({int(n) for n in args.every.split(",") if n.strip()})
+    protocol = make_protocol(args.env, split=args.split, n_envs=args.n_envs, steps=args.steps)
+    sweep = settings_of(every, not args.no_task_start)
+
+    rows = []
+    for agent in args.agents:
+        for label, schedule in sweep:
+            results = evaluate(
+                EvalSettings(
+                    agent_path=agent,
+                    protocol=protocol,
+                    out_dir=args.out / agent.stem / label.replace(" ", "-"),
+                    workers=args.workers,
+                    forget=schedule,
+                ),
+                show_progress=sys.stderr.isatty(),
+            )
+            s = results["summary"]
+            rows.append(
+                {
+                    "agent": agent.stem,
+                    "forget": label,
+                    "every": None if schedule is None else schedule.every,
+                    "success_rate": s["success_rate"],
+                    "steps_to_goal": s["steps_to_goal"],
+                    "spl": s["spl"],
+                    "tasks": s["tasks"],
+                }
+            )
+            print(
+                f"{agent.stem:32s} forget {label:>10s}: "
+                + "  ".join(
+                    f"{name} {figure(s[key], digits)}"
+                    for name, key, digits in (
+                        ("SR", "success_rate", 3),
+                        ("steps", "steps_to_goal", 1),
+                        ("SPL", "spl", 3),
+                    )
+                ),
+                flush=True,
+            )
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(args.out / "horizon.json", {"protocol": protocol.to_dict(), "rows": rows})
+    (args.out / "horizon.md").write_text(markdown_table(rows))
+    plot(rows, every, args.out / "horizon.png")
+    print(f"\n{markdown_table(rows)}\nwrote {args.out}/horizon.json, horizon.md, horizon.png")
+    return 0
+
+
+def markdown_table(rows: list[dict]) -> str:
+    lines = ["| agent | memory wiped | SR | steps to goal | SPL | tasks |", "|---|---|---|---|---|---:|"]
+    for r in rows:
+        wiped = {KEPT: "never", TASK_START: "at task starts"}.get(r["forget"], f"every {r['forget']} steps")
+        lines.append(
+            f"| {r['agent']} | {wiped} | {figure(r['success_rate'], 3)} | {figure(r['steps_to_goal'], 1)} "
+            f"| {figure(r['spl'], 3)} | {r['tasks']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], every: list[int], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for (metric, title), ax in zip((("steps_to_goal", "steps to goal"), ("spl", "SPL")), axes):
+        for agent in dict.fromkeys(r["agent"] for r in rows):
+            mine = [r for r in rows if r["agent"] == agent]
+            periodic = [r for r in mine if r["every"] is not None]
+            xs = [r["every"] for r in periodic]
+            values = [r[metric]["value"] for r in periodic]
+            line = ax.plot(xs, values, marker="o", label=f"{agent}: wiped every N")[0]
+            lows = [r[metric]["ci"][0] if r[metric].get("ci") else v for r, v in zip(periodic, values)]
+            highs = [r[metric]["ci"][1] if r[metric].get("ci") else v for r, v in zip(periodic, values)]
+            ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.15, linewidth=0)
+            for r in mine:
+                if r["forget"] == KEPT:
+                    ax.axhline(
+                        r[metric]["value"],
+                        color=line.get_color(),
+                        linestyle="--",
+                        linewidth=1,
+                        label=f"{agent}: never wiped",
+                    )
+                elif r["forget"] == TASK_START:
+                    ax.axhline(
+                        r[metric]["value"],
+                        color=line.get_color(),
+                        linestyle=":",
+                        linewidth=1,
+                        label=f"{agent}: wiped at task starts",
+                    )
+        ax.set_xscale("log")
+        ax.set_xticks(every, [str(n) for n in every])
+        ax.set_xlabel("memory wiped every N steps")
+        ax.set_title(title)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
