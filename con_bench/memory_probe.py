@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from con_bench.experts import UNKNOWN, ExploringExpert
+from con_bench.experts import UNKNOWN, ExploringExpert, OracleExpert
 from con_bench.maze.layout import GRID_SIZE, HEADING_DELTAS
 from con_bench.streams import run_streams
 from con_bench.task_stream import public_info
@@ -156,7 +156,7 @@ def balanced_accuracy(truth: np.ndarray, predicted: np.ndarray) -> float:
     return float(np.mean([(predicted[truth == c] == c).mean() for c in np.unique(truth)]))
 
 
-RIDGES = (0.01, 0.1, 1.0, 10.0)
+RIDGES = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 
 
 def probe(features: np.ndarray, labels: np.ndarray, streams: np.ndarray) -> dict:
@@ -242,9 +242,13 @@ class WindowedExplorer(ExploringExpert):
         return belief, objects
 
 
-def label_memory_needs(seeds: list[int], traj_len: int, windows: tuple[int, ...]) -> dict:
+def label_memory_needs(
+    seeds: list[int], traj_len: int, windows: tuple[int, ...], label_policy: str = "explorer"
+) -> dict:
     """Per step of the behaviour policy's trajectories on ``seeds``: the smallest recall window (of
-    ``windows``, ascending) whose explorer gives the label, and whether the episodic explorer does."""
+    ``windows``, ascending) whose explorer gives the label, and whether the episodic explorer does.
+    ``label_policy`` as ``con-bench generate``'s: the perfect-recall explorer, or the oracle (whose
+    labels no window need give: it knows the map unseen)."""
     windows = tuple(sorted(windows))
     needed = np.zeros(len(windows) + 1, dtype=np.int64)  # last bin: more than the largest window
     episodic_agrees = total = 0
@@ -252,7 +256,7 @@ def label_memory_needs(seeds: list[int], traj_len: int, windows: tuple[int, ...]
         env = gym.make("ConMaze-v0", max_steps=traj_len, privileged=True)
         rng = np.random.default_rng([seed, 7])  # as con-bench generate draws the behaviour knobs
         behaviour = ExploringExpert.behaviour(rng)
-        label = ExploringExpert(keep_ratio=1.0)
+        label = ExploringExpert(keep_ratio=1.0) if label_policy == "explorer" else OracleExpert()
         cut = [WindowedExplorer(window=w) for w in windows]
         episodic = WindowedExplorer(episodic=True)
         for policy in (behaviour, label, *cut, episodic):
@@ -271,6 +275,7 @@ def label_memory_needs(seeds: list[int], traj_len: int, windows: tuple[int, ...]
         run_streams(env, [seed], act, steps=traj_len)
         env.close()
     return {
+        "label_policy": label_policy,
         "steps": int(total),
         "windows": list(windows),
         "needed": needed.tolist(),
