@@ -78,12 +78,19 @@ def _pct(value) -> str:
 def print_probe(name: str, figures: dict) -> None:
     starts = figures["task_starts"]
     print(f"\n{name}: {starts['total']} task starts, goal seen before at {starts['goal seen']}")
-    print("  probe           seen: balanced acc (majority)   direction: balanced acc (majority)")
+    print("  test-half accuracy of the linear probes (majority-class accuracy; balanced accuracy, chance 0.5 / 0.25)")
     for view in figures["seen"]:
         s, d = figures["seen"][view], figures["direction"][view]
         print(
-            f"  {view:14s}  {_pct(s['balanced_accuracy'])} ({_pct(s['majority'])})"
-            f"                  {_pct(d['balanced_accuracy'])} ({_pct(d['majority'])})"
+            f"  {view:10s}  seen: {_pct(s['accuracy'])} ({_pct(s['majority'])}; {_pct(s['balanced_accuracy'])}, "
+            f"{s.get('test_minority', 0)} in the smaller class)   direction: {_pct(d['accuracy'])} "
+            f"({_pct(d['majority'])}; {_pct(d['balanced_accuracy'])})"
+        )
+    groups = figures["direction"]["all layers"].get("by_group", {})
+    for group, g in groups.items():
+        print(
+            f"  direction, all layers, landmark last seen {group} steps before: {_pct(g['accuracy'])} "
+            f"(majority {_pct(g['majority'])}) over {g['test_samples']} task starts"
         )
     for group, a in figures["agreement"].items():
         print(f"  agreement with the perfect-recall expert, {group}: {_pct(a['agreement'])} over {a['steps']} steps")

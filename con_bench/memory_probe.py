@@ -57,6 +57,7 @@ class ProbeRecording:
     stream: np.ndarray  # (N,) index of the stream (its seed's position)
     seen: np.ndarray  # (N,) bool: the goal's landmark was in view earlier in the stream
     direction: np.ndarray  # (N,) int: DIRECTIONS index of the landmark (-1 where not seen)
+    seen_ago: np.ndarray  # (N,) int: steps since the landmark was last in view (-1 where not seen)
     step_agrees: np.ndarray  # (T,) bool: the agent's action was the expert's
     step_seen: np.ndarray  # (T,) bool: the step's goal was seen before its task started
     step_first_task: np.ndarray  # (T,) bool: the step belongs to a stream's first task (no memory yet)
@@ -85,9 +86,9 @@ def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 
     experts = [ExploringExpert(keep_ratio=1.0) for _ in seeds]
     for expert, seed in zip(experts, seeds):
         expert.reset(seed=seed)
-    sighted: list[np.ndarray | None] = [None] * len(seeds)  # landmark ids ever in view, per stream
+    last_sighted = np.full((len(seeds), 64), -1, dtype=np.int64)  # stream step a landmark was last in view
     task_seen = np.zeros(len(seeds), dtype=bool)
-    states, stream, seen, direction = [], [], [], []
+    states, stream, seen, direction, seen_ago = [], [], [], [], []
     step_agrees, step_seen, step_first = [], [], []
 
     def act(step: int, observations: dict, infos: list[dict]) -> np.ndarray:
@@ -95,15 +96,14 @@ def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 
         for b, info in enumerate(infos):
             priv = info["privileged"]
             scene = priv["scene"]
-            if sighted[b] is None:
-                sighted[b] = np.zeros(64, dtype=bool)  # goal ids are small integers
             if info["task_step"] == 0:
                 goal = int(goals[b])
-                task_seen[b] = bool(sighted[b][goal])
+                task_seen[b] = last_sighted[b, goal] >= 0
                 if info["stream_step"] > 0:
                     states.append(agent.context.wkv[:, b].flatten(1).float().cpu().numpy())
                     stream.append(b)
                     seen.append(task_seen[b])
+                    seen_ago.append(info["stream_step"] - last_sighted[b, goal] if task_seen[b] else -1)
                     if task_seen[b]:
                         cell = scene.object_cells[goal][0]
                         target = (cell // GRID_SIZE, cell % GRID_SIZE)
@@ -117,7 +117,7 @@ def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 
             visible = set(int(c) for c in priv["visible_cells"])
             for goal, cells in priv["scene"].object_cells.items():
                 if visible.intersection(cells):
-                    sighted[b][goal] = True
+                    last_sighted[b, goal] = info["stream_step"]
         step_agrees.extend(actions == np.asarray(expert_actions))
         step_seen.extend(task_seen.copy())
         step_first.extend(np.array([i["task_index"] == 0 for i in infos]))
@@ -133,6 +133,7 @@ def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 
         stream=np.asarray(stream, dtype=np.int64),
         seen=np.asarray(seen, dtype=bool),
         direction=np.asarray(direction, dtype=np.int64),
+        seen_ago=np.asarray(seen_ago, dtype=np.int64),
         step_agrees=np.asarray(step_agrees, dtype=bool),
         step_seen=np.asarray(step_seen, dtype=bool),
         step_first_task=np.asarray(step_first, dtype=bool),
@@ -159,9 +160,10 @@ def balanced_accuracy(truth: np.ndarray, predicted: np.ndarray) -> float:
 RIDGES = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 
 
-def probe(features: np.ndarray, labels: np.ndarray, streams: np.ndarray) -> dict:
+def probe(features: np.ndarray, labels: np.ndarray, streams: np.ndarray, groups: np.ndarray | None = None) -> dict:
     """Train on even streams, test on odd ones; the ridge chosen by the same split inside the
-    training half. Balanced accuracy, plain accuracy and the majority-class accuracy on the test half."""
+    training half. Balanced accuracy, plain accuracy and the majority-class accuracy on the test half,
+    and with ``groups`` (N,) the test accuracy within each group too."""
     train, test = streams % SPLIT_PROBE_SEEDS == 0, streams % SPLIT_PROBE_SEEDS == 1
     if len(np.unique(labels[train])) < 2 or not test.any():
         return {"samples": int(len(labels)), "balanced_accuracy": None, "accuracy": None, "majority": None}
@@ -177,14 +179,27 @@ def probe(features: np.ndarray, labels: np.ndarray, streams: np.ndarray) -> dict
     predicted = ridge_classifier(features[train], labels[train], features[test], ridge)
     values, counts = np.unique(labels[train], return_counts=True)
     majority = values[np.argmax(counts)]
-    return {
+    figures = {
         "samples": int(len(labels)),
         "test_samples": int(test.sum()),
+        "test_minority": int(np.unique(labels[test], return_counts=True)[1].min()),
         "ridge": ridge,
         "balanced_accuracy": balanced_accuracy(labels[test], predicted),
         "accuracy": float((predicted == labels[test]).mean()),
         "majority": float((labels[test] == majority).mean()),
     }
+    if groups is not None:
+        right, truth, group = predicted == labels[test], labels[test], groups[test]
+        figures["by_group"] = {
+            str(g): {
+                "test_samples": int((group == g).sum()),
+                "accuracy": float(right[group == g].mean()),
+                "majority": float((truth[group == g] == majority).mean()),
+            }
+            for g in dict.fromkeys(groups.tolist())
+            if (group == g).any()
+        }
+    return figures
 
 
 def probe_figures(recording: ProbeRecording) -> dict:
@@ -194,10 +209,11 @@ def probe_figures(recording: ProbeRecording) -> dict:
     views = {f"layer {i}": r.states[:, i] for i in range(layers)}
     views["all layers"] = r.states.reshape(len(r.states), -1)
     seen_rows = r.direction >= 0
+    recency = np.array([recency_bin(a) for a in r.seen_ago[seen_rows]], dtype=object)
     figures = {"seen": {}, "direction": {}}
     for name, x in views.items():
         figures["seen"][name] = probe(x, r.seen.astype(np.int64), r.stream)
-        figures["direction"][name] = probe(x[seen_rows], r.direction[seen_rows], r.stream[seen_rows])
+        figures["direction"][name] = probe(x[seen_rows], r.direction[seen_rows], r.stream[seen_rows], recency)
     later = ~r.step_first_task
     figures["agreement"] = {
         "goal seen before the task": _mean(r.step_agrees[later & r.step_seen]),
@@ -206,6 +222,19 @@ def probe_figures(recording: ProbeRecording) -> dict:
     }
     figures["task_starts"] = {"total": int(len(r.seen)), "goal seen": int(r.seen.sum())}
     return figures
+
+
+RECENCY_BINS = (64, 256, 1000)  # steps since the goal's landmark was last in view
+
+
+def recency_bin(ago: int) -> str:
+    """ "<=64", "65-256", "257-1000" or ">1000" steps."""
+    low = 0
+    for high in RECENCY_BINS:
+        if ago <= high:
+            return f"<={high}" if low == 0 else f"{low + 1}-{high}"
+        low = high
+    return f">{RECENCY_BINS[-1]}"
 
 
 def _mean(values: np.ndarray) -> dict:

@@ -17,6 +17,7 @@ from con_bench.memory_probe import (
     label_memory_needs,
     probe,
     probe_figures,
+    recency_bin,
     record_probe_run,
 )
 from con_bench.models import statelinformer
@@ -74,6 +75,18 @@ def test_a_window_cut_explorer_keeps_only_the_last_steps_and_an_uncut_one_is_the
     run_streams(env, [1000001], act, steps=300)
 
 
+def test_recency_bins():
+    assert [recency_bin(a) for a in (0, 64, 65, 256, 257, 1000, 1001)] == [
+        "<=64",
+        "<=64",
+        "65-256",
+        "65-256",
+        "257-1000",
+        "257-1000",
+        ">1000",
+    ]
+
+
 def test_label_needs_count_every_step_once():
     needs = label_memory_needs([1000001], 200, (0, 64))
     assert needs["steps"] == 200 and sum(needs["needed"]) == 200
@@ -91,6 +104,7 @@ def test_probe_figures_are_recomputed_from_a_saved_recording(tmp_path):
     assert len(recording.step_agrees) == 4 * 400
     assert set(recording.stream.tolist()) <= set(range(4))
     assert ((recording.direction >= 0) == recording.seen).all()
+    assert ((recording.seen_ago >= 0) == recording.seen).all()
     recording.save(tmp_path / "tiny.npz")
     again = ProbeRecording.load(tmp_path / "tiny.npz")
     assert probe_figures(again) == probe_figures(recording)
