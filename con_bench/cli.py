@@ -557,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--config", help="JSON file of TrainConfig fields; flags override it")
     tr.add_argument("--data")
     tr.add_argument("--out")
-    tr.add_argument("--model", choices=("statelinformer", "spoc"))
+    tr.add_argument("--model", choices=("statelinformer", "spoc", "gru"))
     tr.add_argument(
         "--memory-mode",
         choices=("stateful", "stateless"),

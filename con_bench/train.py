@@ -1,8 +1,10 @@
-"""``con-bench train``: imitation training of StateLinFormer (stateful or stateless) and SPOC.
+"""``con-bench train``: imitation training of StateLinFormer and the GRU control (stateful or
+stateless) and SPOC.
 
-StateLinFormer trains on segments of long cross-episode trajectories. Each of the ``batch_size`` rows
-of a batch works through its own queue of trajectories, one ``segment_len`` segment per optimizer
-step. The two memory modes (``memory_mode``) differ only in the memory a segment starts from:
+StateLinFormer (and the GRU, the same way) trains on segments of long cross-episode trajectories.
+Each of the ``batch_size`` rows of a batch works through its own queue of trajectories, one
+``segment_len`` segment per optimizer step. The two memory modes (``memory_mode``) differ only in
+the memory a segment starts from:
 
 - ``stateful``: the detached final state of a row's segment b is the initial state of its segment
   b+1 (the paper's M_T^(b) -> M_0^(b+1)), across optimizer steps; a row's state is re-initialised
@@ -35,8 +37,11 @@ import torch.nn.functional as F
 
 from con_bench.datasets import load_trajectory, manifest_sha256, read_manifest
 from con_bench.models.encoders import encoder_for
+from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
+
+RecurrentState = RWKV7State | GruState  # what a recurrent model carries between segments
 
 
 @dataclass
@@ -182,7 +187,7 @@ def steps_for_budget(adapter: ModelAdapter, epochs: int, world: int, max_frames:
     return steps
 
 
-def carry_state(previous: RWKV7State, segments: list[Segment | None], memory_mode: str) -> RWKV7State:
+def carry_state(previous: RecurrentState, segments: list[Segment | None], memory_mode: str) -> RecurrentState:
     """The memory each row's next segment starts from (see the module docstring)."""
     if memory_mode == "stateless":
         return previous.reset_rows(torch.ones(len(segments), dtype=torch.bool))
@@ -221,8 +226,9 @@ class ModelAdapter:
 
 
 class RecurrentAdapter(ModelAdapter):
-    """StateLinFormer: rows read whole trajectories segment after segment; the RWKV state is carried
-    between a row's segments (stateful) or zeroed for each one (stateless)."""
+    """StateLinFormer and the GRU: rows read whole trajectories segment after segment; the recurrent
+    state (RWKV's, the GRU's) is carried between a row's segments (stateful) or zeroed for each one
+    (stateless)."""
 
     memory_modes = ("stateful", "stateless")
 
@@ -244,10 +250,10 @@ class RecurrentAdapter(ModelAdapter):
         return logits
 
     def memory(self):
-        return tuple(t.cpu() for t in (self.state.time_shift, self.state.wkv, self.state.channel_shift))
+        return tuple(getattr(self.state, f.name).cpu() for f in fields(self.state))
 
     def load_memory(self, saved, device):
-        self.state = RWKV7State(*(t.to(device) for t in saved))
+        self.state = type(self.state)(*(t.to(device) for t in saved))
 
 
 class WindowAdapter(ModelAdapter):
@@ -274,7 +280,11 @@ class WindowAdapter(ModelAdapter):
         return model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
 
 
-ADAPTERS: dict[str, type[ModelAdapter]] = {"statelinformer": RecurrentAdapter, "spoc": WindowAdapter}
+ADAPTERS: dict[str, type[ModelAdapter]] = {
+    "statelinformer": RecurrentAdapter,
+    "spoc": WindowAdapter,
+    "gru": RecurrentAdapter,
+}
 
 
 # -- data -------------------------------------------------------------------------------------------

@@ -110,6 +110,17 @@ def test_stateful_carries_each_rows_state_and_resets_only_new_trajectories():
     assert stateless.wkv.abs().sum() == 0 and stateless.channel_shift.abs().sum() == 0
 
 
+def test_the_gru_carries_its_hidden_state_like_the_rwkv_state():
+    from con_bench.models.gru import GruState
+
+    state = GruState(torch.randn(2, 3, 8))
+    segments = [Segment(0, 64, 128, False), Segment(3, 0, 64, True), None]
+    out = carry_state(state, segments, "stateful")
+    torch.testing.assert_close(out.hidden[:, 0], state.hidden[:, 0])
+    assert out.hidden[:, 1:].abs().sum() == 0
+    assert carry_state(state, segments, "stateless").hidden.abs().sum() == 0
+
+
 def test_the_training_loop_hands_each_row_its_own_previous_state(dataset, tmp_path, monkeypatch):
     from con_bench.models.statelinformer import StateLinFormer
 
@@ -164,7 +175,7 @@ def test_loss_drops_on_a_tiny_dataset(dataset, tmp_path):
 
 
 def test_checkpoint_round_trips_to_an_agent_that_evaluate_runs(dataset, tmp_path):
-    for model, protocol in (("statelinformer", "stateful"), ("spoc", "stateless")):
+    for model, protocol in (("statelinformer", "stateful"), ("spoc", "stateless"), ("gru", "stateful")):
         out = tmp_path / model
         train(
             TrainConfig(
@@ -214,9 +225,9 @@ def test_a_changed_checkpoint_is_refused_by_its_agent_file(dataset, tmp_path):
         )
 
 
-@pytest.mark.parametrize("model", ["statelinformer", "spoc"])
+@pytest.mark.parametrize("model", ["statelinformer", "spoc", "gru"])
 def test_frames_budget_counts_labelled_frames_not_padding(dataset, tmp_path, model):
-    protocol = "stateful" if model == "statelinformer" else "stateless"
+    protocol = "stateless" if model == "spoc" else "stateful"
     config = TrainConfig(
         data=str(dataset),
         out=str(tmp_path / model),
@@ -233,9 +244,9 @@ def test_frames_budget_counts_labelled_frames_not_padding(dataset, tmp_path, mod
     assert summary["frames"] == frames[-1] >= 700 > frames[-2]  # stops at the first step past the budget
 
 
-@pytest.mark.parametrize("model", ["statelinformer", "spoc"])
+@pytest.mark.parametrize("model", ["statelinformer", "spoc", "gru"])
 def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, model):
-    protocol = "stateful" if model == "statelinformer" else "stateless"
+    protocol = "stateless" if model == "spoc" else "stateful"
     base = dict(
         data=str(dataset),
         model=model,
@@ -357,7 +368,7 @@ def short_task_dataset(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("kind", ["statelinformer", "spoc"])
+@pytest.mark.parametrize("kind", ["statelinformer", "spoc", "gru"])
 def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kind):
     """Replay a recorded trajectory in the env through the acting agent (its previous actions forced to
     the recorded behaviour actions) and through the trainer's batch builder: the inputs the model's
@@ -377,7 +388,8 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     env = gym.make(manifest["env_id"], **{**manifest["env_kwargs"], "privileged": False})
     encoder = encoder_for(recorded["images"].shape[1:], env.observation_space["goal"].n, env.action_space.n)
     torch.manual_seed(0)
-    model = build_model(kind, "small", encoder, d_model=64, **({"n_head": 4} if kind == "spoc" else {"head_size": 16}))
+    size = {"spoc": {"n_head": 4}, "statelinformer": {"head_size": 16}, "gru": {"hidden": 64}}[kind]
+    model = build_model(kind, "small", encoder, d_model=64, **size)
     model.eval()
     seen = []
 

@@ -1,9 +1,10 @@
 """Checkpoints and the one agent wrapper every trained model uses.
 
-A checkpoint is a ``torch.save`` dict: ``kind`` ("statelinformer" or "spoc"), ``config`` (the model
+A checkpoint is a ``torch.save`` dict: ``kind`` ("statelinformer", "spoc" or "gru"), ``config`` (the model
 config as a dict), ``state_dict``, and training metadata (memory mode, steps, frames, the data manifest's
 SHA-256). ``PolicyAgent`` turns any such model into a con-bench agent: it keeps one context per
-stream (StateLinFormer's RWKV state across the whole stream; SPOC's window, cleared at each task),
+stream (StateLinFormer's RWKV state and the GRU's hidden state across the whole stream; SPOC's window,
+cleared at each task),
 feeds back its previous action, and steps all streams of a worker at once through ``act_batch``.
 """
 
@@ -15,12 +16,13 @@ import numpy as np
 import torch
 
 from con_bench.agent_api import check_checkpoint_sha256
-from con_bench.models import spoc, statelinformer
+from con_bench.models import gru, spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 
 MODELS = {
     "statelinformer": (statelinformer.StateLinFormer, statelinformer.StateLinFormerConfig, statelinformer.preset),
     "spoc": (spoc.SpocPolicy, spoc.SpocConfig, spoc.preset),
+    "gru": (gru.GruNavigator, gru.GruConfig, gru.preset),
 }
 
 
