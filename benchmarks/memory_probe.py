@@ -48,7 +48,8 @@ def main() -> int:
 
     protocol = make_protocol("ConMaze-v0", split=args.split, n_envs=args.n_envs, steps=args.steps)
     for path in args.agents:
-        saved = args.out / f"{path.stem}.npz"
+        name = path.parent.name if path.stem == "agent" else path.stem  # a trainer's run folder holds agent.py
+        saved = args.out / f"{name}.npz"
         if saved.is_file():  # the recording is the slow part: keep it, recompute the figures
             recording = ProbeRecording.load(saved)
         else:
@@ -56,10 +57,10 @@ def main() -> int:
             agent = load_agent(path, agent_spec("ConMaze-v0", protocol)).agent
             recording = record_probe_run(agent, protocol.seeds(), protocol.steps, protocol.task_max_steps)
             recording.save(saved)
-            print(f"{path.stem}: recorded {len(recording.seen)} task starts in {time.perf_counter() - started:.0f} s")
+            print(f"{name}: recorded {len(recording.seen)} task starts in {time.perf_counter() - started:.0f} s")
         figures = probe_figures(recording)
-        report[path.stem] = {"protocol": protocol.to_dict(), **figures}
-        print_probe(path.stem, figures)
+        report[name] = {"protocol": protocol.to_dict(), **figures}
+        print_probe(name, figures)
 
     if args.labels:
         seeds = Protocol("ConMaze-v0", "train", args.labels, args.traj_len, 500, 0).seeds()

@@ -2,16 +2,17 @@
 
 Two analyses of ConMaze-v0 (they read its grid cells and headings):
 
-**State probes** (``record_probe_run`` then ``probe_figures``). A trained StateLinFormer agent runs
-held-out streams on a privileged env, seeing public info only, while a perfect-recall exploring
-expert watches the same stream. At every task start but a stream's first, the run keeps each layer's
-WKV memory state (the memory of the stream so far, before the agent sees the new goal's first step)
-and two facts about the new goal: whether its landmark was in view earlier in the stream ("seen"),
-and, for seen goals, where it lies relative to the agent (ahead, right, behind, left). A linear
-probe (ridge classifier) trained on the states of half the streams predicts each fact on the other
-half; its balanced accuracy is set against chance (0.5 for seen, 0.25 for direction) and the
-majority-class accuracy. At every step the run also keeps whether the agent's action equals the
-expert's, so agreement can be split between tasks whose goal was seen before and first visits.
+**State probes** (``record_probe_run`` then ``probe_figures``). A trained StateLinFormer (or GRU)
+agent runs held-out streams on a privileged env, seeing public info only, while a perfect-recall
+exploring expert watches the same stream. At every task start but a stream's first, the run keeps
+each layer's memory state (StateLinFormer's WKV state, the GRU's hidden state: the memory of the
+stream so far, before the agent sees the new goal's first step) and two facts about the new goal:
+whether its landmark was in view earlier in the stream ("seen"), and, for seen goals, where it lies
+relative to the agent (ahead, right, behind, left). A linear probe (ridge classifier) trained on the
+states of half the streams predicts each fact on the other half; its balanced accuracy is set
+against chance (0.5 for seen, 0.25 for direction) and the majority-class accuracy. At every step the
+run also keeps whether the agent's action equals the expert's, so agreement can be split between
+tasks whose goal was seen before and first visits.
 
 **Label memory** (``label_memory_needs``). The dataset's behaviour policy walks ``train`` mazes as
 in ``con-bench generate``; at each step the label (the perfect-recall explorer's action) is compared
@@ -71,8 +72,13 @@ class ProbeRecording:
             return cls(**{k: data[k] for k in data.files})
 
 
+def memory_rows(context):
+    """(L, B, ...): each layer's memory per stream: StateLinFormer's WKV state, the GRU's hidden state."""
+    return context.wkv if hasattr(context, "wkv") else context.hidden
+
+
 def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 500, progress=None) -> ProbeRecording:
-    """Run ``agent`` (a ``PolicyAgent`` over a StateLinFormer: it keeps ``context.wkv``) on ConMaze
+    """Run ``agent`` (a ``PolicyAgent`` over a StateLinFormer or a GRU) on ConMaze
     streams ``seeds`` in lockstep; what the probes and the agreement figures need."""
     envs = gym.make_vec(
         "ConMaze-v0",
@@ -100,7 +106,7 @@ def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 
                 goal = int(goals[b])
                 task_seen[b] = last_sighted[b, goal] >= 0
                 if info["stream_step"] > 0:
-                    states.append(agent.context.wkv[:, b].flatten(1).float().cpu().numpy())
+                    states.append(memory_rows(agent.context)[:, b].flatten(1).float().cpu().numpy())
                     stream.append(b)
                     seen.append(task_seen[b])
                     seen_ago.append(info["stream_step"] - last_sighted[b, goal] if task_seen[b] else -1)
@@ -127,7 +133,7 @@ def record_probe_run(agent, seeds: list[int], steps: int, task_max_steps: int = 
 
     run_streams(envs, seeds, act, steps)
     envs.close()
-    n_layers = agent.context.wkv.shape[0]
+    n_layers = memory_rows(agent.context).shape[0]
     return ProbeRecording(
         states=np.stack(states).astype(np.float32) if states else np.zeros((0, n_layers, 0), np.float32),
         stream=np.asarray(stream, dtype=np.int64),

@@ -20,7 +20,7 @@ from con_bench.memory_probe import (
     recency_bin,
     record_probe_run,
 )
-from con_bench.models import statelinformer
+from con_bench.models import gru, statelinformer
 from con_bench.models.policy import PolicyAgent
 from con_bench.streams import run_streams
 
@@ -93,14 +93,18 @@ def test_label_needs_count_every_step_once():
     assert needs["fraction_needing_more_than"]["0"] >= needs["fraction_needing_more_than"]["64"]
 
 
-def test_probe_figures_are_recomputed_from_a_saved_recording(tmp_path):
+@pytest.mark.parametrize("kind, state_size", [("statelinformer", 2 * 16 * 16), ("gru", 16)])
+def test_probe_figures_are_recomputed_from_a_saved_recording(tmp_path, kind, state_size):
     torch.manual_seed(0)
-    model = statelinformer.StateLinFormer(statelinformer.preset("small", d_model=32, n_layer=2, head_size=16)).eval()
-    agent = PolicyAgent(model, "tiny")
+    if kind == "statelinformer":
+        model = statelinformer.StateLinFormer(statelinformer.preset("small", d_model=32, n_layer=2, head_size=16))
+    else:
+        model = gru.GruNavigator(gru.preset("small", d_model=32, hidden=16, n_layer=2))
+    agent = PolicyAgent(model.eval(), "tiny")
     seeds = [3000000 + i for i in range(4)]
     recording = record_probe_run(agent, seeds, steps=400, task_max_steps=60)
     n = len(recording.seen)
-    assert n > 0 and recording.states.shape == (n, 2, 2 * 16 * 16)
+    assert n > 0 and recording.states.shape == (n, 2, state_size)
     assert len(recording.step_agrees) == 4 * 400
     assert set(recording.stream.tolist()) <= set(range(4))
     assert ((recording.direction >= 0) == recording.seen).all()
