@@ -491,6 +491,16 @@ class RLAgent:
         probabilities = distribution.distribution.probs
         return np.array([int(torch.multinomial(p, 1, generator=g)) for p, g in zip(probabilities, self.generators)])
 
+    def forget(self, streams: list[int]) -> None:
+        """Wipe the LSTM state of ``streams`` back to a fresh stream's (con_bench.forgetting); PPO has
+        no memory to wipe. The streams' random draws carry on."""
+        if self.lstm_states is None or not len(streams):
+            return
+        rows = list(streams)
+        self.lstm_states = tuple(state.clone() for state in self.lstm_states)
+        for state in self.lstm_states:
+            state[:, rows] = 0.0
+
     def act(self, observation: dict, info: dict) -> int:
         batched = {k: np.asarray(v)[None] for k, v in observation.items()}
         return int(self.act_batch(batched, [info])[0])

@@ -159,3 +159,20 @@ def test_a_run_with_forgetting_cannot_be_submitted_or_resumed_as_another_run(tmp
         con_bench.evaluate_agent(AGENTS / "random_agent.py", "ConMaze-v0", n_envs=1, steps=50, out_dir=out)
     assert main(["evaluate", str(AGENTS / "random_agent.py"), "--forget-every", "0", "--out", str(tmp_path / "x")]) == 2
     assert "forget every must be a whole number of steps >= 1" in capsys.readouterr().err
+
+
+def test_the_recurrent_ppo_agent_forgets_one_streams_lstm_state():
+    from con_bench.agent_api import load_agent
+    from con_bench.api import make_spec
+
+    agent = load_agent(AGENTS / "recurrent_ppo.py", make_spec("ConMaze-v0")).agent
+    agent.reset(seeds=[1, 2])
+    rng = np.random.default_rng(0)
+    observations = {"image": rng.integers(0, 256, (2, 64, 64, 3), dtype=np.uint8), "goal": np.array([0, 3])}
+    for _ in range(3):
+        agent.act_batch(observations, [{}, {}])
+    before = [state.clone() for state in agent.lstm_states]
+    agent.forget([1])
+    for old, new in zip(before, agent.lstm_states):
+        assert torch.equal(new[:, 0], old[:, 0]) and old[:, 1].abs().sum() > 0
+        assert new[:, 1].abs().sum() == 0
