@@ -125,22 +125,16 @@ def plot(rows: list[dict], every: list[int], path: Path) -> None:
             lows = [r[metric]["ci"][0] if r[metric].get("ci") else v for r, v in zip(periodic, values)]
             highs = [r[metric]["ci"][1] if r[metric].get("ci") else v for r, v in zip(periodic, values)]
             ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.15, linewidth=0)
+            references = {KEPT: ("--", "never wiped"), TASK_START: (":", "wiped at task starts")}
             for r in mine:
-                if r["forget"] == KEPT:
+                if r["forget"] in references:
+                    style, what = references[r["forget"]]
                     ax.axhline(
                         r[metric]["value"],
                         color=line.get_color(),
-                        linestyle="--",
+                        linestyle=style,
                         linewidth=1,
-                        label=f"{agent}: never wiped",
-                    )
-                elif r["forget"] == TASK_START:
-                    ax.axhline(
-                        r[metric]["value"],
-                        color=line.get_color(),
-                        linestyle=":",
-                        linewidth=1,
-                        label=f"{agent}: wiped at task starts",
+                        label=f"{agent}: {what}",
                     )
         ax.set_xscale("log")
         ax.set_xticks(every, [str(n) for n in every])
