@@ -289,14 +289,18 @@ ADAPTERS: dict[str, type[ModelAdapter]] = {
 
 # -- data -------------------------------------------------------------------------------------------
 class TrajectoryStore:
-    """Loads trajectories on demand and keeps the few that batch rows are reading."""
+    """Loads trajectories on demand and keeps the few that batch rows are reading: the least recently
+    read goes first, so a cache of one trajectory per row (plus a spare) never drops one still being
+    read. Whole ConRoom trajectories are large (2000 frames of 394x224: 530 MB), so it stays that small."""
 
     def __init__(self, directory: Path, records: list[dict], capacity: int):
         self.directory, self.records, self.capacity = directory, records, capacity
         self._cache: dict[int, dict] = {}
 
     def get(self, index: int) -> dict:
-        if index not in self._cache:
+        if index in self._cache:
+            self._cache[index] = self._cache.pop(index)  # now the most recently read
+        else:
             if len(self._cache) >= self.capacity:
                 self._cache.pop(next(iter(self._cache)))
             data = load_trajectory(self.directory, self.records[index])
@@ -448,7 +452,7 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     if not records:
         raise ValueError(f"dataset {data_dir} holds no trajectories")
     data_hash = manifest_sha256(data_dir)
-    store = TrajectoryStore(data_dir, records, capacity=2 * config.batch_size + 2)
+    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2)
     first = store.get(0)
     lengths = [r["length"] for r in records]
     adapter = ADAPTERS[config.model](

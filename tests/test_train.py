@@ -110,6 +110,22 @@ def test_stateful_carries_each_rows_state_and_resets_only_new_trajectories():
     assert stateless.wkv.abs().sum() == 0 and stateless.channel_shift.abs().sum() == 0
 
 
+def test_the_trajectory_store_drops_the_least_recently_read_trajectory(dataset, monkeypatch):
+    import con_bench.train as train_module
+    from con_bench.datasets import read_manifest
+    from con_bench.train import TrajectoryStore
+
+    loads = []
+    original = train_module.load_trajectory
+    monkeypatch.setattr(train_module, "load_trajectory", lambda d, r: loads.append(r["index"]) or original(d, r))
+    records = read_manifest(dataset)["trajectories"]
+    store = TrajectoryStore(dataset, records, capacity=2)
+    for index in (0, 1, 0, 2, 0, 1):
+        assert len(store.get(index)["behaviour_actions"]) == records[index]["length"]
+    # 0 was read again before 2 came, so 1 went; then 1 comes back in place of 2, never 0.
+    assert loads == [records[i]["index"] for i in (0, 1, 2, 1)]
+
+
 def test_the_gru_carries_its_hidden_state_like_the_rwkv_state():
     from con_bench.models.gru import GruState
 
