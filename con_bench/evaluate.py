@@ -158,7 +158,7 @@ class GuardedAgent:
         self.loaded, self.limit, self.action_space = loaded, limit, action_space
         self.seeds = list(seeds)
         self.where = seeds[0] if len(seeds) == 1 and not loaded.batched else self.seeds
-        self.forget = forget if forget is not None and forget.active else None
+        self.forget = forget  # AgentRunner passes None for a schedule that wipes nothing
 
     def _wipe(self, step: int, infos: list[dict]) -> None:
         due = streams_due(self.forget, infos)
