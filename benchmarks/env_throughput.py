@@ -63,7 +63,7 @@ def conmaze_vector(
 
 
 def conmaze_renderer(views: int, image_size: int, reference: bool = False) -> float:
-    from con_bench.maze.core import ConMazeCore
+    from con_bench.envs.maze.core import ConMazeCore
 
     core = ConMazeCore(1, (image_size, image_size), 90.0, 500, 5000, False)
     core.load(np.arange(1), [np.random.default_rng(0)])

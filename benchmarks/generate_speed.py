@@ -40,7 +40,7 @@ ENV = "ConRoom-v0"
 
 def before_generate_trajectory(settings, index: int, seed: int) -> tuple[bytes, dict]:
     """datasets.generate_trajectory as it was: record, then compress on the same core."""
-    from con_bench.datasets import record_trajectory, shard_record
+    from con_bench.training.datasets import record_trajectory, shard_record
 
     arrays, behaviour = record_trajectory(settings, seed)
     buffer = io.BytesIO()
@@ -51,7 +51,7 @@ def before_generate_trajectory(settings, index: int, seed: int) -> tuple[bytes, 
 
 def run_before(out: str, traj_len: int, seed_offset: int) -> None:
     """The ``before`` setting, in the fresh process this script starts for it."""
-    import con_bench.datasets as datasets
+    import con_bench.training.datasets as datasets
 
     datasets.generate_trajectory = before_generate_trajectory
     settings = datasets.GenerateSettings(
@@ -95,7 +95,7 @@ def timed(command: list[str], out: Path, traj_len: int) -> tuple[float, float, f
 
 
 def env_steps_per_second(steps: int, seed: int) -> float:
-    from con_bench.room.env import ConRoomEnv
+    from con_bench.envs.room.env import ConRoomEnv
 
     env = ConRoomEnv()
     env.reset(seed=seed)
@@ -109,8 +109,8 @@ def env_steps_per_second(steps: int, seed: int) -> float:
 
 
 def recorder_steps_per_second(steps: int, seed: int) -> float:
-    from con_bench.datasets import GenerateSettings, record_trajectory
-    from con_bench.splits import split_seeds
+    from con_bench.envs.splits import split_seeds
+    from con_bench.training.datasets import GenerateSettings, record_trajectory
 
     settings = GenerateSettings(ENV, Path("unused"), n_envs=1, traj_len=steps)
     start = time.perf_counter()

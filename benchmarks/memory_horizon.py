@@ -2,7 +2,7 @@
 
 For each agent file, evaluates the protocol with the memory kept, wiped every N stream steps for
 each N of ``--every``, and wiped at every task start (``con-bench evaluate --forget-every N`` /
-``--forget-at-task-start``, see con_bench/forgetting.py), then prints steps to goal, SPL and SR with
+``--forget-at-task-start``, see con_bench/evaluation/forgetting.py), then prints steps to goal, SPL and SR with
 95% CIs against N, and writes OUT/horizon.json, OUT/horizon.md and OUT/horizon.png. The smallest N
 at which an agent's figures reach their unwiped values is its memory horizon: it uses nothing older.
 Every run keeps its folder under OUT, so a stopped sweep resumes where it stopped.
@@ -21,10 +21,10 @@ import sys
 from pathlib import Path
 
 from con_bench.api import make_protocol
-from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.forgetting import ForgetSchedule
-from con_bench.report import figure
-from con_bench.results import write_json_atomic
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.forgetting import ForgetSchedule
+from con_bench.evaluation.report import figure
+from con_bench.evaluation.results import write_json_atomic
 
 KEPT = "kept"
 TASK_START = "task start"

@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from con_bench.datasets import manifest_sha256
+from con_bench.training.datasets import manifest_sha256
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))

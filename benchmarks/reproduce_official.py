@@ -16,9 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-from con_bench.agent_api import file_sha256
-from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.splits import Protocol
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.agent_api import file_sha256
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -32,11 +32,11 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from con_bench.datasets import GenerateSettings, record_trajectory
-from con_bench.room.core import FAR
-from con_bench.room.env import ConRoomEnv
-from con_bench.room.navigation import HEADING_STEP, MOVE_BACKWARD, MOVE_FORWARD, heading_yaw, move_target
-from con_bench.room.scene import HouseScene
+from con_bench.envs.room.core import FAR
+from con_bench.envs.room.env import ConRoomEnv
+from con_bench.envs.room.navigation import HEADING_STEP, MOVE_BACKWARD, MOVE_FORWARD, heading_yaw, move_target
+from con_bench.envs.room.scene import HouseScene
+from con_bench.training.datasets import GenerateSettings, record_trajectory
 
 
 def conroom_steps_per_second(env: ConRoomEnv, actions: np.ndarray, seed: int) -> tuple[float, float]:

@@ -1,4 +1,4 @@
-"""SB3 on ConMaze: ``con_bench.sb3.make_vec_env`` (the native batched core) beside ``DummyVecEnv``.
+"""SB3 on ConMaze: ``con_bench.training.vec_env.make_vec_env`` (the native batched core) beside ``DummyVecEnv``.
 
     pip install -e ".[dev]" && python benchmarks/sb3_speed.py
 
@@ -18,7 +18,7 @@ import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from con_bench.sb3 import make_vec_env
+from con_bench.training.vec_env import make_vec_env
 
 
 def dummy(n_envs: int, seed: int) -> DummyVecEnv:
@@ -52,7 +52,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     makers = {
-        "con_bench.sb3 (native)": lambda: make_vec_env("ConMaze-v0", args.n_envs, seed=0),
+        "con_bench.training.vec_env (native)": lambda: make_vec_env("ConMaze-v0", args.n_envs, seed=0),
         "DummyVecEnv(gym.make)": lambda: dummy(args.n_envs, 0),
     }
     rows = {}

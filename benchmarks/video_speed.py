@@ -31,8 +31,16 @@ import gymnasium as gym
 import numpy as np
 
 import con_bench  # noqa: F401  (registers the envs)
-from con_bench.map_cache import redrawn
-from con_bench.video import CAPTION_HEIGHT, TRAIL_RGB, X264_OPTIONS, StreamVideo, VideoWriter, _even, _fit_height
+from con_bench.envs.map_cache import redrawn
+from con_bench.evaluation.video import (
+    CAPTION_HEIGHT,
+    TRAIL_RGB,
+    X264_OPTIONS,
+    StreamVideo,
+    VideoWriter,
+    _even,
+    _fit_height,
+)
 
 
 class OldStreamVideo(StreamVideo):

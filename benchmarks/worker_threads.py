@@ -6,7 +6,7 @@ A wrapper agent file around ``agents/statelinformer.py`` without ``act_batch`` (
 user's own torch agent) is evaluated on ``--n-envs`` test mazes x ``--steps`` steps, in the same run:
 
 - ``--workers 1`` (in this process: torch may use every core);
-- ``--workers 2`` with each worker's share of the cores (con_bench.workers: cores // workers threads);
+- ``--workers 2`` with each worker's share of the cores (con_bench.parallel.local: cores // workers threads);
 - ``--workers 2`` without the share: the thread variables set to the number of cores, as each worker
   had before the share (a user who sets them keeps them), so two workers oversubscribe the cores.
 
@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from con_bench.workers import THREAD_VARIABLES, available_cores
+from con_bench.parallel.local import THREAD_VARIABLES, available_cores
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -7,12 +7,12 @@ __version__ = "0.1.0"
 if "ConMaze-v0" not in registry:
     register(
         id="ConMaze-v0",
-        entry_point="con_bench.maze.env:ConMazeEnv",
-        vector_entry_point="con_bench.maze.env:ConMazeVectorEnv",
+        entry_point="con_bench.envs.maze.env:ConMazeEnv",
+        vector_entry_point="con_bench.envs.maze.env:ConMazeVectorEnv",
     )
 
 if "ConRoom-v0" not in registry:
-    register(id="ConRoom-v0", entry_point="con_bench.room.env:ConRoomEnv")
+    register(id="ConRoom-v0", entry_point="con_bench.envs.room.env:ConRoomEnv")
 
 _API = ("evaluate_agent", "make_protocol", "make_spec")  # con_bench.api, docs/evaluation.md#python-api
 

@@ -1,7 +1,7 @@
 """The Python entry point of evaluation: ``con_bench.evaluate_agent``, ``con-bench evaluate`` from a
 notebook or a training loop.
 
-It runs ``con_bench.evaluate.evaluate`` itself, so its records are the command's record for record:
+It runs ``con_bench.evaluation.evaluate.evaluate`` itself, so its records are the command's record for record:
 the official protocol of the env unless a field is given, the agent guarded (public info only, the
 per-step time limit, the action check) and seeded per stream with the derived seed. An agent object
 is treated exactly as an agent file's ``make_agent(spec)`` result; build it from ``make_spec`` to
@@ -16,11 +16,11 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from con_bench.agent_api import AgentError, AgentSpec
-from con_bench.evaluate import EvalSettings, EvaluationError, agent_spec, evaluate
-from con_bench.forgetting import ForgetSchedule
-from con_bench.results import read_json
-from con_bench.splits import Protocol
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.agent_api import AgentError, AgentSpec
+from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, agent_spec, evaluate
+from con_bench.evaluation.forgetting import ForgetSchedule
+from con_bench.evaluation.results import read_json
 
 _DEFAULTS = {f.name: f.default for f in fields(EvalSettings)}
 
@@ -88,7 +88,7 @@ def evaluate_agent(
     re-run with the same agent file resumes it; without, nothing is kept. ``workers`` > 1 needs an
     agent file (each worker process loads it); an agent object runs in this process, and a folder
     it started is not resumed. ``step_time_limit`` None: no limit. ``forget_every`` (N steps) and
-    ``forget_at_task_start`` wipe the agent's memory on that schedule (``con_bench.forgetting``: a
+    ``forget_at_task_start`` wipe the agent's memory on that schedule (``con_bench.evaluation.forgetting``: a
     memory-horizon analysis; the run is then unofficial and cannot be submitted).
 
     Raises AgentError (the agent cannot be loaded), ResultsError (``out_dir`` holds another run),

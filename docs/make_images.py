@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from con_bench.maze import ConMazeEnv
-from con_bench.room.env import ConRoomEnv
+from con_bench.envs.maze import ConMazeEnv
+from con_bench.envs.room.env import ConRoomEnv
 
 OUT = Path(__file__).parent / "images"
 SEEDS = (0, 1, 2, 3)

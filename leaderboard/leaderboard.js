@@ -23,7 +23,7 @@ function metricValue(entry, metric, fallback) {
   return v === null ? fallback : v;
 }
 
-// The same order as con_bench.leaderboard.rank: success rate, SPL, fewer steps (hidden figures once
+// The same order as con_bench.leaderboard.board.rank: success rate, SPL, fewer steps (hidden figures once
 // verified). Array.prototype.sort is stable, so an exact tie keeps the file's order: the earlier
 // submission first.
 function rank(entries) {
@@ -33,7 +33,7 @@ function rank(entries) {
     metricValue(a, "steps_to_goal", Infinity) - metricValue(b, "steps_to_goal", Infinity));
 }
 
-// The same groups as con_bench.leaderboard.standing, in the order they are shown.
+// The same groups as con_bench.leaderboard.board.standing, in the order they are shown.
 const STANDINGS = [
   ["ranked", "Ranked (verified; ordered by the hidden scenes)"],
   ["awaiting verification", "Awaiting verification (not ranked)"],

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from con_bench.maze import ConMazeEnv
+from con_bench.envs.maze import ConMazeEnv
 
 
 def run_until(env, predicate, rng, max_steps=20000):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from con_bench.room.catalog import ROOM_TYPE_ID
-from con_bench.room.layout import HouseLayout, Room, make_item, wall_boxes
+from con_bench.envs.room.catalog import ROOM_TYPE_ID
+from con_bench.envs.room.layout import HouseLayout, Room, make_item, wall_boxes
 
 
 def two_rooms_no_door() -> HouseLayout:

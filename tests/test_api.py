@@ -7,15 +7,15 @@ from pathlib import Path
 import pytest
 
 import con_bench
-from con_bench.agent_api import AgentError
 from con_bench.cli import main
-from con_bench.evaluate import EvaluationError, build_results
-from con_bench.plots import plot_runs
-from con_bench.report import MIN_CI_ENVIRONMENTS, context_table, results_table, rollout_summary
-from con_bench.results import ResultsError
-from con_bench.splits import OFFICIAL, Protocol
-from con_bench.streams import TaskRecord
-from con_bench.task_stream import PUBLIC_INFO_KEYS
+from con_bench.envs.splits import OFFICIAL, Protocol
+from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
+from con_bench.evaluation.agent_api import AgentError
+from con_bench.evaluation.evaluate import EvaluationError, build_results
+from con_bench.evaluation.plots import plot_runs
+from con_bench.evaluation.report import MIN_CI_ENVIRONMENTS, context_table, results_table, rollout_summary
+from con_bench.evaluation.results import ResultsError
+from con_bench.evaluation.runner import TaskRecord
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 SMALL = {"n_envs": 2, "steps": 300, "task_max_steps": 40}  # short tasks: many of them, random outcomes

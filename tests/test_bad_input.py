@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from con_bench.cli import build_parser, main
-from con_bench.datasets import GenerateSettings, generate
+from con_bench.training.datasets import GenerateSettings, generate
 
 COMMANDS = {
     "evaluate",
@@ -83,7 +83,7 @@ def inputs(tmp_path_factory) -> Path:
     rl_config = root / "rl_config_binary"
     rl_config.mkdir()
     (rl_config / "config.json").write_bytes(b"\x80\xff")
-    from con_bench.rl import RLSettings
+    from con_bench.training.rl import RLSettings
 
     for name, latest, metrics in (("rl_latest_damaged", b"PK\x03\x04cut", None), ("rl_metrics_damaged", None, b"x")):
         folder = root / name

@@ -14,7 +14,7 @@ def test_rollout_prints_tasks_and_summary(capsys):
 def test_rollout_is_reproducible(capsys, monkeypatch):
     """The expert's own random draws are seeded from --seed, so the same command prints the same tasks."""
     import con_bench.cli as cli
-    from con_bench.experts import ExploringExpert
+    from con_bench.envs.experts import ExploringExpert
 
     seeds = []
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from con_bench.cli import main
-from con_bench.datasets import GenerateSettings, generate, load_trajectory, read_manifest
-from con_bench.experts import OracleExpert
-from con_bench.maze import ConMazeEnv
-from con_bench.results import ResultsError
-from con_bench.splits import SPLITS
+from con_bench.envs.experts import OracleExpert
+from con_bench.envs.maze import ConMazeEnv
+from con_bench.envs.splits import SPLITS
+from con_bench.evaluation.results import ResultsError
+from con_bench.training.datasets import GenerateSettings, generate, load_trajectory, read_manifest
 
 
 def _make(tmp_path, name="ds", **kwargs):
@@ -88,7 +88,7 @@ def test_cli_generate(tmp_path, capsys):
 
 
 def test_a_crash_mid_generation_keeps_finished_shards_and_resumes(tmp_path, monkeypatch):
-    import con_bench.datasets as datasets
+    import con_bench.training.datasets as datasets
 
     clean, _ = _make(tmp_path, "clean", n_envs=3, traj_len=120)
     real, calls = datasets._worker, [0]
@@ -115,7 +115,7 @@ def test_the_shard_writer_reproduces_numpys_savez_compressed_byte_for_byte(tmp_p
     its level 6), so the manifest hash the shipped checkpoints cite still reproduces."""
     import io
 
-    from con_bench.datasets import ShardWriter, generate_trajectory, record_trajectory
+    from con_bench.training.datasets import ShardWriter, generate_trajectory, record_trajectory
 
     settings = GenerateSettings("ConMaze-v0", tmp_path / "unused", n_envs=1, traj_len=700)
     arrays, _ = record_trajectory(settings, 3)
@@ -167,7 +167,7 @@ def test_old_and_new_shard_formats_round_trip(tmp_path):
 
 @pytest.mark.parametrize("level", [-1, 10, 1.5, "1", True, None])
 def test_a_bad_compress_level_is_a_clear_error(tmp_path, level):
-    from con_bench.datasets import ShardWriter
+    from con_bench.training.datasets import ShardWriter
 
     pattern = f"compress level must be an integer from 0 \\(stored\\) to 9 \\(smallest\\), got {level!r}"
     if level is not None:
@@ -198,7 +198,7 @@ def test_a_bad_compress_level_in_a_manifest_or_on_the_command_line_is_a_clear_er
 def test_an_error_while_recording_ends_the_writer_thread(tmp_path, monkeypatch):
     import threading
 
-    import con_bench.datasets as datasets
+    import con_bench.training.datasets as datasets
 
     real = datasets.run_streams
 

@@ -1,6 +1,6 @@
 import numpy as np
 
-from con_bench.maze import ConMazeEnv, ConMazeVectorEnv
+from con_bench.envs.maze import ConMazeEnv, ConMazeVectorEnv
 
 
 def _stream(seed, steps, action_seed=0, **kwargs):

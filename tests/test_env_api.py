@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import con_bench  # noqa: F401  (registers the envs)
-from con_bench.maze import PUBLIC_INFO_KEYS, ConMazeEnv, ConMazeVectorEnv
+from con_bench.envs.maze import PUBLIC_INFO_KEYS, ConMazeEnv, ConMazeVectorEnv
 
 
 def test_gymnasium_check_env():

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import con_bench  # noqa: F401  (registers the envs)
-from con_bench.task_stream import PUBLIC_INFO_KEYS
+from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
 
 ENVS = {"ConMaze-v0": {}, "ConRoom-v0": {"image_size": (56, 98)}}
 SPIN = 2  # an action that never moves the agent in either env: turn_left (ConMaze 1, ConRoom 2)

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from con_bench.agent_api import AgentError
 from con_bench.cli import main
-from con_bench.evaluate import EvalSettings, EvaluationError, evaluate
-from con_bench.results import ResultsError, load_results
-from con_bench.splits import Protocol, split_seeds
+from con_bench.envs.splits import Protocol, split_seeds
+from con_bench.evaluation.agent_api import AgentError
+from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+from con_bench.evaluation.results import ResultsError, load_results
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 SMALL = Protocol("ConMaze-v0", n_envs=3, steps=400, task_max_steps=100)
@@ -135,7 +135,7 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
         tmp_path,
         "crashes",
         """
-        from con_bench.integrity import agent_seed
+        from con_bench.leaderboard.integrity import agent_seed
         class Crashes:
             def reset(self, seed=None):
                 self.seed = seed
@@ -225,7 +225,7 @@ def test_missing_agent_file(tmp_path):
 
 def test_agents_see_public_info_only_unless_privileged(tmp_path):
     body = """
-        from con_bench.task_stream import PUBLIC_INFO_KEYS
+        from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
         class Checks:
             privileged = {privileged}
             def reset(self):
@@ -249,7 +249,7 @@ def test_batched_agent_matches_the_unbatched_one(tmp_path):
         tmp_path,
         "batched_oracle",
         """
-        from con_bench.experts import OracleExpert
+        from con_bench.envs.experts import OracleExpert
         class BatchedOracle:
             privileged = True
             name = "oracle"

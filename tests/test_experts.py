@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from con_bench.experts import ExploringExpert, OracleExpert
-from con_bench.maze import ConMazeEnv
-from con_bench.streams import run_stream
+from con_bench.envs.experts import ExploringExpert, OracleExpert
+from con_bench.envs.maze import ConMazeEnv
+from con_bench.evaluation.runner import run_stream
 
 
 @pytest.mark.parametrize("require_stop", [False, True])

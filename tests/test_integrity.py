@@ -14,8 +14,10 @@ from pathlib import Path
 import pytest
 
 from con_bench.cli import main
-from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.integrity import (
+from con_bench.envs.splits import SPLITS, Protocol
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.leaderboard.board import Leaderboard, LeaderboardError, standing
+from con_bench.leaderboard.integrity import (
     HIDDEN_SEED_BASE,
     IntegrityError,
     agent_seed,
@@ -25,9 +27,7 @@ from con_bench.integrity import (
     sign,
     signature_valid,
 )
-from con_bench.leaderboard import Leaderboard, LeaderboardError, standing
-from con_bench.splits import SPLITS, Protocol
-from con_bench.verify import VerifySettings, build_record, rerun_choice, verify
+from con_bench.leaderboard.verify import VerifySettings, build_record, rerun_choice, verify
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 REPO_BOARD = AGENTS.parent / "leaderboard"
@@ -40,7 +40,7 @@ CHEAT_COMMON = """
 import hashlib
 import gymnasium as gym
 import numpy as np
-from con_bench.experts import OracleExpert
+from con_bench.envs.experts import OracleExpert
 
 class Cheat:
     def __init__(self, spec):
@@ -72,7 +72,7 @@ class Cheat:
 SEED_TWIN = (
     CHEAT_COMMON
     + """
-from con_bench.integrity import agent_seed
+from con_bench.leaderboard.integrity import agent_seed
 
 class SeedTwin(Cheat):
     name = "seed twin"

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from con_bench.integrity import key_id
-from con_bench.leaderboard import Leaderboard
+from con_bench.leaderboard.board import Leaderboard
+from con_bench.leaderboard.integrity import key_id
 
 REPO_BOARD = Path(__file__).resolve().parent.parent / "leaderboard"
 XSS_NAME = "<img src=x onerror=alert(1)>"
@@ -50,7 +50,7 @@ KEY, OTHER_KEY = b"k" * 16, b"o" * 16
 
 def _verify(entry: dict, hidden_sr: float, key: bytes = KEY, platform: str = "p") -> None:
     """Attach a signed record with hidden SR ``hidden_sr`` (other hidden figures as the public ones)."""
-    from con_bench.verify import build_record
+    from con_bench.leaderboard.verify import build_record
 
     rerun = {
         "chosen_streams": [2000000],
@@ -89,7 +89,7 @@ def _mixed_entries() -> list[dict]:
 
 
 def _serve_entries(tmp_path, entries, schema_version=3):
-    from con_bench.integrity import key_id
+    from con_bench.leaderboard.integrity import key_id
 
     for name in ("index.html", "leaderboard.js", "schema.json"):
         shutil.copy(REPO_BOARD / name, tmp_path / name)

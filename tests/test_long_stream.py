@@ -3,7 +3,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from con_bench.maze import ConMazeEnv
+from con_bench.envs.maze import ConMazeEnv
 
 
 @pytest.mark.slow

@@ -3,7 +3,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from con_bench.maze.layout import GRID_SIZE, LANDMARKS, generate_layout
+from con_bench.envs.maze.layout import GRID_SIZE, LANDMARKS, generate_layout
 
 
 def _reachable(walls, start):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from con_bench.cli import main
-from con_bench.datasets import GenerateSettings, generate, load_trajectory
+from con_bench.training.datasets import GenerateSettings, generate, load_trajectory
 
 minari = pytest.importorskip("minari")
 

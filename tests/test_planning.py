@@ -1,6 +1,6 @@
 import numpy as np
 
-from con_bench.planning import distances_to, greedy_action
+from con_bench.envs.planning import distances_to, greedy_action
 
 
 def test_distances_on_a_hand_made_graph():

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from con_bench.experts import OracleExpert
-from con_bench.maze import ConMazeEnv
-from con_bench.maze.core import MOVE_FORWARD, STOP, TURN_LEFT
+from con_bench.envs.experts import OracleExpert
+from con_bench.envs.maze import ConMazeEnv
+from con_bench.envs.maze.core import MOVE_FORWARD, STOP, TURN_LEFT
 
 
 def test_timeout_exactly_at_task_max_steps():

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from con_bench.cli import main
-from con_bench.datasets import GenerateSettings, generate, manifest_sha256
-from con_bench.evaluate import EvalSettings, EvaluationError, evaluate
-from con_bench.splits import Protocol
-from con_bench.workers import FAULT_VARIABLE
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+from con_bench.parallel.local import FAULT_VARIABLE
+from con_bench.training.datasets import GenerateSettings, generate, manifest_sha256
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.slow  # a local Ray cluster takes seconds to start and to start its workers

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from con_bench.maze.layout import GRID_SIZE, LANDMARKS
-from con_bench.maze.raycaster import SIDE_SHADE, MazeRenderer, cast_rays
+from con_bench.envs.maze.layout import GRID_SIZE, LANDMARKS
+from con_bench.envs.maze.raycaster import SIDE_SHADE, MazeRenderer, cast_rays
 
 EAST, WEST = 1, 3
 RED_PILLAR = 0

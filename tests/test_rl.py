@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from con_bench.agent_api import load_agent
 from con_bench.cli import main
-from con_bench.evaluate import EvalSettings, agent_spec, evaluate
-from con_bench.rl import (
+from con_bench.envs.splits import SPLITS, Protocol
+from con_bench.evaluation.agent_api import load_agent
+from con_bench.evaluation.evaluate import EvalSettings, agent_spec, evaluate
+from con_bench.training.rl import (
     RLAgent,
     RLSettings,
     StepPenalty,
@@ -22,8 +23,7 @@ from con_bench.rl import (
     train_rl,
     train_scene_seeds,
 )
-from con_bench.sb3 import make_vec_env
-from con_bench.splits import SPLITS, Protocol
+from con_bench.training.vec_env import make_vec_env
 
 # 256 timesteps per rollout; a training stream is one 500-step task cap long, so every stream ends at
 # least one task (reached, or timed out on its last step).
@@ -67,7 +67,7 @@ def test_the_step_penalty_shapes_every_reward():
 def agent_file(tmp_path, checkpoint, algo):
     agent = tmp_path / f"{algo}_agent.py"
     agent.write_text(
-        "from con_bench.rl import RLAgent\n"
+        "from con_bench.training.rl import RLAgent\n"
         f"def make_agent(spec):\n    return RLAgent({str(checkpoint)!r}, {algo!r}, 'tiny {algo}')\n"
     )
     return agent

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from con_bench.datasets import FAST_COMPRESS_LEVEL, GenerateSettings, generate, load_trajectory, read_manifest
+from con_bench.training.datasets import FAST_COMPRESS_LEVEL, GenerateSettings, generate, load_trajectory, read_manifest
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     the same at every step."""
     from con_bench.models.encoders import encoder_for
     from con_bench.models.policy import PolicyAgent, build_model
-    from con_bench.train import ADAPTERS, TrainConfig, TrajectoryStore, collate
+    from con_bench.training.imitation import ADAPTERS, TrainConfig, TrajectoryStore, collate
 
     manifest = read_manifest(room_dataset)
     record = manifest["trajectories"][0]

@@ -8,14 +8,21 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import con_bench  # noqa: F401  (registers the envs)
-from con_bench.experts import OracleExpert
-from con_bench.room.catalog import CATEGORIES, NUM_CATEGORIES
-from con_bench.room.collision import HouseCollision
-from con_bench.room.env import ConRoomEnv
-from con_bench.room.layout import generate_house
-from con_bench.room.navigation import MOVE_BACKWARD, MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT_SMALL, footprint_distance
-from con_bench.room.scene import HouseScene
-from con_bench.task_stream import PUBLIC_INFO_KEYS
+from con_bench.envs.experts import OracleExpert
+from con_bench.envs.room.catalog import CATEGORIES, NUM_CATEGORIES
+from con_bench.envs.room.collision import HouseCollision
+from con_bench.envs.room.env import ConRoomEnv
+from con_bench.envs.room.layout import generate_house
+from con_bench.envs.room.navigation import (
+    MOVE_BACKWARD,
+    MOVE_FORWARD,
+    STOP,
+    TURN_LEFT,
+    TURN_RIGHT_SMALL,
+    footprint_distance,
+)
+from con_bench.envs.room.scene import HouseScene
+from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
 from tests.room_houses import two_rooms_no_door
 
 TRAY_NEAR, TRAY_BEHIND_WALL = 2, 3  # item indices in two_rooms_no_door()

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from con_bench.room.env import ConRoomEnv
-from con_bench.room.navigation import TURN_LEFT_SMALL
+from con_bench.envs.room.env import ConRoomEnv
+from con_bench.envs.room.navigation import TURN_LEFT_SMALL
 from tests.room_houses import two_rooms_no_door
 
 

@@ -7,7 +7,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from con_bench.sb3 import NativeVecEnv, make_vec_env
+from con_bench.training.vec_env import NativeVecEnv, make_vec_env
 
 STREAM = 40  # short streams, so the run crosses several auto-resets
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from con_bench.scoring import prior_visits, score, task_spl
+from con_bench.evaluation.scoring import prior_visits, score, task_spl
 
 
 def task(seed, index, goal, start, steps, success, shortest, cut_off=False):

@@ -11,12 +11,12 @@ import math
 import numpy as np
 import pytest
 
-from con_bench.maze.core import ConMazeCore
-from con_bench.maze.layout import GRID_SIZE
-from con_bench.maze.raycaster import _march, cast_rays
-from con_bench.room import raster
-from con_bench.room.env import ConRoomEnv
-from con_bench.room.navigation import heading_yaw
+from con_bench.envs.maze.core import ConMazeCore
+from con_bench.envs.maze.layout import GRID_SIZE
+from con_bench.envs.maze.raycaster import _march, cast_rays
+from con_bench.envs.room import raster
+from con_bench.envs.room.env import ConRoomEnv
+from con_bench.envs.room.navigation import heading_yaw
 
 
 # -- ConMaze ------------------------------------------------------------------------------------

@@ -4,8 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from con_bench.maze import ConMazeEnv, ConMazeVectorEnv
-from con_bench.streams import TASK_FIELDS, TaskRecord, run_streams
+from con_bench.envs.maze import ConMazeEnv, ConMazeVectorEnv
+from con_bench.evaluation.runner import TASK_FIELDS, TaskRecord, run_streams
 
 SEEDS = [11, 12, 13]
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from con_bench.task_stream import TaskStreams
+from con_bench.envs.task_stream import TaskStreams
 
 
 def test_goal_draws_skip_the_current_and_satisfied_goals():

@@ -12,12 +12,12 @@ import pytest
 import torch
 
 from con_bench.cli import main
-from con_bench.datasets import GenerateSettings, generate
-from con_bench.evaluate import EvalSettings, evaluate
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
 from con_bench.models.policy import load_model
 from con_bench.models.rwkv7 import RWKV7Config, RWKV7State
-from con_bench.splits import Protocol
-from con_bench.train import Segment, TrainConfig, carry_state, segment_plan, train, window_plan
+from con_bench.training.datasets import GenerateSettings, generate
+from con_bench.training.imitation import Segment, TrainConfig, carry_state, segment_plan, train, window_plan
 
 
 @pytest.fixture(scope="module")
@@ -111,9 +111,9 @@ def test_stateful_carries_each_rows_state_and_resets_only_new_trajectories():
 
 
 def test_the_trajectory_store_drops_the_least_recently_read_trajectory(dataset, monkeypatch):
-    import con_bench.train as train_module
-    from con_bench.datasets import read_manifest
-    from con_bench.train import TrajectoryStore
+    import con_bench.training.imitation as train_module
+    from con_bench.training.datasets import read_manifest
+    from con_bench.training.imitation import TrajectoryStore
 
     loads = []
     original = train_module.load_trajectory
@@ -230,7 +230,7 @@ def test_a_changed_checkpoint_is_refused_by_its_agent_file(dataset, tmp_path):
     payload = torch.load(out / "model.pt", weights_only=True)
     payload["steps"] = -1
     torch.save(payload, out / "model.pt")
-    from con_bench.agent_api import AgentError
+    from con_bench.evaluation.agent_api import AgentError
 
     with pytest.raises(AgentError, match="SHA-256"):
         evaluate(
@@ -392,10 +392,10 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     every step, the first step of the stream and of each task included."""
     import gymnasium as gym
 
-    from con_bench.datasets import load_trajectory, read_manifest
     from con_bench.models.encoders import encoder_for
     from con_bench.models.policy import PolicyAgent, build_model
-    from con_bench.train import ADAPTERS, TrajectoryStore, collate
+    from con_bench.training.datasets import load_trajectory, read_manifest
+    from con_bench.training.imitation import ADAPTERS, TrajectoryStore, collate
 
     dataset = short_task_dataset
     manifest = read_manifest(dataset)

@@ -11,8 +11,8 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from con_bench.datasets import GenerateSettings, generate
-from con_bench.train import TrainConfig, train
+from con_bench.training.datasets import GenerateSettings, generate
+from con_bench.training.imitation import TrainConfig, train
 
 WORLD = 2
 # 4 trajectories of 160 steps: each process gets 2, one per batch row, read in 8 segments of 20 steps.
@@ -71,7 +71,7 @@ def _worker(rank: int, port: int, config: dict, resume: bool, crash_at: int | No
     torch.set_num_threads(1)
     # A short timeout, so a process left waiting for the other (a defect) fails the test instead of hanging it.
     torch.distributed.init_process_group("gloo", timeout=datetime.timedelta(seconds=60))
-    from con_bench.train import RecurrentAdapter
+    from con_bench.training.imitation import RecurrentAdapter
 
     steps = []
     forward = RecurrentAdapter.forward

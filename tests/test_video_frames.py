@@ -6,10 +6,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import con_bench.maze.top_down as maze_top_down
-import con_bench.room.top_down as room_top_down
-from con_bench.map_cache import StaticLayers, redrawn
-from con_bench.video import StreamVideo, VideoError, VideoWriter
+import con_bench.envs.maze.top_down as maze_top_down
+import con_bench.envs.room.top_down as room_top_down
+from con_bench.envs.map_cache import StaticLayers, redrawn
+from con_bench.evaluation.video import StreamVideo, VideoError, VideoWriter
 from tests.video_clips import CLIPS, FIXTURE, film, frame_hash
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from con_bench.cli import main
-from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.splits import Protocol
-from con_bench.video import StreamVideo, VideoError, check_video_path
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.video import StreamVideo, VideoError, check_video_path
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 PROTOCOL = Protocol("ConMaze-v0", n_envs=3, steps=120, task_max_steps=40)
@@ -131,7 +131,7 @@ def scripted(keys: list[int], mods: list[int] | None = None):
 def test_play_with_scripted_keys_saves_a_human_results_file(tmp_path, dummy_display):
     import pygame
 
-    from con_bench.play import PlaySettings, play
+    from con_bench.evaluation.play import PlaySettings, play
 
     keys = [pygame.K_UP, pygame.K_LEFT, pygame.K_UP, pygame.K_RIGHT, pygame.K_a] * 6  # K_a: no action
     results = play(PlaySettings("ConMaze-v0", tmp_path / "h", steps=24), next_events=scripted(keys))
@@ -157,7 +157,7 @@ def test_play_with_scripted_keys_saves_a_human_results_file(tmp_path, dummy_disp
 def test_play_on_conroom_maps_shift_to_the_small_turns(tmp_path, dummy_display):
     import pygame
 
-    from con_bench.play import PlaySettings, key_actions, play
+    from con_bench.evaluation.play import PlaySettings, key_actions, play
 
     names = gym.make("ConRoom-v0").unwrapped.action_names
     keys = key_actions(tuple(names))
@@ -203,7 +203,7 @@ def test_play_refuses_an_invisible_fallback_driver_but_not_one_the_user_chose(tm
     # chosen explicitly (as the other play tests do with "dummy"), the same driver is used
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     monkeypatch.setenv("SDL_AUDIODRIVER", "dummy")
-    from con_bench.play import PlaySettings, play
+    from con_bench.evaluation.play import PlaySettings, play
 
     results = play(PlaySettings("ConMaze-v0", tmp_path / "q", steps=3), next_events=scripted([pygame.K_UP] * 3))
     assert sum(t["steps"] for t in results["tasks"]) == 3
@@ -214,8 +214,8 @@ def test_human_results_can_be_submitted_and_are_listed_apart(tmp_path, dummy_dis
 
     import pygame
 
-    from con_bench.leaderboard import Leaderboard
-    from con_bench.play import PlaySettings, play
+    from con_bench.evaluation.play import PlaySettings, play
+    from con_bench.leaderboard.board import Leaderboard
 
     board_dir = tmp_path / "board"
     board_dir.mkdir()

@@ -1,4 +1,4 @@
-"""con_bench.workers: every worker gets its share of the cores, and a stopped run leaves no worker."""
+"""con_bench.parallel.local: every worker gets its share of the cores, and a stopped run leaves no worker."""
 
 import json
 import os
@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from con_bench import workers
 from con_bench.cli import main
-from con_bench.evaluate import EvalSettings, evaluate
-from con_bench.splits import Protocol
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.parallel import local as workers
 
 ROOT = Path(__file__).resolve().parent.parent
 

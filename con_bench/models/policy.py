@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from con_bench.agent_api import check_checkpoint_sha256
+from con_bench.evaluation.agent_api import check_checkpoint_sha256
 from con_bench.models import gru, spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 
@@ -95,7 +95,7 @@ class PolicyAgent:
 
     def forget(self, streams: list[int]) -> None:
         """Wipe the memory of ``streams`` (indices into the batch) back to a fresh stream's: the model
-        context and the previous action; the streams' random draws carry on (con_bench.forgetting)."""
+        context and the previous action; the streams' random draws carry on (con_bench.evaluation.forgetting)."""
         if self.context is None or not len(streams):
             return
         rows = torch.zeros(len(self.previous_actions), dtype=torch.bool)

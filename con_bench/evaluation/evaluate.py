@@ -1,0 +1,546 @@
+"""``con-bench evaluate``: run an agent file through the CON protocol and score it.
+
+Streams (one per env seed) run in this process or in ``workers`` spawned processes; each finished
+stream is appended to the run's journal at once, so a killed run resumes where it stopped and a
+failing agent keeps what it finished. Results do not depend on the number of workers: every
+stream starts from its own seed and is reported in seed order.
+"""
+
+from __future__ import annotations
+
+import platform
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import con_bench
+from con_bench.envs.splits import OFFICIAL, Protocol
+from con_bench.envs.task_stream import public_info
+from con_bench.evaluation.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent, wrap_agent
+from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
+from con_bench.evaluation.results import (
+    RESULTS_FORMAT,
+    RESULTS_FORMAT_VERSION,
+    Journal,
+    ResultsError,
+    write_json_atomic,
+)
+from con_bench.evaluation.runner import run_streams
+from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
+from con_bench.parallel.local import BACKENDS, BackendError, fault_point, location, make_backend
+
+DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
+PROGRESS_EVERY = 50  # steps between progress reports from worker processes
+
+
+class EvaluationError(RuntimeError):
+    """The run could not finish; results so far are in the output folder."""
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    agent_path: Path
+    protocol: Protocol
+    out_dir: Path
+    workers: int = 1
+    step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
+    context_bin: int = DEFAULT_CONTEXT_BIN
+    batch_size: int = 16  # streams per act_batch call, for agents that have one
+    # Scenes to run in place of the protocol's own seeds (verification: re-runs, hidden scenes). The
+    # agent's spec still names the protocol, so it cannot tell these scenes from the public ones.
+    scene_seeds: tuple[int, ...] | None = None
+    video_streams: int = 0  # the first K streams are also written as videos (out_dir/videos/<seed>.mp4)
+    # The Python API's agent object, run in place of agent_path's make_agent(spec) and in this process
+    # only (workers cannot rebuild it); agent_path is then the file defining its class.
+    agent_object: Any = None
+    # Where the streams run: "local" (this machine's process pool) or "ray" (one Ray task per stream or
+    # lockstep group, on the cluster at ray_address / RAY_ADDRESS, else a new local one; workers then
+    # caps the tasks at once, 0: no cap). See docs/cluster.md.
+    backend: str = "local"
+    ray_address: str | None = None
+    # Forced forgetting (con_bench.evaluation.forgetting): an analysis of the agent's memory horizon, not an entry.
+    forget: ForgetSchedule | None = None
+
+
+class AgentFailure(Exception):
+    """The agent raised, hung or returned a bad action; the message names the file, stream and step."""
+
+
+class _AgentTimeout(Exception):
+    pass
+
+
+@contextmanager
+def _time_limit(seconds: float | None):
+    """Raise _AgentTimeout in the block after ``seconds`` (SIGALRM: main thread only, and only
+    where the agent returns to Python; a hang inside one C call is caught when it returns)."""
+    if not seconds or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum, frame):
+        raise _AgentTimeout
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def make_eval_env(env_id: str, protocol: Protocol, privileged: bool, num_envs: int | None = None):
+    settings = dict(max_steps=protocol.steps, task_max_steps=protocol.task_max_steps, privileged=privileged)
+    if num_envs is None:
+        return gym.make(env_id, **settings)
+    # Envs without a native batched form (ConRoom: one pybullet world each) step one by one.
+    native = gym.spec(env_id).vector_entry_point is not None
+    mode = "vector_entry_point" if native else "sync"
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **settings)
+
+
+def agent_spec(env_id: str, protocol: Protocol) -> AgentSpec:
+    env = make_eval_env(env_id, protocol, privileged=False)
+    spec = AgentSpec(
+        env_id=env_id,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+        action_names=tuple(env.unwrapped.action_names),
+        protocol=protocol,
+    )
+    env.close()
+    return spec
+
+
+def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) -> AgentFailure:
+    where = f"env seed {seeds}" if isinstance(seeds, int) else f"env seeds {seeds[0]}-{seeds[-1]} (batched)"
+    return AgentFailure(f"agent {loaded.label} failed on {where} at stream step {step}: {what}")
+
+
+def _describe(error: BaseException, loaded: LoadedAgent) -> str:
+    if isinstance(error, _AgentTimeout):
+        return "exceeded the per-step time limit"
+    frames = [f for f in traceback.extract_tb(error.__traceback__) if Path(f.filename).resolve() == loaded.path]
+    where = f" ({loaded.path.name}:{frames[-1].lineno} in {frames[-1].name})" if frames else ""
+    return f"{type(error).__name__}: {error}{where}"
+
+
+def _call_agent(loaded: LoadedAgent, seed: int | list[int], step: int, limit: float | None, call: Callable):
+    try:
+        with _time_limit(limit):
+            return call()
+    except _AgentTimeout as error:
+        raise _failure(loaded, seed, step, f"exceeded the per-step time limit of {limit:g} s") from error
+    except Exception as error:  # noqa: BLE001 - every agent failure is reported the same way
+        raise _failure(loaded, seed, step, _describe(error, loaded)) from error
+
+
+class GuardedAgent:
+    """The evaluator's ``act`` for ``streams.run_streams``: the agent sees public info only, and a
+    raise, a hang past the time limit or an invalid action stops the run with a message naming the
+    agent file, the stream(s) and the step. With a ``forget`` schedule, the streams due are wiped
+    (``forget(streams)``, see con_bench.evaluation.forgetting) before the agent acts."""
+
+    def __init__(
+        self,
+        loaded: LoadedAgent,
+        seeds: list[int],
+        limit: float | None,
+        action_space: gym.Space,
+        forget: ForgetSchedule | None = None,
+    ):
+        self.loaded, self.limit, self.action_space = loaded, limit, action_space
+        self.seeds = list(seeds)
+        self.where = seeds[0] if len(seeds) == 1 and not loaded.batched else self.seeds
+        self.forget = forget  # AgentRunner passes None for a schedule that wipes nothing
+
+    def _wipe(self, step: int, infos: list[dict]) -> None:
+        due = streams_due(self.forget, infos)
+        if not due:
+            return
+        loaded = self.loaded
+        if callable(getattr(loaded.agent, "forget", None)):
+            _call_agent(loaded, self.where, step, self.limit, lambda: loaded.agent.forget(due))
+        else:  # a single-stream agent without forget(): start its stream afresh (check_forgettable)
+            _call_agent(loaded, self.where, step, self.limit, lambda: loaded.reset(self.seeds))
+
+    def start(self) -> None:
+        """Start the agent's stream(s), under the same guard as its steps."""
+        _call_agent(self.loaded, self.where, 0, self.limit, lambda: self.loaded.reset(self.seeds))
+
+    def __call__(self, step: int, observations: dict, infos):
+        loaded, privileged = self.loaded, self.loaded.privileged
+        if self.forget is not None:
+            self._wipe(step, infos if loaded.batched else [infos])
+        if not loaded.batched:
+            public = public_info(infos, privileged)
+            action = _call_agent(loaded, self.where, step, self.limit, lambda: loaded.agent.act(observations, public))
+            if not self.action_space.contains(action):
+                raise _failure(
+                    loaded, self.where, step, f"returned invalid action {action!r} (action space {self.action_space})"
+                )
+            return action
+        public = [public_info(info, privileged) for info in infos]
+        actions = _call_agent(
+            loaded, self.where, step, self.limit, lambda: loaded.agent.act_batch(observations, public)
+        )
+        actions = np.asarray(actions)
+        if actions.shape != (len(infos),) or not all(self.action_space.contains(a) for a in actions):
+            raise _failure(
+                loaded,
+                self.where,
+                step,
+                f"act_batch returned invalid actions {actions!r} (each in {self.action_space})",
+            )
+        return actions
+
+
+class AgentRunner:
+    """Runs groups of streams for one loaded agent (in this process or in a worker)."""
+
+    def __init__(
+        self,
+        agent_path: Path,
+        env_id: str,
+        protocol: Protocol,
+        limit: float | None,
+        videos: dict[int, Path] | None = None,
+        agent_object: Any = None,
+        forget: ForgetSchedule | None = None,
+    ):
+        self.spec = agent_spec(env_id, protocol)
+        if agent_object is None:
+            self.loaded = load_agent(agent_path, self.spec)
+        else:
+            kind = type(agent_object).__name__
+            self.loaded = wrap_agent(agent_object, Path(agent_path), None, f"agent object {kind}", kind)
+        self.forget = forget if forget is not None and forget.active else None
+        if self.forget is not None:
+            check_forgettable(self.loaded)
+        self.env_id, self.protocol, self.limit = env_id, protocol, limit
+        self.videos = videos or {}  # env seed -> video file, for the streams to film
+        self._env = None
+
+    def run(self, seeds: list[int], progress: Callable[[int], None]) -> dict[int, list[dict]]:
+        """Streams of ``seeds``: together through the env's vector form for a batched agent (B streams
+        in lockstep), else one after another."""
+        if self.loaded.batched:
+            env = make_eval_env(self.env_id, self.protocol, self.loaded.privileged, num_envs=len(seeds))
+            groups = [seeds]
+        else:
+            if self._env is None:
+                self._env = make_eval_env(self.env_id, self.protocol, self.loaded.privileged)
+            env, groups = self._env, [[s] for s in seeds]
+        done = {}
+        for group in groups:
+            space = env.single_action_space if self.loaded.batched else env.action_space
+            act = GuardedAgent(self.loaded, group, self.limit, space, self.forget)
+            videos = self._videos(env, group)
+            try:
+                act.start()
+                streams = run_streams(env, group, act, self.protocol.steps, self._on_step(progress, group, videos))
+            finally:
+                for video in videos.values():
+                    video.close()  # also after a failure: the video of the steps so far
+            done.update({seed: [r.to_dict() for r in records] for seed, records in zip(group, streams)})
+        if self.loaded.batched:
+            env.close()
+        return done
+
+    def _videos(self, env, group: list[int]) -> dict:
+        """A recorder for each stream of ``group`` that is to be filmed, by its index in the group."""
+        if not set(self.videos).intersection(group):
+            return {}
+        from con_bench.evaluation.video import StreamVideo
+
+        return {b: StreamVideo(self.videos[seed], env, b) for b, seed in enumerate(group) if seed in self.videos}
+
+    @staticmethod
+    def _on_step(progress: Callable[[int], None], group: list[int], videos: dict):
+        if not videos:
+            return lambda *_: progress(len(group))
+
+        def on_step(step, actions, observations, infos) -> None:
+            for b, video in videos.items():
+                if isinstance(infos, list):  # a vector env's streams
+                    video.step({k: v[b] for k, v in observations.items()}, infos[b])
+                else:
+                    video.step(observations, infos)
+            progress(len(group))
+
+        return on_step
+
+
+def check_forgettable(loaded: LoadedAgent) -> None:
+    """A batched agent can only be wiped stream by stream, through its own forget(streams)."""
+    if loaded.batched and not callable(getattr(loaded.agent, "forget", None)):
+        raise AgentError(
+            f"agent {loaded.label} has act_batch but no forget(streams) method, so its memory cannot be wiped "
+            "stream by stream (see con_bench.evaluation.forgetting); define forget, "
+            "or drop --forget-every/--forget-at-task-start"
+        )
+
+
+_worker: dict = {}
+
+
+def _init_worker(
+    agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter, forget=None
+) -> None:
+    # Signals, thread counts and the parent watch are con_bench.parallel.local' (the pool's initializer).
+    _worker.clear()  # a Ray worker process serves one run after another
+    _worker["counter"] = counter
+    try:
+        _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos, forget=forget)
+    except AgentError as error:
+        _worker["error"] = f"{error}{location()}"
+
+
+def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]:
+    if "error" in _worker:
+        return {}, _worker["error"]
+    counter, pending, done = _worker["counter"], [0], [0]
+
+    def progress(n: int) -> None:
+        pending[0] += n
+        if pending[0] >= PROGRESS_EVERY:
+            done[0] += pending[0]
+            pending[0] = 0
+            counter.report(seeds[0], done[0])
+            fault_point(seeds[0], done[0] // len(seeds))
+
+    try:
+        return _worker["runner"].run(seeds, progress), None
+    except AgentFailure as failure:
+        return {}, str(failure)
+
+
+def _jobs(seeds: list[int], finished: dict, batched: bool, batch_size: int) -> list[list[int]]:
+    """Units of work: single streams, or for batched agents fixed groups of ``batch_size`` streams
+    cut from the full seed list, so a stream's batch never depends on --workers or on resuming."""
+    if not batched:
+        return [[s] for s in seeds if s not in finished]
+    groups = [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
+    return [g for g in groups if any(s not in finished for s in g)]
+
+
+def _header(
+    loaded: LoadedAgent, env_id: str, protocol: Protocol, batch_size: int, forget: ForgetSchedule | None = None
+) -> dict:
+    header = {
+        "batch_size": batch_size if loaded.batched else None,
+        "format_version": RESULTS_FORMAT_VERSION,
+        "agent_sha256": loaded.sha256,
+        "agent_name": loaded.name,
+        "privileged": loaded.privileged,
+        "env_id": env_id,
+        "protocol": protocol.to_dict(),
+    }
+    if forget is not None:
+        header["forget"] = forget.to_dict()
+    return header
+
+
+def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
+    """Run (or resume) an evaluation; write journal.jsonl, results.json and plots under out_dir and
+    return the results. Raises EvaluationError, after writing partial results, if the agent fails."""
+    from con_bench.evaluation.plots import plot_runs
+    from con_bench.progress import progress_bar
+
+    protocol, out_dir = settings.protocol, Path(settings.out_dir)
+    env_id = protocol.env_id
+    if settings.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
+    on_ray = settings.backend == "ray"
+    if settings.ray_address is not None and not on_ray:
+        raise ValueError(f"a Ray address ({settings.ray_address!r}) needs backend 'ray', not {settings.backend!r}")
+    for name in ("workers", "batch_size"):
+        least = 0 if on_ray and name == "workers" else 1  # Ray's workers=0: no cap on the tasks at once
+        if getattr(settings, name) < least:
+            raise ValueError(f"{name} must be >= {least}, got {getattr(settings, name)}")
+    seeds = protocol.seeds() if settings.scene_seeds is None else [int(s) for s in settings.scene_seeds]
+    if settings.video_streams < 0:
+        raise ValueError(f"video_streams must be >= 0, got {settings.video_streams}")
+    videos = {seed: out_dir / "videos" / f"{seed}.mp4" for seed in seeds[: settings.video_streams]}
+    if settings.agent_object is not None and (settings.workers != 1 or on_ray):
+        raise ValueError(
+            f"an agent object runs in this process only: workers must be 1, got {settings.workers} "
+            f"with backend {settings.backend!r} (pass an agent file to spread streams over worker processes)"
+        )
+    if on_ray and videos:
+        raise ValueError("video_streams needs the local backend: a Ray worker would write the videos on its own node")
+    local = AgentRunner(
+        Path(settings.agent_path),
+        env_id,
+        protocol,
+        settings.step_time_limit,
+        videos,
+        settings.agent_object,
+        settings.forget,
+    )
+    loaded, forget = local.loaded, local.forget
+
+    journal = Journal(out_dir / "journal.jsonl")
+    header, finished = journal.read()
+    if header is not None and loaded.sha256 is None:
+        raise ResultsError(
+            f"{journal.path} holds a run, and an agent object cannot resume one (no file identifies it): "
+            "use a fresh out_dir"
+        )
+    wanted = _header(loaded, env_id, protocol, settings.batch_size, forget)
+    if header is None:
+        journal.start(wanted)
+    else:
+        for key, value in {"forget": None, **wanted}.items():
+            if key != "agent_name" and header.get(key) != value:
+                raise ResultsError(
+                    f"{journal.path} belongs to another run ({key}: {header.get(key)!r}, this run: {value!r}); "
+                    "use a different --out or delete it"
+                )
+    finished = {s: t for s, t in finished.items() if s in seeds}
+    jobs = _jobs(seeds, finished, loaded.batched, settings.batch_size)
+    error: str | None = None
+    started = time.perf_counter()
+
+    bar = progress_bar(
+        total=len(seeds) * protocol.steps,
+        initial=len(finished) * protocol.steps,
+        unit="step",
+        desc=f"{loaded.name} on {env_id}",
+        disable=not show_progress,
+        smoothing=0.05,
+    )
+    bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
+
+    def record(done: dict[int, list[dict]]) -> None:
+        for seed, tasks in done.items():
+            journal.add_stream(seed, tasks)
+            finished[seed] = tasks
+        bar.set_postfix(streams=f"{len(finished)}/{len(seeds)}")
+
+    try:
+        if not on_ray and (len(jobs) == 1 or (jobs and settings.workers == 1)):
+            for job in jobs:
+                try:
+                    record(local.run(job, bar.update))
+                except AgentFailure as failure:
+                    error = str(failure)
+                    break
+        elif jobs:
+            try:
+                error = _run_pool(settings, protocol, jobs, bar, record, videos)
+            except BackendError as failure:  # the streams finished so far are kept, as for an agent's error
+                error = str(failure)
+    finally:
+        bar.n = len(finished) * protocol.steps
+        bar.close()
+
+    agent = agent_record(loaded, settings.batch_size)
+    if forget is not None:
+        agent["forget"] = forget.to_dict()
+    results = build_results(agent, env_id, protocol, seeds, finished, error, settings.context_bin)
+    results["run"] = {
+        "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "wall_seconds": round(time.perf_counter() - started, 3),
+        "workers": settings.workers,
+        "platform": platform_description(),
+    }
+    if on_ray:
+        results["run"]["backend"] = "ray"
+    write_json_atomic(out_dir / "results.json", results)
+    plot_runs([results], out_dir)
+    if error is not None:
+        raise EvaluationError(f"{error}\n{len(finished)} of {len(seeds)} streams finished; they are kept in {out_dir}")
+    return results
+
+
+def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
+    """Run ``jobs`` on the settings' backend (con_bench.parallel.local: the local pool gives each worker a
+    share of the cores and ends them on SIGTERM or Ctrl-C, which raise ``Stopped`` here once the
+    streams that finished are recorded; con_bench.parallel.ray_cluster: Ray tasks, the same job functions)."""
+    agent_path = Path(settings.agent_path).resolve()
+    backend = make_backend(settings.backend, settings.workers, settings.ray_address, files=agent_path.parent)
+    counter = backend.progress_counter()
+    error = None
+    initargs = (agent_path, protocol.env_id, protocol, settings.step_time_limit, videos, counter, settings.forget)
+    try:
+        with backend.dispatch(_run_in_worker, jobs, _init_worker, initargs) as running:
+            reported = bar.n
+            while running.pending:
+                for streams, failure in running.done(timeout=0.25):
+                    record(streams)
+                    if failure and error is None:
+                        error = failure
+                        running.cancel()
+                # A stream run again after its worker died reports from zero: the bar never goes back.
+                bar.update(max(0, min(bar.total, reported + counter.total()) - bar.n))
+    finally:
+        counter.close()
+    return error
+
+
+def platform_description() -> str:
+    """What a task-for-task re-run must match: the machine and the numeric libraries."""
+    libraries = [f"python {platform.python_version()}", f"numpy {np.__version__}"]
+    torch = sys.modules.get("torch")  # only when the agent loaded it
+    if torch is not None:
+        libraries.append(f"torch {torch.__version__}")
+    return f"{platform.system()}-{platform.machine()}; " + ", ".join(libraries)
+
+
+def agent_record(loaded: LoadedAgent, batch_size: int) -> dict:
+    """The results file's ``agent`` section for an agent file (an agent object: no file, no hash)."""
+    return {
+        "name": loaded.name,
+        "file": None if loaded.sha256 is None else loaded.path.name,
+        "sha256": loaded.sha256,
+        "privileged": loaded.privileged,
+        "batched": loaded.batched,
+        "batch_size": batch_size if loaded.batched else None,
+    }
+
+
+def build_results(
+    agent: dict,
+    env_id: str,
+    protocol: Protocol,
+    seeds: list[int],
+    finished: dict[int, list[dict]],
+    error: str | None,
+    context_bin: int = DEFAULT_CONTEXT_BIN,
+) -> dict:
+    """A results file (less its ``run`` section) from the task records of the streams ``finished``."""
+    scored_seeds = [s for s in seeds if s in finished]
+    tasks = [task for s in scored_seeds for task in finished[s]]
+    scores = score(tasks, scored_seeds, protocol.steps, context_bin)
+    return {
+        "format": RESULTS_FORMAT,
+        "format_version": RESULTS_FORMAT_VERSION,
+        "con_bench_version": con_bench.__version__,
+        "agent": agent,
+        "env": {"id": env_id, "version": gym.spec(env_id).version},
+        "protocol": protocol.to_dict(),
+        "official_protocol": OFFICIAL.get(env_id) == protocol and seeds == protocol.seeds() and not agent.get("forget"),
+        "seeds": seeds,
+        "finished_seeds": scored_seeds,
+        "complete": error is None and len(scored_seeds) == len(seeds),
+        "error": error,
+        "summary": scores["summary"],
+        "curves": scores["curves"],
+        "tasks": tasks,
+    }
+
+
+__all__ = ["EvalSettings", "EvaluationError", "build_results", "evaluate"]

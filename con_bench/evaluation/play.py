@@ -1,0 +1,235 @@
+"""``con-bench play``: play a CON stream yourself, with the keyboard, and keep it as a results file.
+
+The window shows the same first-person view and goal text an agent gets (the top-down map only with
+``--map``: the map is privileged, and a play with it is marked so), the task counter and the steps.
+Keys: arrows for the moves and turns (Shift + left/right: ConRoom's small turns), Space for ``stop``
+where the env asks for it, Esc or closing the window to stop playing.
+
+Each play is one stream. Streams go to a journal in the output folder, as ``con-bench evaluate``
+writes them, so playing again with the same ``--out`` continues with the next test scene, and
+``results.json`` (agent name "human", ``agent.human = true``) always holds every stream played:
+``con-bench compare`` and the plots work on it. A stream left before its last step keeps its tasks,
+the unfinished one cut off, and is recorded as shorter (``agent.human_steps``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from con_bench.envs.splits import OFFICIAL, Protocol, split_seeds
+from con_bench.evaluation.evaluate import build_results
+from con_bench.evaluation.results import Journal, ResultsError, write_json_atomic
+from con_bench.evaluation.runner import TaskRecorder
+
+DEFAULT_HUMAN_STEPS = 1000  # a person plays far fewer steps than an agent's 5000
+VIEW_PIXELS = 448  # height of the view on screen
+FRAME_RATE = 30
+
+
+class PlayError(RuntimeError):
+    """Play cannot start (no display, no pygame, a bad option); the message says what to do."""
+
+
+@dataclass(frozen=True)
+class PlaySettings:
+    env_id: str
+    out_dir: Path
+    player: str = "human"
+    seed: int | None = None  # None: the next official test scene not yet played in out_dir
+    steps: int = DEFAULT_HUMAN_STEPS
+    show_map: bool = False
+
+
+def key_actions(action_names: tuple[str, ...]) -> dict[tuple[str, bool], int]:
+    """(key name, shift held) -> action index, for the actions this env has."""
+    wanted = {
+        ("up", False): "move_forward",
+        ("down", False): "move_backward",
+        ("left", False): "turn_left",
+        ("right", False): "turn_right",
+        ("left", True): "turn_left_small",
+        ("right", True): "turn_right_small",
+        ("space", False): "stop",
+    }
+    index = {name: i for i, name in enumerate(action_names)}
+    keys = {key: index[name] for key, name in wanted.items() if name in index}
+    for side in ("left", "right"):  # envs without small turns: Shift turns the usual way
+        if (side, True) not in keys and (side, False) in keys:
+            keys[(side, True)] = keys[(side, False)]
+    return keys
+
+
+def _pygame():
+    try:
+        import pygame
+    except ModuleNotFoundError:
+        raise PlayError("con-bench play needs pygame: pip install 'con-bench[play]'") from None
+    return pygame
+
+
+# SDL drivers that draw into memory: a window there is invisible and waits for keys nobody can press.
+INVISIBLE_DRIVERS = ("offscreen", "dummy")
+NO_SCREEN = "this machine has no screen; play on one that has (or set SDL_VIDEODRIVER to choose a driver)"
+
+
+def _open_window(pygame, size: tuple[int, int], title: str):
+    # Without a screen SDL falls back to its offscreen driver, so the window "opens" and play would wait
+    # forever; refuse unless the user chose a driver themselves (the tests drive play that way).
+    chosen = bool(os.environ.get("SDL_VIDEODRIVER"))
+    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    if not chosen and not display and sys.platform.startswith(("linux", "freebsd")):
+        raise PlayError(f"con-bench play cannot open a window: no DISPLAY is set ({NO_SCREEN})")
+    try:
+        pygame.display.init()
+        pygame.font.init()
+        if not chosen and pygame.display.get_driver() in INVISIBLE_DRIVERS:
+            driver = pygame.display.get_driver()
+            pygame.display.quit()
+            raise PlayError(f"con-bench play cannot open a window: SDL found only its {driver!r} driver ({NO_SCREEN})")
+        window = pygame.display.set_mode(size)
+    except pygame.error as error:
+        hint = "" if display else " (no DISPLAY is set: this machine has no screen; play on one that has)"
+        raise PlayError(f"con-bench play cannot open a window: {error}{hint}") from None
+    pygame.display.set_caption(title)
+    return window
+
+
+def _human_agent(settings: PlaySettings, privileged: bool, steps_played: dict[int, int]) -> dict:
+    return {
+        "name": settings.player if settings.player == "human" else f"human ({settings.player})",
+        "file": None,
+        "sha256": hashlib.sha256(f"human:{settings.player}".encode()).hexdigest(),
+        "privileged": privileged,
+        "batched": False,
+        "batch_size": None,
+        "human": True,
+        "human_steps": {str(s): n for s, n in steps_played.items()},
+    }
+
+
+def play(
+    settings: PlaySettings,
+    next_events: Callable[[], list] | None = None,
+    show_progress: bool = True,
+) -> dict:
+    """Play one stream; write the journal and results.json under ``out_dir`` and return the results.
+    ``next_events`` replaces ``pygame.event.get`` (the tests script key presses with it)."""
+    if settings.env_id not in OFFICIAL:
+        raise PlayError(f"no protocol for env {settings.env_id!r}; known: {sorted(OFFICIAL)}")
+    if settings.steps < 1:
+        raise PlayError(f"--steps must be >= 1, got {settings.steps}")
+    official = OFFICIAL[settings.env_id]
+    out = Path(settings.out_dir)
+    journal = Journal(out / "journal.jsonl")
+    header, finished = journal.read()
+    wanted = {
+        "human": True,
+        "player": settings.player,
+        "env_id": settings.env_id,
+        "steps": settings.steps,
+        "task_max_steps": official.task_max_steps,
+        "privileged": settings.show_map,
+    }
+    if header is not None and {k: header.get(k) for k in wanted} != wanted:
+        raise ResultsError(f"{journal.path} holds another play ({header}); use another --out")
+    seed = settings.seed
+    if seed is None:
+        seed = next((s for s in split_seeds("test", 1000) if s not in finished), None)
+    if seed in finished:
+        raise PlayError(f"scene {seed} is already played in {out}; choose another --seed or --out")
+
+    pygame = _pygame()
+    env = gym.make(settings.env_id, max_steps=settings.steps, task_max_steps=official.task_max_steps)
+    observation, info = env.reset(seed=seed)
+    view_shape = observation["image"].shape[:2]
+    scale = VIEW_PIXELS / view_shape[0]
+    view_size = (int(view_shape[1] * scale), VIEW_PIXELS)
+    map_size = (0, 0)
+    if settings.show_map:
+        top = env.unwrapped.render_top_down()
+        map_size = (int(top.shape[1] * VIEW_PIXELS / top.shape[0]), VIEW_PIXELS)
+    size = (view_size[0] + map_size[0], VIEW_PIXELS + 70)
+    window = _open_window(pygame, size, f"con-bench play: {settings.env_id}, scene {seed}")
+    font = pygame.font.Font(None, 26)
+    keys = key_actions(tuple(env.unwrapped.action_names))
+    names = {pygame.K_UP: "up", pygame.K_DOWN: "down", pygame.K_LEFT: "left", pygame.K_RIGHT: "right"}
+    names[pygame.K_SPACE] = "space"
+    recorder = TaskRecorder(seed, observation, info)
+    clock = pygame.time.Clock()
+    next_events = next_events or pygame.event.get
+    steps, successes, playing = 0, 0, True
+
+    def draw() -> None:
+        window.fill((245, 245, 245))
+        view = np.asarray(observation["image"])
+        surface = pygame.surfarray.make_surface(np.ascontiguousarray(view.swapaxes(0, 1)))
+        window.blit(pygame.transform.scale(surface, view_size), (0, 0))
+        if settings.show_map:
+            top = np.asarray(env.unwrapped.render_top_down())
+            surface = pygame.surfarray.make_surface(np.ascontiguousarray(top.swapaxes(0, 1)))
+            window.blit(pygame.transform.smoothscale(surface, map_size), (view_size[0], 0))
+        tasks = len(recorder.records)
+        lines = (
+            f"goal: {info['goal_text']}",
+            f"task {info['task_index']} (step {info['task_step']}/{official.task_max_steps})   "
+            f"reached {successes}/{tasks}   stream step {steps}/{settings.steps}   Esc: stop",
+        )
+        for row, text in enumerate(lines):
+            window.blit(font.render(text, True, (20, 20, 20)), (10, VIEW_PIXELS + 8 + 28 * row))
+        pygame.display.flip()
+
+    try:
+        draw()
+        while playing:
+            for event in next_events():
+                if event.type == pygame.QUIT or (event.type == pygame.KEYDOWN and event.key == pygame.K_ESCAPE):
+                    playing = False
+                    break
+                if event.type != pygame.KEYDOWN or event.key not in names:
+                    continue
+                shift = bool(getattr(event, "mod", 0) & pygame.KMOD_SHIFT)
+                action = keys.get((names[event.key], shift))
+                if action is None:
+                    continue
+                observation, _, terminated, truncated, info = env.step(action)
+                steps += 1
+                successes += bool(info["task_success"])
+                recorder.update(observation, info, terminated or truncated)
+                if terminated or truncated:
+                    playing = False
+                    break
+            draw()
+            clock.tick(FRAME_RATE)
+    finally:
+        pygame.display.quit()
+        env.close()
+    if steps == 0:
+        raise PlayError("no step was played: nothing is saved")
+    recorder.finish(info)  # a stream left early: its open task is cut off
+
+    if header is None:
+        journal.start(wanted)
+    journal.add_stream(seed, [r.to_dict() for r in recorder.records])
+    _, finished = journal.read()
+    played = {s: sum(t["steps"] for t in tasks) for s, tasks in finished.items()}
+    seeds = sorted(finished)
+    short = [f"scene {s}: {n} of {settings.steps} steps" for s, n in played.items() if n < settings.steps]
+    error = f"streams left before their end ({'; '.join(short)})" if short else None
+    protocol = Protocol(settings.env_id, "test", len(seeds), settings.steps, official.task_max_steps)
+    agent = _human_agent(settings, settings.show_map, played)
+    results = build_results(agent, settings.env_id, protocol, seeds, finished, error)
+    results["run"] = {"created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "human": True}
+    write_json_atomic(out / "results.json", results)
+    from con_bench.evaluation.plots import plot_runs
+
+    plot_runs([results], out)
+    return results

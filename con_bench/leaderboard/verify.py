@@ -1,0 +1,210 @@
+"""``con-bench verify``: check that a results file was earned by navigating, not by knowing the scenes.
+
+1. The agent file's SHA-256 must be the one in the results file.
+2. ``k`` public streams, chosen from the results file's own hash, are run again and their task records
+   compared with the submitted ones. For a batched agent the whole lockstep group of each chosen
+   stream is re-run (a stream's batch is part of its computation). Re-runs on the same platform must
+   be identical; across platforms the count is reported, not judged.
+3. With the maintainers' key, the results file's protocol is run on as many hidden scenes
+   (``integrity.hidden_seeds``) and the consistency rule (``integrity.judge``) compares the hidden
+   success rate and steps to goal with the public ones.
+
+The verdict is ``verified`` when every check passes, ``failed`` otherwise; the record (with the
+public re-run counts, the hidden figures and CIs, the rule, the date and the con-bench version) is
+signed with the key. The hidden scenes' seeds and task records are never written anywhere.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import con_bench
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.agent_api import file_sha256
+from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate, platform_description
+from con_bench.evaluation.results import ResultsError, load_results
+from con_bench.leaderboard.integrity import (
+    RULE_TEXT,
+    SR_MARGIN,
+    STEPS_FACTOR,
+    IntegrityError,
+    hidden_seeds,
+    judge,
+    key_id,
+    sign,
+)
+
+VERIFICATION_FORMAT = "con-bench-verification"
+VERIFICATION_VERSION = 2  # 2: public_rerun.judged says whether the re-run could be judged
+DEFAULT_RERUN_STREAMS = 2
+
+
+@dataclass(frozen=True)
+class VerifySettings:
+    results_path: Path
+    agent_path: Path
+    key: bytes | None  # None: steps 1 and 2 only (no verdict on the hidden scenes)
+    rerun_streams: int = DEFAULT_RERUN_STREAMS
+    workers: int = 1
+    backend: str = "local"  # or "ray": the re-runs as Ray tasks (con_bench.evaluation.evaluate.EvalSettings.backend)
+    ray_address: str | None = None
+
+
+def rerun_choice(results_sha256: str, seeds: list[int], k: int) -> list[int]:
+    """The ``k`` public streams to re-run: ordered by a hash of the results file and the seed, so the
+    submitter cannot know in advance which ones (short of trying every edit of the file)."""
+    order = sorted(seeds, key=lambda s: hashlib.sha256(f"{results_sha256}:{s}".encode()).hexdigest())
+    return sorted(order[:k], key=seeds.index)
+
+
+def _groups_of(chosen: list[int], seeds: list[int], batch_size: int | None) -> list[int]:
+    if not batch_size:
+        return chosen
+    groups = [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
+    return [s for g in groups if any(c in g for c in chosen) for s in g]
+
+
+def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_size: int | None, show: bool) -> dict:
+    with tempfile.TemporaryDirectory(prefix="con-bench-verify-") as work:
+        return evaluate(
+            EvalSettings(
+                agent_path=settings.agent_path,
+                protocol=protocol,
+                out_dir=Path(work),
+                workers=settings.workers,
+                batch_size=batch_size or 16,
+                scene_seeds=tuple(scenes),
+                backend=settings.backend,
+                ray_address=settings.ray_address,
+            ),
+            show_progress=show,
+        )
+
+
+def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
+    """Run the checks; the verification record. Raises IntegrityError or ResultsError (and writes
+    nothing) on input that cannot be verified."""
+    if settings.rerun_streams < 1:
+        raise IntegrityError(f"rerun_streams must be >= 1, got {settings.rerun_streams}")
+    results_path, agent_path = Path(settings.results_path), Path(settings.agent_path)
+    results = load_results(results_path)
+    if not results["tasks"]:
+        raise ResultsError(f"results file {results_path} holds no task records: there is nothing to verify")
+    if not results["complete"]:
+        raise ResultsError(f"results file {results_path} is an incomplete run ({results.get('error')})")
+    if not agent_path.is_file():
+        raise IntegrityError(f"agent file {agent_path} does not exist")
+    if file_sha256(agent_path) != results["agent"]["sha256"]:
+        raise IntegrityError(
+            f"agent file {agent_path} is not the one that made {results_path} "
+            f"(SHA-256 {file_sha256(agent_path)[:12]}..., results file: {results['agent']['sha256'][:12]}...)"
+        )
+    results_sha = hashlib.sha256(results_path.read_bytes()).hexdigest()
+    protocol = Protocol(**results["protocol"])
+    seeds, batch_size = results["seeds"], results["agent"].get("batch_size")
+
+    chosen = rerun_choice(results_sha, seeds, min(settings.rerun_streams, len(seeds)))
+    scenes = _groups_of(chosen, seeds, batch_size)
+    rerun = _run(settings, protocol, scenes, batch_size, show_progress)
+    submitted = {s: [t for t in results["tasks"] if t["env_seed"] == s] for s in scenes}
+    again = {s: [t for t in rerun["tasks"] if t["env_seed"] == s] for s in scenes}
+    identical_tasks = sum(a == b for s in scenes for a, b in zip(submitted[s], again[s]))
+    same_platform = results.get("run", {}).get("platform") == platform_description()
+    public_rerun = {
+        "chosen_streams": chosen,
+        "streams": len(scenes),
+        "identical_streams": sum(submitted[s] == again[s] for s in scenes),
+        "tasks": sum(len(submitted[s]) for s in scenes),
+        "identical_tasks": identical_tasks,
+        "platform": platform_description(),
+        "submitted_platform": results.get("run", {}).get("platform"),
+        # Floating-point libraries differ across platforms, so only a same-platform re-run is judged.
+        "judged": same_platform,
+    }
+    public_rerun["pass"] = public_rerun["identical_streams"] == len(scenes) or not same_platform
+    if settings.key is None:
+        return build_record(results, results_sha, public_rerun, None, None)
+    scenes = hidden_seeds(settings.key, len(seeds))
+    try:
+        hidden = _run(settings, protocol, scenes, batch_size, show_progress)
+    except EvaluationError as error:  # say which hidden scene by its index: its seed stays secret
+        message = str(error).split("\n")[0]
+        for i, seed in enumerate(scenes):
+            message = message.replace(str(seed), f"<hidden scene {i}>")
+        raise IntegrityError(f"the agent failed on the hidden scenes, so it cannot be verified: {message}") from None
+    return build_record(results, results_sha, public_rerun, hidden["summary"], settings.key)
+
+
+def build_record(
+    results: dict, results_sha: str, public_rerun: dict, hidden_summary: dict | None, key: bytes | None
+) -> dict:
+    """The verification record of a results file, from its public re-run and (with the key) the
+    scorer's summary of the hidden scenes; signed with the key."""
+    metrics = ("success_rate", "steps_to_goal", "spl")
+    record = {
+        "format": VERIFICATION_FORMAT,
+        "format_version": VERIFICATION_VERSION,
+        "results_sha256": results_sha,
+        "agent_sha256": results["agent"]["sha256"],
+        "env_id": results["env"]["id"],
+        "public_rerun": public_rerun,
+        "public": {m: results["summary"][m] for m in metrics},
+        "hidden": None,
+        "rule": {"text": RULE_TEXT, "sr_margin": SR_MARGIN, "steps_factor": STEPS_FACTOR},
+        "checks": None,
+        "key_id": None,
+        "date": datetime.now(timezone.utc).date().isoformat(),
+        "con_bench_version": con_bench.__version__,
+        "verdict": "unverified",
+        "signature": None,
+    }
+    if hidden_summary is None or key is None:
+        return record
+    record["hidden"] = {
+        "environments": hidden_summary["environments"],
+        "tasks": hidden_summary["tasks"],
+        **{m: hidden_summary[m] for m in metrics},
+    }
+    record["checks"] = judge(results["summary"], hidden_summary)
+    passed = public_rerun["pass"] and all(c["pass"] for c in record["checks"].values())
+    record["verdict"] = "verified" if passed else "failed"
+    record["key_id"] = key_id(key)
+    record["signature"] = sign(record, key)
+    return record
+
+
+def verification_table(record: dict) -> str:
+    """The verdict and what it rests on, for the terminal."""
+    rerun = record["public_rerun"]
+    platform_note = (
+        "same platform as the submission"
+        if rerun["submitted_platform"] == rerun["platform"]
+        else f"submitted on {rerun['submitted_platform'] or 'an unrecorded platform'}, re-run on {rerun['platform']}: "
+        "counted, not judged"
+    )
+    lines = [
+        f"agent file: SHA-256 matches ({record['agent_sha256'][:12]}...)",
+        f"public re-run: {rerun['identical_streams']}/{rerun['streams']} streams and "
+        f"{rerun['identical_tasks']}/{rerun['tasks']} task records identical ({platform_note})",
+    ]
+    if record["hidden"] is None:
+        lines.append("hidden scenes: not run (no key)")
+    else:
+        public, checks = record["public"], record["checks"]
+        for metric, label, digits in (("success_rate", "SR", 3), ("steps_to_goal", "steps to goal", 1)):
+            check = checks[metric]
+            relation = ">=" if metric == "success_rate" else "<="
+            value = public[metric]["value"]
+            lines.append(
+                f"{label}: public {value:.{digits}f}, hidden {check['hidden']:.{digits}f} "
+                f"(needs {relation} {check['bound']:.{digits}f}): {'pass' if check['pass'] else 'FAIL'}"
+                if check["hidden"] is not None and check["bound"] is not None and value is not None
+                else f"{label}: no figure: FAIL"
+            )
+        lines.append(f"rule: {record['rule']['text']}")
+    lines.append(f"verdict: {record['verdict']}")
+    return "\n".join(lines)

@@ -1,0 +1,489 @@
+"""Imitation datasets: cross-episode CON trajectories, as in the paper's data protocol.
+
+One trajectory is one long CON stream on a ``train``-split scene, stepped by the behaviour policy
+(the exploring expert with a per-trajectory memory keep ratio and decaying random-action noise) and
+labelled at every step by a label policy looking at the same state:
+
+- ``explorer``: the exploring expert with perfect recall of everything seen along this stream and no
+  noise — the best a memory agent can learn from the same history;
+- ``oracle``: the privileged full-map planner, as in the paper authors' maze data.
+
+On disk (format version 1): ``manifest.json`` plus one shard per trajectory, ``traj_<index>.npz``
+(numpy's zip of arrays, deflate-compressed: lossless, frames at the env's own resolution) with its
+record ``traj_<index>.json``, holding
+
+| array | shape, dtype | meaning |
+|---|---|---|
+| ``images`` | (T, H, W, 3) uint8 | observation at step t, before acting |
+| ``goals`` | (T,) int16 | goal id at step t |
+| ``behaviour_actions`` | (T,) int8 | action the env was stepped with at step t |
+| ``label_actions`` | (T,) int8 | the label policy's action at step t (the training target) |
+| ``task_index`` | (T,) int32 | index of the task in progress at step t (boundaries where it changes) |
+| ``task_success`` | (T,) bool | the task succeeded on step t's action |
+| ``task_timeout`` | (T,) bool | the task timed out on step t's action |
+
+The manifest records the env and its settings, the label policy, the shards' deflate level
+(``compress_level``; absent: 6, numpy's ``savez_compressed``, as for every dataset made before the
+field existed), whether all requested trajectories are there (``complete``), and per shard its
+seed, length, the behaviour knobs drawn for it and its SHA-256; each shard's record is also written
+beside it (``traj_<index>.json``) as soon as the shard is done. Generation is resumable (shards whose
+record matches are kept) and parallel over trajectories; within a trajectory, frames are compressed
+on a writer thread while the rest of it records.
+
+Readers check what they read: ``read_manifest`` the manifest's fields and that every shard is there
+and ends as a zip file does (O(1) per shard: a copy cut short lacks its zip directory), and
+``load_trajectory`` the shard's SHA-256 against the manifest's (a hash costs a few percent of the
+decompression that follows). A damaged shard is an error naming it and the command that repairs it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import queue
+import threading
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import con_bench  # noqa: F401  (registers the envs)
+from con_bench.envs.experts import ExploringExpert, OracleExpert
+from con_bench.envs.splits import split_seeds
+from con_bench.evaluation.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.evaluation.runner import run_streams
+from con_bench.parallel.local import BACKENDS, fault_point, make_backend
+
+DATASET_FORMAT = "con-bench-dataset"
+DATASET_FORMAT_VERSION = 1
+LABEL_POLICIES = ("explorer", "oracle")
+ARRAYS = ("images", "goals", "behaviour_actions", "label_actions", "task_index", "task_success", "task_timeout")
+# numpy's savez_compressed level: every dataset made before compress_level existed, and ConMaze's default,
+# so ConMaze shards (and the manifest hash the shipped checkpoints cite) stay byte for byte what they were.
+LEGACY_COMPRESS_LEVEL = 6
+# Elsewhere (ConRoom's 394x224 frames) level 6 took about as long as recording: level 1 compresses 3.5x
+# faster for 1.3-1.6x the bytes (benchmarks/generate_speed.py). ConMaze's 64x64 frames cost little either way.
+FAST_COMPRESS_LEVEL = 1
+LEGACY_LEVEL_ENVS = ("ConMaze-v0",)
+STREAM_CHUNK_BYTES = 4 << 20  # frames handed to the writer thread at a time (in a few reused buffers)
+
+
+@dataclass(frozen=True)
+class GenerateSettings:
+    env_id: str
+    out_dir: Path
+    n_envs: int
+    traj_len: int = 2000
+    label_policy: str = "explorer"
+    seed_offset: int = 0
+    workers: int = 1
+    image_size: int | tuple[int, int] | None = None  # the env's default when None
+    task_max_steps: int | None = None  # the env's default when None
+    # Where trajectories are made: "local" (this machine's process pool) or "ray" (one Ray task each, on
+    # the cluster at ray_address / RAY_ADDRESS, else a new local one; shards come back to this process,
+    # which writes them; workers then caps the tasks at once, 0: no cap). See docs/cluster.md.
+    backend: str = "local"
+    ray_address: str | None = None
+    # Deflate level of the shards, 0 (stored) to 9 (smallest); None: default_compress_level(env_id).
+    compress_level: int | None = None
+
+
+def default_compress_level(env_id: str) -> int:
+    return LEGACY_COMPRESS_LEVEL if env_id in LEGACY_LEVEL_ENVS else FAST_COMPRESS_LEVEL
+
+
+def compress_level(settings: GenerateSettings) -> int:
+    """The deflate level ``settings`` write shards at."""
+    level = settings.compress_level
+    return default_compress_level(settings.env_id) if level is None else level
+
+
+def check_compress_level(level) -> None:
+    if type(level) is not int or not 0 <= level <= 9:
+        raise ValueError(f"compress level must be an integer from 0 (stored) to 9 (smallest), got {level!r}")
+
+
+def _env_kwargs(settings: GenerateSettings) -> dict:
+    kwargs = {"max_steps": None, "privileged": True}
+    if settings.image_size is not None:
+        kwargs["image_size"] = settings.image_size
+    if settings.task_max_steps is not None:
+        kwargs["task_max_steps"] = settings.task_max_steps
+    return kwargs
+
+
+def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tuple[bytes, dict]:
+    """One trajectory as compressed .npz bytes, and its manifest record."""
+    writer = ShardWriter(compress_level(settings))
+    try:
+        arrays, behaviour = record_trajectory(settings, seed, writer)
+        data = writer.finish(arrays)
+    finally:
+        writer.stop()
+    return data, shard_record(index, seed, settings.traj_len, arrays, behaviour, data)
+
+
+def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, data: bytes) -> dict:
+    """The manifest record of trajectory ``index``: what it holds, how it was recorded, its hash."""
+    return {
+        "index": index,
+        "file": f"traj_{index:06d}.npz",
+        "seed": seed,
+        "length": length,
+        "tasks": int(arrays["task_index"][-1]) + 1,
+        "successes": int(arrays["task_success"].sum()),
+        "behaviour": {
+            "keep_ratio": behaviour.keep_ratio,
+            "noise_start": behaviour.noise_start,
+            "noise_end": behaviour.noise_end,
+            "noise_decay_steps": behaviour.noise_decay_steps,
+        },
+        "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
+        "sha256": hashlib.sha256(data).hexdigest(),
+    }
+
+
+def record_trajectory(
+    settings: GenerateSettings, seed: int, writer: ShardWriter | None = None
+) -> tuple[dict[str, np.ndarray], ExploringExpert]:
+    """Run the behaviour policy for ``settings.traj_len`` steps of the scene ``seed``, with the
+    label policy's action at every step: the trajectory's arrays, and the behaviour policy. With a
+    ``writer``, the frames go to it as they are recorded instead, and the arrays hold no ``images``."""
+    env = gym.make(settings.env_id, **_env_kwargs(settings))
+    rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
+    behaviour = ExploringExpert.behaviour(rng)
+    label = ExploringExpert(keep_ratio=1.0) if settings.label_policy == "explorer" else OracleExpert()
+    behaviour.reset(seed=seed)
+    label.reset(seed=seed)
+    t_len = settings.traj_len
+    h, w = env.observation_space["image"].shape[:2]
+    arrays = {
+        "goals": np.empty(t_len, dtype=np.int16),
+        "behaviour_actions": np.empty(t_len, dtype=np.int8),
+        "label_actions": np.empty(t_len, dtype=np.int8),
+        "task_index": np.empty(t_len, dtype=np.int32),
+        "task_success": np.empty(t_len, dtype=bool),
+        "task_timeout": np.empty(t_len, dtype=bool),
+    }
+    if writer is None:
+        arrays = {"images": np.empty((t_len, h, w, 3), dtype=np.uint8), **arrays}
+        put_image = arrays["images"].__setitem__
+    else:
+        put_image = writer.start((t_len, h, w, 3))
+
+    def act(t: int, observation: dict, info: dict) -> int:
+        put_image(t, observation["image"])
+        arrays["goals"][t] = observation["goal"]
+        arrays["task_index"][t] = info["task_index"]
+        arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
+        action = behaviour.act(observation, info)
+        arrays["behaviour_actions"][t] = action
+        return action
+
+    def after(t: int, action: int, observation: dict, info: dict) -> None:
+        arrays["task_success"][t] = info["task_success"]
+        arrays["task_timeout"][t] = info["task_timeout"]
+
+    run_streams(env, [seed], act, steps=t_len, on_step=after)
+    env.close()
+    return arrays, behaviour
+
+
+class ShardWriter:
+    """A trajectory's .npz as ``np.savez_compressed`` writes it (the same members in the same order:
+    the same bytes at the same level, as deflate's output does not depend on how its input is cut),
+    with the frames compressed on a thread while the trajectory records (zlib and crc32 release the
+    GIL, so the two overlap where a second core is free).
+
+    The frames pass through a few buffers of ``chunk_bytes``, reused, rather than one (T, H, W, 3)
+    array: a fresh 530 MB array (2000 ConRoom frames) cost ~1 ms per frame in page faults as it was
+    first written, about a sixth of the recording, and recording waits for a buffer when compression lags.
+
+    ``start(shape)`` -> ``put(t, image)`` for t = 0, 1, ...; ``finish(arrays)``: the shard's bytes with
+    the other arrays; ``stop()``: end the thread (idempotent; after an error too)."""
+
+    BUFFERS = 3  # one filling, one compressing, one spare
+
+    def __init__(self, level: int, chunk_bytes: int = STREAM_CHUNK_BYTES):
+        check_compress_level(level)
+        self.level, self.chunk_bytes, self.error = level, chunk_bytes, None
+        self.thread: threading.Thread | None = None
+
+    def start(self, shape: tuple[int, ...]) -> Callable[[int, np.ndarray], None]:
+        """Begin the images member for frames of ``shape`` (T, H, W, 3): the function to put them with."""
+        self.shape, self.count = tuple(int(n) for n in shape), 0  # Python ints: the header holds their repr
+        self.buffer = io.BytesIO()
+        self.zip = zipfile.ZipFile(
+            self.buffer, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=self.level, allowZip64=True
+        )
+        self.member = self.zip.open("images.npy", "w", force_zip64=True)  # numpy forces zip64 too (gh-10776)
+        header = {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)), "fortran_order": False}
+        np.lib.format.write_array_header_1_0(self.member, {**header, "shape": self.shape})
+        frame = self.shape[1:]
+        rows = max(1, self.chunk_bytes // int(np.prod(frame)))
+        self.free: queue.SimpleQueue = queue.SimpleQueue()
+        for _ in range(self.BUFFERS):
+            self.free.put(np.empty((rows, *frame), dtype=np.uint8))
+        self.todo: queue.SimpleQueue = queue.SimpleQueue()
+        self.current, self.filled = None, 0
+        self.thread = threading.Thread(target=self._compress, name="shard-writer", daemon=True)
+        self.thread.start()
+        return self.put
+
+    def put(self, t: int, image: np.ndarray) -> None:
+        if t != self.count:
+            raise ValueError(f"ShardWriter.put: frame {t} out of order (expected frame {self.count})")
+        if self.current is None:
+            self.current = self.free.get()  # waits while all buffers are being compressed
+        self.current[self.filled] = image
+        self.filled += 1
+        self.count += 1
+        if self.filled == len(self.current):
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        if self.filled:
+            self.todo.put((self.current, self.filled))
+        self.current, self.filled = None, 0
+
+    def _compress(self) -> None:
+        while (item := self.todo.get()) is not None:
+            frames, n = item
+            if self.error is None:
+                try:
+                    self.member.write(frames[:n].data)
+                except BaseException as error:  # re-raised by finish, in the recording thread
+                    self.error = error
+            self.free.put(frames)  # even after an error: the recording thread never waits forever
+
+    def stop(self) -> None:
+        if self.thread is not None and self.thread.is_alive():
+            self.todo.put(None)
+            self.thread.join()
+
+    def finish(self, arrays: dict[str, np.ndarray]) -> bytes:
+        self._hand_over()
+        self.stop()
+        if self.error is not None:
+            raise self.error
+        if self.count != self.shape[0]:
+            raise ValueError(f"ShardWriter.finish: {self.count} frames put, the header says {self.shape[0]}")
+        self.member.close()
+        for name in ARRAYS[1:]:
+            with self.zip.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(arrays[name]))
+        self.zip.close()
+        return self.buffer.getvalue()
+
+
+def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
+    fault_point(args[2], 0)
+    return generate_trajectory(*args)
+
+
+def _header(settings: GenerateSettings) -> dict:
+    level = compress_level(settings)
+    return {
+        "format": DATASET_FORMAT,
+        "format_version": DATASET_FORMAT_VERSION,
+        "con_bench_version": con_bench.__version__,
+        "env_id": settings.env_id,
+        "env_kwargs": {k: v for k, v in _env_kwargs(settings).items() if k != "privileged"},
+        "split": "train",
+        "label_policy": settings.label_policy,
+        "traj_len": settings.traj_len,
+        "arrays": list(ARRAYS),
+        # Recorded only when not the legacy level, so a default ConMaze manifest is what it always was.
+        **({} if level == LEGACY_COMPRESS_LEVEL else {"compress_level": level}),
+    }
+
+
+def stored_compress_level(manifest: dict) -> int:
+    """The deflate level a dataset's shards were written at (read_manifest checks the field)."""
+    return manifest.get("compress_level", LEGACY_COMPRESS_LEVEL)
+
+
+RECORD_FIELDS = {"index": int, "file": str, "seed": int, "length": int, "sha256": str}
+
+
+def read_manifest(directory: str | Path, check_shards: bool = True) -> dict:
+    """The manifest of the dataset in ``directory``, checked: a ResultsError naming the file and the
+    problem otherwise. ``check_shards``: also that every shard is there and not cut short."""
+    directory = Path(directory)
+    if not directory.exists():
+        raise ResultsError(f"dataset folder {directory} does not exist")
+    if not directory.is_dir():
+        raise ResultsError(f"dataset folder {directory} is not a folder (give the folder holding manifest.json)")
+    path = directory / "manifest.json"
+    if not path.exists():
+        raise ResultsError(f"{directory} is not a con-bench dataset: no dataset manifest at {path}")
+    manifest = read_json(path, "dataset manifest")
+    if not isinstance(manifest, dict) or manifest.get("format") != DATASET_FORMAT:
+        raise ResultsError(f"{path} is not a con-bench dataset manifest (field 'format')")
+    if manifest.get("format_version") != DATASET_FORMAT_VERSION:
+        raise ResultsError(
+            f"dataset manifest {path}: unsupported format_version {manifest.get('format_version')!r} "
+            f"(this con-bench reads version {DATASET_FORMAT_VERSION})"
+        )
+    for field, kind in (("env_id", str), ("env_kwargs", dict), ("traj_len", int), ("trajectories", list)):
+        if not isinstance(manifest.get(field), kind):
+            raise ResultsError(f"dataset manifest {path}: field '{field}' is missing or not a {kind.__name__}")
+    if "compress_level" in manifest:
+        try:
+            check_compress_level(manifest["compress_level"])
+        except ValueError as error:
+            raise ResultsError(f"dataset manifest {path}: field 'compress_level': {error}") from None
+    for i, record in enumerate(manifest["trajectories"]):
+        fields = record if isinstance(record, dict) else {}
+        bad = [f for f, kind in RECORD_FIELDS.items() if not isinstance(fields.get(f), kind)]
+        if bad or Path(record["file"]).name != record["file"] or not record["file"].endswith(".npz"):
+            raise ResultsError(f"dataset manifest {path}: trajectories[{i}] is malformed ({', '.join(bad) or 'file'})")
+    if check_shards:
+        for record in manifest["trajectories"]:
+            shard = directory / record["file"]
+            if not shard.is_file():
+                raise ResultsError(f"dataset shard {shard} is missing; {repair_hint(directory, manifest)}")
+            if not zipfile.is_zipfile(shard):
+                raise ResultsError(
+                    f"dataset shard {shard} is damaged (cut short, or not an .npz); {repair_hint(directory, manifest)}"
+                )
+    return manifest
+
+
+def repair_hint(directory: Path, manifest: dict | None = None) -> str:
+    """How to write a dataset's damaged or missing shards again: generate resumes, keeping the shards
+    that match their records and making the others again."""
+    try:
+        manifest = manifest or read_manifest(directory, check_shards=False)
+        indexes = [r["index"] for r in manifest["trajectories"]]
+        first, count = min(indexes), max(indexes) - min(indexes) + 1
+        if "task_max_steps" in manifest["env_kwargs"]:  # set through the Python API only: no flag for it
+            raise KeyError("task_max_steps")
+        size = manifest["env_kwargs"].get("image_size")
+        size = "" if size is None else f" --image-size {size if isinstance(size, int) else 'x'.join(map(str, size))}"
+        level = stored_compress_level(manifest)
+        level = "" if level == default_compress_level(manifest["env_id"]) else f" --compress-level {level}"
+        command = (
+            f"con-bench generate --env {manifest['env_id']} --n-envs {count} --seed-offset {first} "
+            f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size}{level} "
+            f"--out {directory}"
+        )
+    except (ResultsError, KeyError, TypeError, ValueError):
+        command = f"the con-bench generate command (or generate() call) that made it, with --out {directory},"
+    return f"re-generate that trajectory: run {command} again (it resumes, keeping the intact shards)"
+
+
+def manifest_sha256(directory: str | Path) -> str:
+    return hashlib.sha256((Path(directory) / "manifest.json").read_bytes()).hexdigest()
+
+
+def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
+    """Write (or complete) a dataset; returns the manifest."""
+    from con_bench.progress import progress_bar
+
+    if settings.label_policy not in LABEL_POLICIES:
+        raise ValueError(f"label policy must be one of {LABEL_POLICIES}, got {settings.label_policy!r}")
+    if settings.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
+    on_ray = settings.backend == "ray"
+    if settings.ray_address is not None and not on_ray:
+        raise ValueError(f"a Ray address ({settings.ray_address!r}) needs backend 'ray', not {settings.backend!r}")
+    if settings.traj_len < 1 or settings.workers < (0 if on_ray else 1):
+        raise ValueError(
+            "traj_len and workers must be >= 1" + (" (workers >= 0 on Ray: 0 is no cap)" if on_ray else "")
+        )
+    if settings.compress_level is not None:
+        check_compress_level(settings.compress_level)
+    seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
+    out = Path(settings.out_dir)
+    if out.exists() and not out.is_dir():
+        raise ResultsError(f"--out {out} is a file, not a folder")
+    header = _header(settings)
+    if (out / "manifest.json").exists():
+        existing = read_manifest(out, check_shards=False)  # damaged shards are what a re-run repairs
+        for key, value in header.items():
+            if key not in ("con_bench_version", "compress_level") and existing.get(key) != value:
+                raise ResultsError(
+                    f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out"
+                )
+        if stored_compress_level(existing) != compress_level(settings):  # one level per dataset: shards reproduce
+            raise ResultsError(
+                f"{out} holds a dataset compressed at another level ({stored_compress_level(existing)}); "
+                f"pass --compress-level {stored_compress_level(existing)} to complete it, or use another --out"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    # Each shard's record sits beside it (traj_<index>.json, written after the shard), so progress
+    # costs O(1) per trajectory; the manifest is assembled from the records that match their shards.
+    records = {}
+    for path in sorted(out.glob("traj_*.json")):
+        try:
+            record = json.loads(path.read_text())
+            shard = out / record["file"]
+            if record["seed"] in seeds and hashlib.sha256(shard.read_bytes()).hexdigest() == record["sha256"]:
+                records[record["seed"]] = record
+        except (OSError, KeyError, TypeError, ValueError):  # ValueError: JSON and UTF-8 errors
+            continue  # torn or foreign: that trajectory is generated again
+    write_json_atomic(out / "manifest.json", _manifest(header, records, len(seeds)))
+    todo = [(settings, i + settings.seed_offset, s) for i, s in enumerate(seeds) if s not in records]
+
+    def add(data: bytes, record: dict) -> None:
+        write_bytes_atomic(out / record["file"], data)
+        write_json_atomic(out / record["file"].replace(".npz", ".json"), record)
+        records[record["seed"]] = record
+
+    bar = progress_bar(
+        total=len(seeds),
+        initial=len(records),
+        unit="traj",
+        desc=f"generating {settings.env_id}",
+        disable=not show_progress,
+    )
+    try:
+        if not on_ray and (settings.workers == 1 or len(todo) <= 1):
+            for job in todo:
+                add(*_worker(job))
+                bar.update(1)
+        elif todo:
+            # Each shard is written here as soon as it is done (the manifest orders them), so a stop
+            # (SIGTERM, Ctrl-C: the backend ends its workers) keeps every finished one.
+            backend = make_backend(settings.backend, settings.workers, settings.ray_address)
+            with backend.dispatch(_worker, todo) as running:
+                while running.pending:
+                    for data, record in running.done():
+                        add(data, record)
+                        bar.update(1)
+    finally:
+        bar.close()
+        manifest = _manifest(header, records, len(seeds))
+        write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
+def _manifest(header: dict, records: dict[int, dict], wanted: int) -> dict:
+    trajectories = sorted(records.values(), key=lambda r: r["index"])
+    return {**header, "complete": len(trajectories) == wanted, "trajectories": trajectories}
+
+
+def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...] = ARRAYS) -> dict[str, np.ndarray]:
+    """The named arrays of one shard (npz members are decompressed only when named), once its bytes
+    are checked against the manifest's SHA-256."""
+    directory = Path(directory)
+    path = directory / record["file"]
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ResultsError(f"dataset shard {path} is unreadable ({error.strerror}); {repair_hint(directory)}") from None
+    if "sha256" in record and hashlib.sha256(data).hexdigest() != record["sha256"]:
+        raise ResultsError(
+            f"dataset shard {path} is damaged: its SHA-256 is not the manifest's (a copy cut short, or changed); "
+            f"{repair_hint(directory)}"
+        )
+    try:
+        with np.load(io.BytesIO(data)) as arrays_in:
+            return {name: arrays_in[name] for name in arrays}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        raise ResultsError(f"dataset shard {path} is unreadable ({error}); {repair_hint(directory)}") from None

@@ -1,0 +1,719 @@
+"""``con-bench train``: imitation training of StateLinFormer and the GRU control (stateful or
+stateless) and SPOC.
+
+StateLinFormer (and the GRU, the same way) trains on segments of long cross-episode trajectories.
+Each of the ``batch_size`` rows of a batch works through its own queue of trajectories, one
+``segment_len`` segment per optimizer step. The two memory modes (``memory_mode``) differ only in
+the memory a segment starts from:
+
+- ``stateful``: the detached final state of a row's segment b is the initial state of its segment
+  b+1 (the paper's M_T^(b) -> M_0^(b+1)), across optimizer steps; a row's state is re-initialised
+  only when the row moves on to a new trajectory;
+- ``stateless``: every segment starts from the zero state.
+
+The SPOC baseline trains on windows of at most ``window`` (100) steps inside single tasks.
+
+Loss: cross-entropy of the label action given the behaviour history (behaviour previous actions).
+AdamW, linear learning-rate decay to zero, gradient clipping. Under ``torchrun`` each process takes
+its share of the trajectories and DistributedDataParallel keeps the weights in sync; ``latest.pt``
+holds every process's carried memory, and a resumed process takes back its own.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+import warnings
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from con_bench.models.encoders import encoder_for
+from con_bench.models.gru import GruState
+from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
+from con_bench.models.rwkv7 import RWKV7State
+from con_bench.training.datasets import load_trajectory, manifest_sha256, read_manifest
+
+RecurrentState = RWKV7State | GruState  # what a recurrent model carries between segments
+
+
+@dataclass
+class TrainConfig:
+    data: str = ""
+    out: str = ""
+    model: str = "statelinformer"
+    memory_mode: str = "stateful"  # or "stateless": whether a segment starts from the previous one's memory
+    preset: str = "small"
+    # Chosen on the val split for the reference agents (docs/results.md): the paper's lr 1e-4 at batch
+    # 4 plateaued early on CPU-sized budgets; 1e-3 at batch 16 beat 3e-3 at batch 16.
+    segment_len: int = 64
+    batch_size: int = 16
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    epochs: int = 10
+    max_frames: int | None = None  # stop after this many labelled frames (all processes together)
+    grad_clip: float = 1.0
+    seed: int = 0
+    checkpoint_every: int = 200  # optimizer steps
+    log_every: int = 10
+    device: str = "auto"
+
+    def check(self) -> None:
+        if self.model not in ADAPTERS:
+            raise ValueError(f"unknown model {self.model!r}; choose from {sorted(ADAPTERS)}")
+        adapter = ADAPTERS[self.model]
+        if self.memory_mode not in adapter.memory_modes:
+            raise ValueError(
+                f"memory mode {self.memory_mode!r} is not available for {self.model}{adapter.memory_mode_note}; "
+                f"use {adapter.memory_modes}"
+            )
+        for name in ("segment_len", "batch_size", "epochs", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+
+    @classmethod
+    def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
+        data = upgrade_config(json.loads(Path(path).read_text()), f"config file {path}")
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"config file {path}: unknown keys {sorted(unknown)}")
+        return cls(**{**data, **{k: v for k, v in overrides.items() if v is not None}})
+
+
+def upgrade_config(data: dict, origin: str) -> dict:
+    """A config dict from before ``protocol`` was renamed ``memory_mode`` (the word "protocol" is
+    the evaluation's), with the new name and a deprecation message."""
+    if "protocol" in data and "memory_mode" not in data:
+        # FutureWarning: shown to users by default, unlike DeprecationWarning.
+        warnings.warn(f"{origin}: 'protocol' is deprecated, read as 'memory_mode'", FutureWarning, stacklevel=3)
+        data = {("memory_mode" if k == "protocol" else k): v for k, v in data.items()}
+    return data
+
+
+# -- what each row trains on ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Segment:
+    trajectory: int  # index into the manifest's trajectory list
+    start: int
+    end: int
+    new_trajectory: bool  # the first segment of its trajectory in this row: start from zero memory
+
+
+def segment_plan(
+    lengths: list[int], batch_size: int, segment_len: int, epoch: int, seed: int, rank: int = 0, world: int = 1
+) -> list[list[Segment]]:
+    """Per batch row, the segments it trains on this epoch, in order. Trajectories are shuffled per
+    epoch, split across processes, and dealt to the least-loaded row; a row reads each trajectory
+    start to end in consecutive segments."""
+    order = np.random.default_rng([seed, epoch]).permutation(len(lengths))[rank::world]
+    rows: list[list[Segment]] = [[] for _ in range(batch_size)]
+    for trajectory in order:
+        row = min(range(batch_size), key=lambda r: len(rows[r]))
+        length = lengths[trajectory]
+        rows[row] += [
+            Segment(int(trajectory), start, min(start + segment_len, length), start == 0)
+            for start in range(0, length, segment_len)
+        ]
+    return rows
+
+
+def window_plan(
+    task_index_per_trajectory: list[np.ndarray],
+    batch_size: int,
+    window: int,
+    epoch: int,
+    seed: int,
+    rank: int = 0,
+    world: int = 1,
+    group: int = 16,
+) -> list[list[Segment]]:
+    """SPOC: windows of at most ``window`` steps inside single tasks. Trajectories are shuffled per
+    epoch, split across processes and read ``group`` at a time (a trajectory is costly to decompress,
+    so only a few are held in memory); a group's windows are shuffled, then bucketed by length so the
+    windows of one step are about as long as each other (a batch is padded to its longest window),
+    and the steps are shuffled. Windows left over from a group's last, incomplete step join the next."""
+    rng = np.random.default_rng([seed, epoch])
+    order = rng.permutation(len(task_index_per_trajectory))[rank::world]
+    rows: list[list[Segment]] = [[] for _ in range(batch_size)]
+    pool: list[Segment] = []
+    for first in range(0, len(order), group):
+        for trajectory in order[first : first + group]:
+            task_index = task_index_per_trajectory[trajectory]
+            boundaries = np.flatnonzero(np.diff(task_index)) + 1
+            for task_start, task_end in zip(np.r_[0, boundaries], np.r_[boundaries, len(task_index)]):
+                for start in range(task_start, task_end, window):
+                    pool.append(Segment(int(trajectory), int(start), int(min(start + window, task_end)), True))
+        pool = [pool[i] for i in rng.permutation(len(pool))]
+        pool.sort(key=lambda w: w.end - w.start)  # stable: equally long windows stay shuffled
+        last_group = first + group >= len(order)
+        n_steps = math.ceil(len(pool) / batch_size) if last_group else len(pool) // batch_size
+        steps = [pool[i * batch_size : (i + 1) * batch_size] for i in range(n_steps)]
+        pool = pool[n_steps * batch_size :]
+        for i in rng.permutation(len(steps)):
+            for row, w in enumerate(steps[i]):
+                rows[row].append(w)
+    return rows
+
+
+def plan_steps(adapter: ModelAdapter, epoch: int, world: int) -> int:
+    """Optimizer steps in an epoch: the longest row of any process (they must step together)."""
+    return max(len(row) for rank in range(world) for row in adapter.plan(epoch, rank, world))
+
+
+def steps_for_budget(adapter: ModelAdapter, epochs: int, world: int, max_frames: int) -> int:
+    """Optimizer steps until ``max_frames`` labelled frames (all processes together) have been trained
+    on. Padding does not count: a trajectory's short last segment, and SPOC's windows in tasks shorter
+    than the window, hold fewer real steps than ``batch_size * segment_len``."""
+    frames, steps = 0, 0
+    for epoch in range(epochs):
+        plans = [adapter.plan(epoch, rank, world) for rank in range(world)]
+        for position in range(max(len(row) for plan in plans for row in plan)):
+            frames += sum(
+                row[position].end - row[position].start for plan in plans for row in plan if position < len(row)
+            )
+            steps += 1
+            if frames >= max_frames:
+                return steps
+    return steps
+
+
+def carry_state(previous: RecurrentState, segments: list[Segment | None], memory_mode: str) -> RecurrentState:
+    """The memory each row's next segment starts from (see the module docstring)."""
+    if memory_mode == "stateless":
+        return previous.reset_rows(torch.ones(len(segments), dtype=torch.bool))
+    fresh = torch.tensor([s is None or s.new_trajectory for s in segments])
+    return previous.reset_rows(fresh)
+
+
+# -- what differs between model families ------------------------------------------------------------
+class ModelAdapter:
+    """What the training loop needs to know about one model family: which segments each batch row
+    reads, how a batch goes through the model, and the memory (if any) carried between steps. A new
+    model is one new subclass in ``ADAPTERS``."""
+
+    memory_modes: tuple[str, ...] = ()
+    memory_mode_note = ""  # why a memory mode is missing, for the error message
+
+    def __init__(self, config: TrainConfig, lengths: list[int], load_task_index):
+        self.config = config
+        self.lengths = lengths
+
+    def plan(self, epoch: int, rank: int, world: int) -> list[list[Segment]]:
+        raise NotImplementedError
+
+    def forward(self, model, batch: dict, segments: list[Segment | None]) -> torch.Tensor:
+        raise NotImplementedError
+
+    def start(self, core, device) -> None:
+        """Before the first step (and again at every epoch): the context of a fresh row."""
+
+    def memory(self):
+        """The context carried between optimizer steps, as saved in ``latest.pt``."""
+        return None
+
+    def load_memory(self, saved, device) -> None:
+        pass
+
+
+class RecurrentAdapter(ModelAdapter):
+    """StateLinFormer and the GRU: rows read whole trajectories segment after segment; the recurrent
+    state (RWKV's, the GRU's) is carried between a row's segments (stateful) or zeroed for each one
+    (stateless)."""
+
+    memory_modes = ("stateful", "stateless")
+
+    def plan(self, epoch, rank, world):
+        c = self.config
+        return segment_plan(self.lengths, c.batch_size, c.segment_len, epoch, c.seed, rank, world)
+
+    def start(self, core, device):
+        self.state = core.initial_state(self.config.batch_size, device)
+
+    def forward(self, model, batch, segments):
+        logits, final = model(
+            batch["images"],
+            batch["goals"],
+            batch["previous"],
+            carry_state(self.state, segments, self.config.memory_mode),
+        )
+        self.state = final.detach()
+        return logits
+
+    def memory(self):
+        return tuple(getattr(self.state, f.name).cpu() for f in fields(self.state))
+
+    def load_memory(self, saved, device):
+        self.state = type(self.state)(*(t.to(device) for t in saved))
+
+
+class WindowAdapter(ModelAdapter):
+    """SPOC: windows of at most ``segment_len`` steps inside single tasks, no memory between them."""
+
+    memory_modes = ("stateless",)
+    memory_mode_note = " (SPOC has no recurrent memory: it trains on windows inside single tasks)"
+
+    def __init__(self, config, lengths, load_task_index):
+        super().__init__(config, lengths, load_task_index)
+        from con_bench.models.spoc import preset
+
+        window = preset(config.preset).window
+        if config.segment_len > window:
+            raise ValueError(f"SPOC windows hold at most {window} steps; got --segment-len {config.segment_len}")
+        self.task_indices = load_task_index()  # window boundaries need only the task index
+
+    def plan(self, epoch, rank, world):
+        c = self.config
+        # One group of trajectories per batch row: with the rows' leftovers that fits the store's cache.
+        return window_plan(self.task_indices, c.batch_size, c.segment_len, epoch, c.seed, rank, world, c.batch_size)
+
+    def forward(self, model, batch, segments):
+        return model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
+
+
+ADAPTERS: dict[str, type[ModelAdapter]] = {
+    "statelinformer": RecurrentAdapter,
+    "spoc": WindowAdapter,
+    "gru": RecurrentAdapter,
+}
+
+
+# -- data -------------------------------------------------------------------------------------------
+class TrajectoryStore:
+    """Loads trajectories on demand and keeps the few that batch rows are reading: the least recently
+    read goes first, so a cache of one trajectory per row (plus a spare) never drops one still being
+    read. Whole ConRoom trajectories are large (2000 frames of 394x224: 530 MB), so it stays that small."""
+
+    def __init__(self, directory: Path, records: list[dict], capacity: int):
+        self.directory, self.records, self.capacity = directory, records, capacity
+        self._cache: dict[int, dict] = {}
+
+    def get(self, index: int) -> dict:
+        if index in self._cache:
+            self._cache[index] = self._cache.pop(index)  # now the most recently read
+        else:
+            if len(self._cache) >= self.capacity:
+                self._cache.pop(next(iter(self._cache)))
+            data = load_trajectory(self.directory, self.records[index])
+            previous = np.empty(len(data["behaviour_actions"]), dtype=np.int64)
+            previous[1:] = data["behaviour_actions"][:-1]
+            previous[0] = -1  # replaced by the model's "no previous action" id
+            data["previous_actions"] = previous
+            data["task_steps"] = task_steps(data["task_index"])
+            self._cache[index] = data
+        return self._cache[index]
+
+
+def task_steps(task_index: np.ndarray) -> np.ndarray:
+    """Steps since the current task began, as the env reports ``info["task_step"]``."""
+    starts = np.r_[0, np.flatnonzero(np.diff(task_index)) + 1]
+    lengths = np.diff(np.r_[starts, len(task_index)])
+    return np.arange(len(task_index)) - np.repeat(starts, lengths)
+
+
+def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: int) -> dict:
+    """Batch tensors (B, T, ...), T the longest segment's length, and a mask of real (not padding) steps."""
+    first = next(s for s in segments if s is not None)
+    length = max(s.end - s.start for s in segments if s is not None)
+    sample = store.get(first.trajectory)["images"]
+    batch = len(segments)
+    images = np.zeros((batch, length, *sample.shape[1:]), dtype=np.uint8)
+    goals = np.zeros((batch, length), dtype=np.int64)
+    previous = np.full((batch, length), no_action, dtype=np.int64)
+    labels = np.zeros((batch, length), dtype=np.int64)
+    task_steps = np.zeros((batch, length), dtype=np.int64)
+    mask = np.zeros((batch, length), dtype=bool)
+    for row, seg in enumerate(segments):
+        if seg is None:
+            continue
+        data, n = store.get(seg.trajectory), seg.end - seg.start
+        images[row, :n] = data["images"][seg.start : seg.end]
+        goals[row, :n] = data["goals"][seg.start : seg.end]
+        previous[row, :n] = data["previous_actions"][seg.start : seg.end]
+        labels[row, :n] = data["label_actions"][seg.start : seg.end]
+        task_steps[row, :n] = data["task_steps"][seg.start : seg.end]
+        mask[row, :n] = True
+    previous[previous < 0] = no_action
+    return {
+        k: torch.from_numpy(v)
+        for k, v in dict(
+            images=images, goals=goals, previous=previous, labels=labels, task_steps=task_steps, mask=mask
+        ).items()
+    }
+
+
+# -- the loop ---------------------------------------------------------------------------------------
+def _save_atomic(payload: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def _processes(n: int) -> str:
+    return f"{n} process" if n == 1 else f"{n} processes"
+
+
+def _every_rank(memory, epoch: int, position: int, world: int, device) -> list[dict]:
+    """Every process's carried memory and data position, in rank order; every process must call it.
+    A process's rows read its own trajectories, so its memory is its own and cannot stand in for another's."""
+    if world == 1:
+        return [{"memory": memory, "epoch": epoch, "position": position}]
+
+    def gather(tensor: torch.Tensor) -> list[torch.Tensor]:
+        # Tensors on the process's device, not objects: NCCL gathers only CUDA tensors.
+        parts = [torch.empty_like(tensor) for _ in range(world)]
+        torch.distributed.all_gather(parts, tensor.contiguous())
+        return [p.cpu() for p in parts]
+
+    positions = gather(torch.tensor([epoch, position], device=device))
+    memories = [None] * world if memory is None else list(zip(*(gather(t.to(device)) for t in memory)))
+    return [{"memory": m, "epoch": int(p[0]), "position": int(p[1])} for m, p in zip(memories, positions)]
+
+
+def _read_latest(latest: Path, rank: int, world: int, device) -> dict | None:
+    """``latest.pt`` as rank 0 reads it, handed to every process (a process on another machine has no
+    copy: only rank 0 writes the checkpoints); None when there is none. A damaged file is a ValueError
+    naming it, the same on every process."""
+    length = torch.tensor([-1], dtype=torch.int64, device=device)
+    data = b""
+    if rank == 0 and latest.exists():
+        try:
+            data = latest.read_bytes()
+            length[0] = len(data)
+        except OSError as error:
+            length[0] = -2
+            reason = error.strerror or str(error)
+    if world > 1:
+        torch.distributed.broadcast(length, src=0)
+        if int(length) > 0:
+            buffer = torch.empty(int(length), dtype=torch.uint8, device=device)
+            if rank == 0:
+                buffer.copy_(torch.frombuffer(bytearray(data), dtype=torch.uint8))
+            torch.distributed.broadcast(buffer, src=0)
+            data = buffer.cpu().numpy().tobytes()
+    if int(length) == -1:
+        return None
+    recover = "run again without --resume to start over in this --out (its files are replaced), or give a new --out"
+    if int(length) == -2:
+        raise ValueError(f"{latest} cannot be read ({reason if rank == 0 else 'on rank 0'}); {recover}")
+    try:
+        saved = torch.load(io.BytesIO(data), map_location=device, weights_only=False)
+    except Exception as error:  # noqa: BLE001 - a damaged file fails in many ways (zip, pickle, EOF, seek)
+        reason = str(error).split(". ")[0]
+        raise ValueError(
+            f"{latest} is damaged (truncated or not a checkpoint: {type(error).__name__}: {reason}); {recover}"
+        ) from None
+    missing = [k for k in _LATEST_KEYS if k not in saved] if isinstance(saved, dict) else list(_LATEST_KEYS)
+    if missing:
+        raise ValueError(f"{latest} is not a con-bench train checkpoint (it lacks {', '.join(missing)}); {recover}")
+    return saved
+
+
+_LATEST_KEYS = (
+    *("config", "data_manifest_sha256", "model", "optimizer", "schedule"),
+    *("step", "epoch", "position", "frames", "elapsed", "memory"),
+)
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (torch.distributed.get_rank(), world) if world > 1 else (0, 1)
+
+
+def train(config: TrainConfig, resume: bool = False, show_progress: bool = True) -> dict:
+    """Train; returns a summary. Writes metrics.csv, training_curve.png, latest.pt (resumable
+    training state) and model.pt (the policy checkpoint agents load) under ``config.out``."""
+    from con_bench.progress import progress_bar
+
+    config.check()
+    flush_denormals()
+    rank, world = _distributed()
+    device = torch.device(
+        ("cuda" if torch.cuda.is_available() else "cpu") if config.device == "auto" else config.device
+    )
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", rank % torch.cuda.device_count())
+    torch.manual_seed(config.seed)
+    out = Path(config.out)
+    data_dir = Path(config.data)
+    manifest = read_manifest(data_dir)
+    records = manifest["trajectories"]
+    if not records:
+        raise ValueError(f"dataset {data_dir} holds no trajectories")
+    data_hash = manifest_sha256(data_dir)
+    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2)
+    first = store.get(0)
+    lengths = [r["length"] for r in records]
+    adapter = ADAPTERS[config.model](
+        config, lengths, lambda: [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records]
+    )
+
+    import gymnasium as gym
+
+    import con_bench  # noqa: F401
+
+    env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
+    encoder = encoder_for(first["images"].shape[1:], env.observation_space["goal"].n, env.action_space.n)
+    env.close()
+    model = build_model(config.model, config.preset, encoder).to(device)
+    no_action = model.encoder.no_action
+    core = model
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+
+    steps_per_epoch = [plan_steps(adapter, e, world) for e in range(config.epochs)]
+    total_steps = sum(steps_per_epoch)
+    if config.max_frames is not None:
+        total_steps = steps_for_budget(adapter, config.epochs, world, config.max_frames)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
+
+    step, epoch, position, frames, elapsed = 0, 0, 0, 0, 0.0
+    adapter.start(core, device)
+    latest = out / "latest.pt"
+    saved = _read_latest(latest, rank, world, device) if resume else None
+    if saved is not None:
+        saved_config = upgrade_config(saved["config"], str(latest))
+        differ = sorted(k for k in asdict(config) if saved_config.get(k) != asdict(config)[k])
+        if differ or saved["data_manifest_sha256"] != data_hash:
+            what = f"another config ({', '.join(differ)} differ)" if differ else "another dataset"
+            raise ValueError(f"{latest} was written with {what}; start a new --out")
+        if saved.get("model_config", core.config.to_dict()) != core.config.to_dict():
+            raise ValueError(
+                f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
+            )
+        saved_world = saved.get("world_size")
+        if saved_world is None and world > 1:
+            raise ValueError(
+                f"{latest} was written before con-bench saved every process's carried memory (it holds rank 0's "
+                f"only) and cannot resume a run of {_processes(world)}; start a new --out"
+            )
+        if saved_world is not None and saved_world != world:
+            raise ValueError(
+                f"{latest} was written by a run of {_processes(saved_world)} and this run has {_processes(world)}: "
+                f"each process carries the memory of its own trajectories, so resume with {_processes(saved_world)} "
+                "in all (torchrun's --nnodes times --nproc-per-node) or start a new --out"
+            )
+        own = saved["ranks"][rank] if saved_world is not None else saved
+        core.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        schedule.load_state_dict(saved["schedule"])
+        step, frames, elapsed = (saved[k] for k in ("step", "frames", "elapsed"))
+        epoch, position = own["epoch"], own["position"]
+        adapter.load_memory(own["memory"], device)
+
+    writer = None
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(asdict(config), indent=1))
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(out / "tensorboard")
+        except Exception:  # noqa: BLE001 - TensorBoard is optional
+            writer = None
+    metrics_path = out / "metrics.csv"
+    columns = ["step", "epoch", "frames", "loss", "accuracy", "lr", "frames_per_second", "elapsed_seconds"]
+    if rank == 0 and (not resume or not metrics_path.exists()):
+        with open(metrics_path, "w", newline="") as f:
+            csv.writer(f).writerow(columns)
+
+    def save() -> None:
+        ranks = _every_rank(adapter.memory(), epoch, position, world, device)  # a collective: every process
+        if rank != 0:
+            return
+        meta = dict(
+            memory_mode=config.memory_mode,
+            steps=step,
+            frames=frames,
+            data_manifest_sha256=data_hash,
+            env_id=manifest["env_id"],
+            train_config=asdict(config),
+        )
+        _save_atomic(checkpoint_payload(core, **meta), out / "model.pt")
+        write_agent_file(out, f"{config.model}-{config.memory_mode}")
+        _save_atomic(
+            {
+                "config": asdict(config),
+                "data_manifest_sha256": data_hash,
+                "model": core.state_dict(),
+                "model_config": core.config.to_dict(),
+                "optimizer": optimizer.state_dict(),
+                "schedule": schedule.state_dict(),
+                "step": step,
+                "epoch": epoch,
+                "position": position,
+                "frames": frames,
+                "elapsed": elapsed,
+                "memory": ranks[0]["memory"],  # rank 0's, as before "ranks" (the same tensors: stored once)
+                "world_size": world,
+                "ranks": ranks,  # per process: its carried memory and data position
+            },
+            latest,
+        )
+
+    bar = progress_bar(
+        total=total_steps,
+        initial=step,
+        unit="step",
+        desc=f"{config.model} {config.memory_mode}",
+        disable=not show_progress or rank != 0,
+    )
+    window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
+    model.train()
+    while step < total_steps and epoch < config.epochs:
+        plan = adapter.plan(epoch, rank, world)
+        while position < steps_per_epoch[epoch] and step < total_steps:
+            segments = [row[position] if position < len(row) else None for row in plan]
+            position += 1
+            if all(s is None for s in segments):  # this process has run out; keep DDP in step
+                segments = [next(s for row in plan for s in row)] + [None] * (config.batch_size - 1)
+                idle = True
+            else:
+                idle = False
+            batch = {k: v.to(device) for k, v in collate(store, segments, no_action).items()}
+            logits = adapter.forward(model, batch, segments)
+            mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
+            token_loss = F.cross_entropy(
+                logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none"
+            )
+            loss = (token_loss * mask.reshape(-1)).sum() / mask.sum().clamp(min=1)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            schedule.step()
+            step += 1
+            n_tokens = int(mask.sum())
+            counts = torch.tensor([n_tokens], device=device)
+            if world > 1:
+                torch.distributed.all_reduce(counts)
+            frames += int(counts)
+            window_loss += float(loss.detach()) * n_tokens
+            window_correct += int(((logits.argmax(-1) == batch["labels"]) & mask).sum())
+            window_tokens += n_tokens
+            if step % config.log_every == 0 or step == total_steps:
+                seconds = time.perf_counter() - window_start
+                elapsed += seconds
+                row = [
+                    step,
+                    epoch,
+                    frames,
+                    window_loss / max(1, window_tokens),
+                    window_correct / max(1, window_tokens),
+                    schedule.get_last_lr()[0],
+                    window_tokens * world / max(seconds, 1e-9),
+                    round(elapsed, 3),
+                ]
+                if rank == 0:
+                    with open(metrics_path, "a", newline="") as f:
+                        csv.writer(f).writerow(row)
+                    if writer is not None:
+                        for name, value in zip(columns[3:7], row[3:7]):
+                            writer.add_scalar(name, value, frames)
+                bar.set_postfix(loss=f"{row[3]:.3f}", fps=f"{row[6]:.0f}")
+                window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
+            bar.update(1)
+            if step % config.checkpoint_every == 0:
+                save()
+        if position >= steps_per_epoch[epoch]:
+            epoch, position = epoch + 1, 0
+            adapter.start(core, device)  # a new epoch deals new trajectories to every row
+    bar.close()
+    save()
+    summary = {"steps": step, "frames": frames, "out": str(out)}
+    if world > 1:
+        summary["in_sync"] = _check_in_sync(core, out, rank, world)
+        torch.distributed.destroy_process_group()
+    if rank == 0:
+        plot_training_curve(metrics_path, out / "training_curve.png", f"{config.model} ({config.memory_mode})")
+        if writer is not None:
+            writer.close()
+    return summary
+
+
+AGENT_FILE = '''"""{name}, trained by con-bench train; loads model.pt beside this file.
+
+con-bench evaluate {directory}/agent.py --env {env_id}
+"""
+
+from pathlib import Path
+
+from con_bench.models.policy import make_agent_from_checkpoint
+
+CHECKPOINT = Path(__file__).with_name("model.pt")
+CHECKPOINT_SHA256 = "{sha256}"  # pins the weights: results name this file's hash
+
+
+def make_agent(spec):
+    return make_agent_from_checkpoint(CHECKPOINT, spec, name="{name}", sha256=CHECKPOINT_SHA256)
+'''
+
+
+def write_agent_file(directory: Path, name: str) -> Path:
+    import hashlib
+
+    from con_bench.evaluation.results import write_bytes_atomic
+
+    checkpoint = directory / "model.pt"
+    payload = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    text = AGENT_FILE.format(
+        name=name,
+        directory=directory,
+        env_id=payload.get("env_id", "ConMaze-v0"),
+        sha256=hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
+    )
+    write_bytes_atomic(directory / "agent.py", text.encode())
+    return directory / "agent.py"
+
+
+def _check_in_sync(model: torch.nn.Module, out: Path, rank: int, world: int) -> bool:
+    """All processes must end with identical weights; rank 0 records every rank's checksum."""
+    flat = torch.cat([p.detach().double().flatten().cpu() for p in model.parameters()])
+    checksum = torch.tensor([flat.sum().item(), (flat * torch.arange(len(flat), dtype=torch.float64)).sum().item()])
+    gathered = [torch.zeros(2, dtype=torch.float64) for _ in range(world)]
+    torch.distributed.all_gather(gathered, checksum.to(torch.float64))
+    in_sync = all(torch.equal(g, gathered[0]) for g in gathered)
+    if rank == 0:
+        (out / "ddp_sync.json").write_text(
+            json.dumps({"world": world, "checksums": [g.tolist() for g in gathered], "in_sync": in_sync})
+        )
+    return in_sync
+
+
+def plot_training_curve(metrics_csv: Path, png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(metrics_csv) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    frames = [int(r["frames"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    ax.plot(frames, [float(r["loss"]) for r in rows], label="loss")
+    ax2 = ax.twinx()
+    ax2.plot(frames, [float(r["accuracy"]) for r in rows], color="tab:orange", label="label accuracy")
+    ax.set_xlabel("training frames")
+    ax.set_ylabel("cross-entropy")
+    ax2.set_ylabel("accuracy")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
