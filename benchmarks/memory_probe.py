@@ -26,7 +26,7 @@ from con_bench.envs.splits import Protocol
 from con_bench.evaluation.agent_api import load_agent
 from con_bench.evaluation.evaluate import agent_spec
 from con_bench.evaluation.memory_probe import ProbeRecording, label_memory_needs, probe_figures, record_probe_run
-from con_bench.evaluation.results import write_json_atomic
+from con_bench.io import write_json_atomic
 
 WINDOWS = (0, 16, 64, 256, 1000)
 

@@ -20,7 +20,7 @@ from con_bench.envs.splits import Protocol
 from con_bench.evaluation.agent_api import AgentError, AgentSpec
 from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, agent_spec, evaluate
 from con_bench.evaluation.forgetting import ForgetSchedule
-from con_bench.evaluation.results import read_json
+from con_bench.io import read_json
 
 _DEFAULTS = {f.name: f.default for f in fields(EvalSettings)}
 

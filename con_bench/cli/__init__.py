@@ -12,8 +12,9 @@ from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol
 from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.report import context_table, results_table, revisit_table, rollout_summary, task_table
-from con_bench.evaluation.results import ResultsError, load_results, read_json, write_json_atomic
+from con_bench.evaluation.results import load_results
 from con_bench.evaluation.rollout import EXPERTS
+from con_bench.io import FileFormatError, read_json, write_json_atomic
 from con_bench.parallel.local import BACKENDS, BackendError, Stopped, stop_on_signals
 from con_bench.progress import progress_bar
 
@@ -113,7 +114,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             results = evaluate(settings)
     except Stopped as stop:
         return _stopped("evaluate", stop, f"the finished streams are kept in {out / 'journal.jsonl'}")
-    except (AgentError, ResultsError, ValueError) as error:
+    except (AgentError, FileFormatError, ValueError) as error:
         print(f"con-bench evaluate: {error}", file=sys.stderr)
         return 2
     except EvaluationError as error:
@@ -135,7 +136,7 @@ def _compare(args: argparse.Namespace) -> int:
     try:
         runs = [load_results(path) for path in args.results]
         check_comparable(runs, args.results)
-    except (ResultsError, ValueError) as error:
+    except (FileFormatError, ValueError) as error:
         print(f"con-bench compare: {error}", file=sys.stderr)
         return 2
     print(results_table(runs, args.results))
@@ -150,7 +151,7 @@ def _submit(args: argparse.Namespace) -> int:
     board = Leaderboard(args.leaderboard)
     try:
         entry = board.submit(args.results, args.name, args.authors, args.url)
-    except (LeaderboardError, ResultsError) as error:
+    except (LeaderboardError, FileFormatError) as error:
         print(f"con-bench submit: {error}", file=sys.stderr)
         return 2
     print(f"added {entry['name']!r} to {board.path} (results stored as {board.directory / entry['results_file']})")
@@ -160,7 +161,7 @@ def _submit(args: argparse.Namespace) -> int:
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.results import read_json
+    from con_bench.io import read_json
     from con_bench.leaderboard.board import SCHEMA_VERSION, Leaderboard, LeaderboardError, leaderboard_table
     from con_bench.leaderboard.integrity import IntegrityError, load_key
 
@@ -179,7 +180,7 @@ def _leaderboard(args: argparse.Namespace) -> int:
             entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
             print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
         entries = board.check(key) if args.check else board.load()
-    except (LeaderboardError, ResultsError, IntegrityError) as error:
+    except (LeaderboardError, FileFormatError, IntegrityError) as error:
         print(f"con-bench leaderboard: {error}", file=sys.stderr)
         return 2
     print(leaderboard_table(entries, args.env, board.ranking_key_id))
@@ -220,7 +221,7 @@ def _verify(args: argparse.Namespace) -> int:
             print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
     except Stopped as stop:
         return _stopped("verify", stop, "nothing was written before a verdict", "to verify from the start")
-    except (IntegrityError, ResultsError, LeaderboardError, AgentError, EvaluationError, BackendError) as error:
+    except (IntegrityError, FileFormatError, LeaderboardError, AgentError, EvaluationError, BackendError) as error:
         print(f"con-bench verify: {error}", file=sys.stderr)
         return 2
     print(verification_table(record))
@@ -235,7 +236,7 @@ def _play(args: argparse.Namespace) -> int:
     settings = PlaySettings(args.env, out, args.player, args.seed, args.steps, args.map)
     try:
         results = play(settings)
-    except (PlayError, ResultsError) as error:
+    except (PlayError, FileFormatError) as error:
         print(f"con-bench play: {error}", file=sys.stderr)
         return 2
     print(results_table([results]))
@@ -277,7 +278,7 @@ def _generate(args: argparse.Namespace) -> int:
             manifest = generate(settings)
     except Stopped as stop:
         return _stopped("generate", stop, f"the finished trajectories are kept in {args.out}")
-    except (ResultsError, ValueError, BackendError) as error:
+    except (FileFormatError, ValueError, BackendError) as error:
         print(f"con-bench generate: {error}", file=sys.stderr)
         return 2
     records = manifest["trajectories"]
@@ -318,7 +319,7 @@ def _train(args: argparse.Namespace) -> int:
         if not config.data or not config.out:
             raise ValueError("--data and --out are required (flags or config file)")
         summary = train(config, resume=args.resume)
-    except (ResultsError, ValueError, FileNotFoundError) as error:
+    except (FileFormatError, ValueError, FileNotFoundError) as error:
         print(f"con-bench train: {error}", file=sys.stderr)
         return 2
     if summary.get("in_sync") is False:

@@ -34,10 +34,10 @@ from con_bench.evaluation.results import (
     RESULTS_FORMAT_VERSION,
     Journal,
     ResultsError,
-    write_json_atomic,
 )
 from con_bench.evaluation.runner import run_streams
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
+from con_bench.io import write_json_atomic
 from con_bench.parallel.local import BACKENDS, BackendError, fault_point, location, make_backend
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call

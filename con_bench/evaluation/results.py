@@ -13,47 +13,17 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
-from typing import Any
 
 from con_bench.evaluation.runner import TASK_FIELDS
+from con_bench.io import FileFormatError, read_json
 
 RESULTS_FORMAT = "con-bench-results"
 RESULTS_FORMAT_VERSION = 1
 
 
-class ResultsError(ValueError):
+class ResultsError(FileFormatError):
     """A results or journal file is malformed; the message names the file and the problem."""
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename: readers see the old file
-    or the new one, never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; results are meant to be shared
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    write_bytes_atomic(path, (json.dumps(data, indent=1, allow_nan=False) + "\n").encode())
 
 
 class Journal:
@@ -112,31 +82,10 @@ class Journal:
             os.fsync(f.fileno())
 
 
-def read_json(path: str | Path, what: str, error: type[Exception] = ResultsError) -> Any:
-    """Parse a JSON file; a missing or malformed one raises ``error`` naming it (as ``what``)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise error(f"{what} {path} does not exist") from None
-    except IsADirectoryError:
-        raise error(f"{what} {path} is a folder, not a file") from None
-    except UnicodeDecodeError:
-        raise error(f"{what} {path} is not a JSON file (it is not text)") from None
-    except OSError as problem:
-        raise error(f"{what} {path} cannot be read: {problem.strerror}") from None
-    if not text.strip():
-        raise error(f"{what} {path} is empty")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as problem:
-        raise error(f"{what} {path} is not valid JSON: {problem.msg} at line {problem.lineno}") from None
-
-
 def load_results(path: str | Path) -> dict:
     """Read and check a results.json; raise ResultsError naming the file and field on any problem."""
     path = Path(path)
-    data = read_json(path, "results file")
+    data = read_json(path, "results file", ResultsError)
     if not isinstance(data, dict) or data.get("format") != RESULTS_FORMAT:
         raise ResultsError(f"results file {path} is not a con-bench results file (field 'format')")
     if data.get("format_version") != RESULTS_FORMAT_VERSION:

@@ -31,8 +31,9 @@ import jsonschema
 
 from con_bench.envs.splits import OFFICIAL, Protocol, official_protocol
 from con_bench.evaluation.report import aligned, figure
-from con_bench.evaluation.results import load_results, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.evaluation.results import load_results
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
+from con_bench.io import read_json, write_bytes_atomic, write_json_atomic
 from con_bench.leaderboard.integrity import judge, key_id, signature_valid
 
 SCHEMA_VERSION = 3

@@ -54,8 +54,9 @@ import numpy as np
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.splits import split_seeds
-from con_bench.evaluation.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.evaluation.results import ResultsError
 from con_bench.evaluation.runner import run_streams
+from con_bench.io import read_json, write_bytes_atomic, write_json_atomic
 from con_bench.parallel.local import BACKENDS, fault_point, make_backend
 
 DATASET_FORMAT = "con-bench-dataset"

@@ -666,7 +666,7 @@ def make_agent(spec):
 def write_agent_file(directory: Path, name: str) -> Path:
     import hashlib
 
-    from con_bench.evaluation.results import write_bytes_atomic
+    from con_bench.io import write_bytes_atomic
 
     checkpoint = directory / "model.pt"
     payload = torch.load(checkpoint, map_location="cpu", weights_only=True)

@@ -33,7 +33,8 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from con_bench.envs.splits import SPLITS
 from con_bench.evaluation.agent_api import check_checkpoint_sha256, file_sha256
-from con_bench.evaluation.results import ResultsError, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.evaluation.results import ResultsError
+from con_bench.io import read_json, write_bytes_atomic, write_json_atomic
 from con_bench.training.vec_env import make_vec_env
 
 ALGORITHMS = ("ppo", "recurrent-ppo")
