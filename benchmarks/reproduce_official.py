@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.agent_api import file_sha256
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluate import DEFAULT_BATCH_SIZE, EvalSettings, evaluate
+from con_bench.io import file_sha256
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -50,7 +50,7 @@ def main() -> int:
                 protocol=Protocol(**stored["protocol"]),
                 out_dir=Path(args.out) / entry["results_sha256"][:16],
                 workers=args.workers,
-                batch_size=stored["agent"].get("batch_size") or 16,
+                batch_size=stored["agent"].get("batch_size") or DEFAULT_BATCH_SIZE,
             ),
             show_progress=False,
         )

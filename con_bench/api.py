@@ -20,6 +20,7 @@ from con_bench.envs.splits import Protocol
 from con_bench.evaluation.agent_api import AgentError, AgentSpec
 from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, agent_spec, evaluate
 from con_bench.evaluation.forgetting import ForgetSchedule
+from con_bench.evaluation.results import ResultsError
 from con_bench.io import read_json
 
 _DEFAULTS = {f.name: f.default for f in fields(EvalSettings)}
@@ -130,7 +131,7 @@ def evaluate_agent(
             if out_dir is None:  # the scratch folder goes with this call: say how to keep the streams
                 message = message.replace(f"they are kept in {folder}", "pass out_dir to keep them")
             failure = EvaluationError(message)
-            failure.results = read_json(folder / "results.json", "results file")
+            failure.results = read_json(folder / "results.json", "results file", ResultsError)
             raise failure from error
 
 

@@ -37,7 +37,7 @@ from con_bench.evaluation.results import (
 )
 from con_bench.evaluation.runner import run_streams
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.io import write_json_atomic
+from con_bench.io import claim_output_folder, write_json_atomic
 from con_bench.parallel.local import BACKENDS, BackendError, fault_point, location, make_backend
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
@@ -48,6 +48,9 @@ class EvaluationError(RuntimeError):
     """The run could not finish; results so far are in the output folder."""
 
 
+DEFAULT_BATCH_SIZE = 16  # streams per act_batch call when the results file or user names none
+
+
 @dataclass(frozen=True)
 class EvalSettings:
     agent_path: Path
@@ -56,7 +59,7 @@ class EvalSettings:
     workers: int = 1
     step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
     context_bin: int = DEFAULT_CONTEXT_BIN
-    batch_size: int = 16  # streams per act_batch call, for agents that have one
+    batch_size: int = DEFAULT_BATCH_SIZE  # streams per act_batch call, for agents that have one
     # Scenes to run in place of the protocol's own seeds (verification: re-runs, hidden scenes). The
     # agent's spec still names the protocol, so it cannot tell these scenes from the public ones.
     scene_seeds: tuple[int, ...] | None = None
@@ -327,13 +330,18 @@ def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]
         return {}, str(failure)
 
 
+def batch_groups(seeds: list[int], batch_size: int) -> list[list[int]]:
+    """A batched agent's lockstep groups: ``batch_size`` streams at a time, cut from the run's full seed
+    list in order, so a stream's group never depends on --workers, on resuming, or on which streams a
+    verification re-runs (``verify`` takes whole groups from here)."""
+    return [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
+
+
 def _jobs(seeds: list[int], finished: dict, batched: bool, batch_size: int) -> list[list[int]]:
-    """Units of work: single streams, or for batched agents fixed groups of ``batch_size`` streams
-    cut from the full seed list, so a stream's batch never depends on --workers or on resuming."""
+    """Units of work: single streams, or a batched agent's groups with a stream still to run."""
     if not batched:
         return [[s] for s in seeds if s not in finished]
-    groups = [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
-    return [g for g in groups if any(s not in finished for s in g)]
+    return [g for g in batch_groups(seeds, batch_size) if any(s not in finished for s in g)]
 
 
 def _header(
@@ -403,12 +411,8 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     if header is None:
         journal.start(wanted)
     else:
-        for key, value in {"forget": None, **wanted}.items():
-            if key != "agent_name" and header.get(key) != value:
-                raise ResultsError(
-                    f"{journal.path} belongs to another run ({key}: {header.get(key)!r}, this run: {value!r}); "
-                    "use a different --out or delete it"
-                )
+        # A run without forgetting has no "forget" field: it must not resume one that had it.
+        claim_output_folder(journal.path, header, {"forget": None, **wanted}, "a run", ("agent_name",), ResultsError)
     finished = {s: t for s, t in finished.items() if s in seeds}
     jobs = _jobs(seeds, finished, loaded.batched, settings.batch_size)
     error: str | None = None

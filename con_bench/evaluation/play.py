@@ -29,7 +29,7 @@ from con_bench.envs.splits import OFFICIAL, Protocol, split_seeds
 from con_bench.evaluation.evaluate import build_results
 from con_bench.evaluation.results import Journal, ResultsError
 from con_bench.evaluation.runner import TaskRecorder
-from con_bench.io import write_json_atomic
+from con_bench.io import claim_output_folder, write_json_atomic
 
 DEFAULT_HUMAN_STEPS = 1000  # a person plays far fewer steps than an agent's 5000
 VIEW_PIXELS = 448  # height of the view on screen
@@ -140,8 +140,7 @@ def play(
         "task_max_steps": official.task_max_steps,
         "privileged": settings.show_map,
     }
-    if header is not None and {k: header.get(k) for k in wanted} != wanted:
-        raise ResultsError(f"{journal.path} holds another play ({header}); use another --out")
+    claim_output_folder(journal.path, header, wanted, "a play", error=ResultsError)
     seed = settings.seed
     if seed is None:
         seed = next((s for s in split_seeds("test", 1000) if s not in finished), None)

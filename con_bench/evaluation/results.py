@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 
 from con_bench.evaluation.runner import TASK_FIELDS
-from con_bench.io import FileFormatError, read_json
+from con_bench.io import FileFormatError, check_output_folder, read_json
 
 RESULTS_FORMAT = "con-bench-results"
 RESULTS_FORMAT_VERSION = 1
@@ -32,8 +32,7 @@ class Journal:
 
     def read(self) -> tuple[dict | None, dict[int, list[dict]]]:
         """(header, {env_seed: task records}) of what the journal holds; (None, {}) if absent."""
-        if self.path.parent.exists() and not self.path.parent.is_dir():
-            raise ResultsError(f"--out {self.path.parent} is a file, not a folder")
+        check_output_folder(self.path.parent)
         if not self.path.exists():
             return None, {}
         if not self.path.is_file():

@@ -22,7 +22,6 @@ rewrites them).
 
 from __future__ import annotations
 
-import hashlib
 import textwrap
 from datetime import datetime, timezone
 from pathlib import Path
@@ -33,7 +32,7 @@ from con_bench.envs.splits import OFFICIAL, Protocol, official_protocol
 from con_bench.evaluation.report import aligned, figure
 from con_bench.evaluation.results import load_results
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.io import read_json, write_bytes_atomic, write_json_atomic
+from con_bench.io import bytes_sha256, file_sha256, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.leaderboard.integrity import judge, key_id, signature_valid
 
 SCHEMA_VERSION = 3
@@ -42,10 +41,6 @@ DEFAULT_DIR = Path("leaderboard")
 
 class LeaderboardError(ValueError):
     """A leaderboard file or a submission is not acceptable; the message says which part and why."""
-
-
-def results_sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
 
 
 def _expected_protocol(results: dict, origin: str) -> Protocol:
@@ -317,7 +312,7 @@ class Leaderboard:
             path = self.directory / entry["results_file"]
             if not path.exists():
                 raise LeaderboardError(f"{where}: results file {path} is missing")
-            if results_sha256(path.read_bytes()) != entry["results_sha256"]:
+            if file_sha256(path) != entry["results_sha256"]:
                 raise LeaderboardError(f"{where}: results file {path} does not match results_sha256")
             results = load_results(path)
             check_results(results, str(path))
@@ -395,7 +390,7 @@ class Leaderboard:
         results = load_results(results_path)
         check_results(results, str(results_path))
         entries = self.load()
-        sha = results_sha256(raw)
+        sha = bytes_sha256(raw)
         entry = make_entry(results, sha, name, authors, url, date)
         for other in entries:
             if other["results_sha256"] == sha:

@@ -24,9 +24,16 @@ from pathlib import Path
 
 import con_bench
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.agent_api import file_sha256
-from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate, platform_description
+from con_bench.evaluation.evaluate import (
+    DEFAULT_BATCH_SIZE,
+    EvalSettings,
+    EvaluationError,
+    batch_groups,
+    evaluate,
+    platform_description,
+)
 from con_bench.evaluation.results import ResultsError, load_results
+from con_bench.io import file_sha256
 from con_bench.leaderboard.integrity import (
     RULE_TEXT,
     SR_MARGIN,
@@ -61,11 +68,12 @@ def rerun_choice(results_sha256: str, seeds: list[int], k: int) -> list[int]:
     return sorted(order[:k], key=seeds.index)
 
 
-def _groups_of(chosen: list[int], seeds: list[int], batch_size: int | None) -> list[int]:
+def _whole_groups(chosen: list[int], seeds: list[int], batch_size: int | None) -> list[int]:
+    """The chosen scenes, widened to the whole lockstep groups they sit in (a batched agent's streams
+    depend on their group's other streams)."""
     if not batch_size:
         return chosen
-    groups = [seeds[i : i + batch_size] for i in range(0, len(seeds), batch_size)]
-    return [s for g in groups if any(c in g for c in chosen) for s in g]
+    return [s for g in batch_groups(seeds, batch_size) if any(c in g for c in chosen) for s in g]
 
 
 def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_size: int | None, show: bool) -> dict:
@@ -76,7 +84,7 @@ def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_
                 protocol=protocol,
                 out_dir=Path(work),
                 workers=settings.workers,
-                batch_size=batch_size or 16,
+                batch_size=batch_size or DEFAULT_BATCH_SIZE,
                 scene_seeds=tuple(scenes),
                 backend=settings.backend,
                 ray_address=settings.ray_address,
@@ -103,12 +111,12 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
             f"agent file {agent_path} is not the one that made {results_path} "
             f"(SHA-256 {file_sha256(agent_path)[:12]}..., results file: {results['agent']['sha256'][:12]}...)"
         )
-    results_sha = hashlib.sha256(results_path.read_bytes()).hexdigest()
+    results_sha = file_sha256(results_path)
     protocol = Protocol(**results["protocol"])
     seeds, batch_size = results["seeds"], results["agent"].get("batch_size")
 
     chosen = rerun_choice(results_sha, seeds, min(settings.rerun_streams, len(seeds)))
-    scenes = _groups_of(chosen, seeds, batch_size)
+    scenes = _whole_groups(chosen, seeds, batch_size)
     rerun = _run(settings, protocol, scenes, batch_size, show_progress)
     submitted = {s: [t for t in results["tasks"] if t["env_seed"] == s] for s in scenes}
     again = {s: [t for t in rerun["tasks"] if t["env_seed"] == s] for s in scenes}

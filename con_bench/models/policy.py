@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from con_bench.evaluation.agent_api import check_checkpoint_sha256
+from con_bench.evaluation.agent_api import check_checkpoint_fits, check_checkpoint_sha256
+from con_bench.evaluation.sampling import StreamSampler, stream_seeds
 from con_bench.models import gru, spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 
@@ -62,9 +63,10 @@ def flush_denormals() -> None:
 class PolicyAgent:
     """A trained model as a con-bench agent.
 
-    Actions are sampled from the policy's softmax, each stream with its own generator seeded from its
-    env seed, so results are reproducible and do not depend on how streams are batched
-    (``sample=False``: greedy argmax, which tends to get stuck in loops).
+    Actions are sampled from the policy's softmax, each stream with its own generator seeded from the
+    seed the evaluator derives for that stream (``con_bench.evaluation.sampling``), so results are
+    reproducible and do not depend on how streams are batched (``sample=False``: greedy argmax, which
+    tends to get stuck in loops).
     """
 
     privileged = False
@@ -77,8 +79,7 @@ class PolicyAgent:
     def reset(self, seed: int | None = None, seeds: list[int] | None = None) -> None:
         self.context = None
         self.previous_actions = None
-        self.stream_seeds = list(seeds) if seeds is not None else ([seed] if seed is not None else None)
-        self.generators = None
+        self.sampler = StreamSampler(stream_seeds(seed, seeds))
 
     @property
     def recurrent(self) -> bool:
@@ -112,8 +113,6 @@ class PolicyAgent:
         if self.context is None:
             self.context = self.model.initial_context(batch, self.device)
             self.previous_actions = torch.full((batch,), self.model.encoder.no_action, dtype=torch.long)
-            seeds = self.stream_seeds if self.stream_seeds and len(self.stream_seeds) == batch else range(batch)
-            self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
         images = torch.as_tensor(np.asarray(observations["image"]), device=self.device)
         goals = torch.as_tensor(np.asarray(observations["goal"]), device=self.device)
         task_steps = torch.as_tensor([int(i["task_step"]) for i in infos], device=self.device)
@@ -121,10 +120,7 @@ class PolicyAgent:
             self.context, images, goals, self.previous_actions.to(self.device), task_steps
         )
         if self.sample:
-            probabilities = torch.softmax(logits.float().cpu(), -1)
-            actions = torch.stack(
-                [torch.multinomial(p, 1, generator=g)[0] for p, g in zip(probabilities, self.generators)]
-            )
+            actions = self.sampler.sample(torch.softmax(logits.float().cpu(), -1))
         else:
             actions = logits.argmax(-1).cpu()
         self.previous_actions = actions
@@ -142,15 +138,7 @@ def make_agent_from_checkpoint(
     model, payload = load_model(path, device)
     if spec is not None:
         encoder = model.config.encoder
-        if spec.action_space.n != encoder.num_actions:
-            raise ValueError(
-                f"checkpoint {path} acts with {encoder.num_actions} actions; {spec.env_id} has {spec.action_space.n}"
-            )
-        if spec.observation_space["goal"].n != encoder.num_goals:
-            raise ValueError(
-                f"checkpoint {path} knows {encoder.num_goals} goals; "
-                f"{spec.env_id} has {spec.observation_space['goal'].n}"
-            )
+        check_checkpoint_fits(path, spec, actions=encoder.num_actions, goals=encoder.num_goals)
     # Checkpoints written before the rename call the memory mode "protocol".
     label = name or f"{payload['kind']}-{payload.get('memory_mode', payload.get('protocol', 'unknown'))}"
     return PolicyAgent(model, label, device)

@@ -38,7 +38,6 @@ decompression that follows). A damaged shard is an error naming it and the comma
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import queue
@@ -54,9 +53,17 @@ import numpy as np
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.splits import split_seeds
-from con_bench.evaluation.results import ResultsError
 from con_bench.evaluation.runner import run_streams
-from con_bench.io import read_json, write_bytes_atomic, write_json_atomic
+from con_bench.io import (
+    FileFormatError,
+    bytes_sha256,
+    check_output_folder,
+    claim_output_folder,
+    file_sha256,
+    read_json,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from con_bench.parallel.local import BACKENDS, fault_point, make_backend
 
 DATASET_FORMAT = "con-bench-dataset"
@@ -71,6 +78,10 @@ LEGACY_COMPRESS_LEVEL = 6
 FAST_COMPRESS_LEVEL = 1
 LEGACY_LEVEL_ENVS = ("ConMaze-v0",)
 STREAM_CHUNK_BYTES = 4 << 20  # frames handed to the writer thread at a time (in a few reused buffers)
+
+
+class DatasetError(FileFormatError):
+    """A dataset folder, manifest or shard is missing, malformed or another run's; the message names it."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +155,7 @@ def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, da
             "noise_decay_steps": behaviour.noise_decay_steps,
         },
         "label_agreement": float((arrays["label_actions"] == arrays["behaviour_actions"]).mean()),
-        "sha256": hashlib.sha256(data).hexdigest(),
+        "sha256": bytes_sha256(data),
     }
 
 
@@ -312,44 +323,44 @@ RECORD_FIELDS = {"index": int, "file": str, "seed": int, "length": int, "sha256"
 
 
 def read_manifest(directory: str | Path, check_shards: bool = True) -> dict:
-    """The manifest of the dataset in ``directory``, checked: a ResultsError naming the file and the
+    """The manifest of the dataset in ``directory``, checked: a DatasetError naming the file and the
     problem otherwise. ``check_shards``: also that every shard is there and not cut short."""
     directory = Path(directory)
     if not directory.exists():
-        raise ResultsError(f"dataset folder {directory} does not exist")
+        raise DatasetError(f"dataset folder {directory} does not exist")
     if not directory.is_dir():
-        raise ResultsError(f"dataset folder {directory} is not a folder (give the folder holding manifest.json)")
+        raise DatasetError(f"dataset folder {directory} is not a folder (give the folder holding manifest.json)")
     path = directory / "manifest.json"
     if not path.exists():
-        raise ResultsError(f"{directory} is not a con-bench dataset: no dataset manifest at {path}")
-    manifest = read_json(path, "dataset manifest")
+        raise DatasetError(f"{directory} is not a con-bench dataset: no dataset manifest at {path}")
+    manifest = read_json(path, "dataset manifest", DatasetError)
     if not isinstance(manifest, dict) or manifest.get("format") != DATASET_FORMAT:
-        raise ResultsError(f"{path} is not a con-bench dataset manifest (field 'format')")
+        raise DatasetError(f"{path} is not a con-bench dataset manifest (field 'format')")
     if manifest.get("format_version") != DATASET_FORMAT_VERSION:
-        raise ResultsError(
+        raise DatasetError(
             f"dataset manifest {path}: unsupported format_version {manifest.get('format_version')!r} "
             f"(this con-bench reads version {DATASET_FORMAT_VERSION})"
         )
     for field, kind in (("env_id", str), ("env_kwargs", dict), ("traj_len", int), ("trajectories", list)):
         if not isinstance(manifest.get(field), kind):
-            raise ResultsError(f"dataset manifest {path}: field '{field}' is missing or not a {kind.__name__}")
+            raise DatasetError(f"dataset manifest {path}: field '{field}' is missing or not a {kind.__name__}")
     if "compress_level" in manifest:
         try:
             check_compress_level(manifest["compress_level"])
         except ValueError as error:
-            raise ResultsError(f"dataset manifest {path}: field 'compress_level': {error}") from None
+            raise DatasetError(f"dataset manifest {path}: field 'compress_level': {error}") from None
     for i, record in enumerate(manifest["trajectories"]):
         fields = record if isinstance(record, dict) else {}
         bad = [f for f, kind in RECORD_FIELDS.items() if not isinstance(fields.get(f), kind)]
         if bad or Path(record["file"]).name != record["file"] or not record["file"].endswith(".npz"):
-            raise ResultsError(f"dataset manifest {path}: trajectories[{i}] is malformed ({', '.join(bad) or 'file'})")
+            raise DatasetError(f"dataset manifest {path}: trajectories[{i}] is malformed ({', '.join(bad) or 'file'})")
     if check_shards:
         for record in manifest["trajectories"]:
             shard = directory / record["file"]
             if not shard.is_file():
-                raise ResultsError(f"dataset shard {shard} is missing; {repair_hint(directory, manifest)}")
+                raise DatasetError(f"dataset shard {shard} is missing; {repair_hint(directory, manifest)}")
             if not zipfile.is_zipfile(shard):
-                raise ResultsError(
+                raise DatasetError(
                     f"dataset shard {shard} is damaged (cut short, or not an .npz); {repair_hint(directory, manifest)}"
                 )
     return manifest
@@ -373,13 +384,13 @@ def repair_hint(directory: Path, manifest: dict | None = None) -> str:
             f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size}{level} "
             f"--out {directory}"
         )
-    except (ResultsError, KeyError, TypeError, ValueError):
+    except (DatasetError, KeyError, TypeError, ValueError):
         command = f"the con-bench generate command (or generate() call) that made it, with --out {directory},"
     return f"re-generate that trajectory: run {command} again (it resumes, keeping the intact shards)"
 
 
 def manifest_sha256(directory: str | Path) -> str:
-    return hashlib.sha256((Path(directory) / "manifest.json").read_bytes()).hexdigest()
+    return file_sha256(Path(directory) / "manifest.json")
 
 
 def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
@@ -400,19 +411,16 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     if settings.compress_level is not None:
         check_compress_level(settings.compress_level)
     seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
-    out = Path(settings.out_dir)
-    if out.exists() and not out.is_dir():
-        raise ResultsError(f"--out {out} is a file, not a folder")
+    out = check_output_folder(settings.out_dir)
     header = _header(settings)
     if (out / "manifest.json").exists():
         existing = read_manifest(out, check_shards=False)  # damaged shards are what a re-run repairs
-        for key, value in header.items():
-            if key not in ("con_bench_version", "compress_level") and existing.get(key) != value:
-                raise ResultsError(
-                    f"{out} holds a dataset with another {key} ({existing.get(key)!r}); use another --out"
-                )
+        # A newer con-bench may complete a dataset; the level is checked below, with its own advice.
+        claim_output_folder(
+            out / "manifest.json", existing, header, "a dataset", ("con_bench_version", "compress_level"), DatasetError
+        )
         if stored_compress_level(existing) != compress_level(settings):  # one level per dataset: shards reproduce
-            raise ResultsError(
+            raise DatasetError(
                 f"{out} holds a dataset compressed at another level ({stored_compress_level(existing)}); "
                 f"pass --compress-level {stored_compress_level(existing)} to complete it, or use another --out"
             )
@@ -424,7 +432,7 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         try:
             record = json.loads(path.read_text())
             shard = out / record["file"]
-            if record["seed"] in seeds and hashlib.sha256(shard.read_bytes()).hexdigest() == record["sha256"]:
+            if record["seed"] in seeds and file_sha256(shard) == record["sha256"]:
                 records[record["seed"]] = record
         except (OSError, KeyError, TypeError, ValueError):  # ValueError: JSON and UTF-8 errors
             continue  # torn or foreign: that trajectory is generated again
@@ -477,9 +485,9 @@ def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...]
     try:
         data = path.read_bytes()
     except OSError as error:
-        raise ResultsError(f"dataset shard {path} is unreadable ({error.strerror}); {repair_hint(directory)}") from None
-    if "sha256" in record and hashlib.sha256(data).hexdigest() != record["sha256"]:
-        raise ResultsError(
+        raise DatasetError(f"dataset shard {path} is unreadable ({error.strerror}); {repair_hint(directory)}") from None
+    if "sha256" in record and bytes_sha256(data) != record["sha256"]:
+        raise DatasetError(
             f"dataset shard {path} is damaged: its SHA-256 is not the manifest's (a copy cut short, or changed); "
             f"{repair_hint(directory)}"
         )
@@ -487,4 +495,4 @@ def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...]
         with np.load(io.BytesIO(data)) as arrays_in:
             return {name: arrays_in[name] for name in arrays}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
-        raise ResultsError(f"dataset shard {path} is unreadable ({error}); {repair_hint(directory)}") from None
+        raise DatasetError(f"dataset shard {path} is unreadable ({error}); {repair_hint(directory)}") from None

@@ -31,8 +31,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from con_bench.evaluation.results import ResultsError
-from con_bench.training.datasets import load_trajectory, manifest_sha256, read_manifest
+from con_bench.training.datasets import DatasetError, load_trajectory, manifest_sha256, read_manifest
 
 MINARI_ID_HELP = "namespace/name-vN, e.g. con-bench/maze-explorer-v0"
 
@@ -99,7 +98,7 @@ def export_minari(
     data_dir = Path(data_dir)
     try:
         manifest = read_manifest(data_dir)
-    except ResultsError as error:
+    except DatasetError as error:
         raise ExportError(str(error)) from None
     if not manifest["trajectories"]:
         raise ExportError(f"{data_dir} holds no trajectories")
@@ -132,7 +131,7 @@ def export_minari(
             where = f"{data_dir / record['file']}"
             try:
                 arrays = load_trajectory(data_dir, record)
-            except ResultsError as error:
+            except DatasetError as error:
                 raise ExportError(str(error)) from None
             buffer = episode_buffer(env, record, arrays, i, where)
             with warnings.catch_warnings():

@@ -32,9 +32,17 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from con_bench.envs.splits import SPLITS
-from con_bench.evaluation.agent_api import check_checkpoint_sha256, file_sha256
-from con_bench.evaluation.results import ResultsError
-from con_bench.io import read_json, write_bytes_atomic, write_json_atomic
+from con_bench.evaluation.agent_api import check_checkpoint_fits, check_checkpoint_sha256
+from con_bench.evaluation.sampling import StreamSampler, stream_seeds
+from con_bench.io import (
+    FileFormatError,
+    check_output_folder,
+    claim_output_folder,
+    file_sha256,
+    read_json,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from con_bench.training.vec_env import make_vec_env
 
 ALGORITHMS = ("ppo", "recurrent-ppo")
@@ -240,18 +248,15 @@ def final_timesteps(settings: RLSettings, done: int) -> int:
 def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = True) -> dict:
     """Train (or continue) an RL baseline; returns a summary. Raises ValueError on bad settings."""
     settings.check()
-    out = Path(settings.out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a folder")
+    out = check_output_folder(settings.out_dir)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(settings).items()}
     latest = out / "latest.zip"
     if (out / "config.json").exists():
         previous = read_json(out / "config.json", "train-rl config")
         if not isinstance(previous, dict):
-            raise ResultsError(f"train-rl config {out / 'config.json'} is not a train-rl config (not a JSON object)")
-        changed = {k for k in config if k not in ("timesteps", "out_dir") and previous.get(k) != config[k]}
-        if changed:
-            raise ValueError(f"{out} holds a run with other settings ({sorted(changed)}); use another --out")
+            raise FileFormatError(f"train-rl config {out / 'config.json'} is not a train-rl config (not a JSON object)")
+        # A resumed run may train for more timesteps, and its folder may be reached by another path.
+        claim_output_folder(out / "config.json", previous, config, "a run", ("timesteps", "out_dir"))
         if not resume:
             raise ValueError(f"{out} holds a run already: pass --resume to continue it, or use another --out")
     elif resume:
@@ -306,18 +311,18 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
 
 
 def load_latest(algorithm, latest: Path, settings: RLSettings, tensorboard_log: str | None):
-    """The model of ``latest.zip`` to resume; a damaged one is a ResultsError naming it."""
+    """The model of ``latest.zip`` to resume; a damaged one is a FileFormatError naming it."""
     try:
         return algorithm.load(latest, device=settings.device, tensorboard_log=tensorboard_log)
     except Exception as error:  # noqa: BLE001 - zipfile, pickle, torch and SB3 each raise their own
-        raise ResultsError(
+        raise FileFormatError(
             f"checkpoint {latest} is damaged and cannot be resumed ({type(error).__name__}: {error}); "
             f"delete it to train from the start in {latest.parent}, or use another --out"
         ) from None
 
 
 def read_metrics(out: Path) -> list[dict]:
-    """metrics.csv's rows; a file that is not one train-rl wrote is a ResultsError naming it."""
+    """metrics.csv's rows; a file that is not one train-rl wrote is a FileFormatError naming it."""
     path = Path(out) / "metrics.csv"
     if not path.exists():
         return []
@@ -327,7 +332,7 @@ def read_metrics(out: Path) -> list[dict]:
         for row in rows:
             int(row["timesteps"]), float(row["wall_seconds"])
     except (UnicodeDecodeError, KeyError, TypeError, ValueError, csv.Error):
-        raise ResultsError(
+        raise FileFormatError(
             f"{path} is not a train-rl metrics file (columns {', '.join(METRICS_FIELDS)}); "
             "it is the log of the run in that folder: use another --out, or delete the folder to start over"
         ) from None
@@ -429,23 +434,17 @@ def plot_learning_curve(out: Path) -> Path | None:
 
 def check_fits(policy, spec, checkpoint) -> None:
     """Refuse, before any step, a checkpoint trained on another env's spaces than ``spec``'s."""
-    trained, env = policy.observation_space, spec.observation_space
-    mismatches = []
-    if policy.action_space != spec.action_space:
-        mismatches.append(f"actions {policy.action_space} vs {spec.action_space}")
-    for key in ("image", "goal"):
-        ours, theirs = trained.spaces.get(key), env.spaces.get(key)
-        if key == "image" and ours is not None and theirs is not None:
-            # SB3 trains on channel-first images (VecTransposeImage) and transposes at inference.
-            h, w, c = theirs.shape
-            fits = ours.dtype == theirs.dtype and ours.shape in ((h, w, c), (c, h, w))
-        else:
-            fits = ours is not None and ours == theirs
-        if not fits:
-            mismatches.append(f"{key} {ours} vs {theirs}")
-    if mismatches:
-        found = "; ".join(mismatches)
-        raise ValueError(f"checkpoint {checkpoint} was trained on other spaces than {spec.env_id}'s: {found}")
+    image = policy.observation_space.spaces.get("image")
+    goal = policy.observation_space.spaces.get("goal")
+    check_checkpoint_fits(
+        checkpoint,
+        spec,
+        actions=getattr(policy.action_space, "n", -1),
+        goals=getattr(goal, "n", -1),
+        # SB3 trains on channel-first images (VecTransposeImage) and transposes at inference.
+        image_shape=image.shape if image is not None else (),
+        image_dtype=image.dtype if image is not None else None,
+    )
 
 
 class RLAgent:
@@ -466,31 +465,28 @@ class RLAgent:
             check_fits(self.policy, spec, checkpoint)
         self.recurrent = algo == "recurrent-ppo"
         self.name = name
+        self.reset()
 
     def reset(self, seeds: list[int] | None = None) -> None:
-        import torch
-
-        seeds = seeds or [0]
-        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
-        self.lstm_states = None
-        if self.recurrent:
-            lstm = self.policy.lstm_actor
-            zeros = torch.zeros(lstm.num_layers, len(seeds), lstm.hidden_size)
-            self.lstm_states = (zeros, zeros.clone())
+        self.sampler = StreamSampler(stream_seeds(seeds=seeds))
+        self.lstm_states = None  # zeros for the batch at the first step: a fresh stream's memory
 
     def act_batch(self, observations: dict, infos: list[dict]) -> np.ndarray:
         import torch
 
         policy = self.policy
         tensors, _ = policy.obs_to_tensor(observations)
+        if self.recurrent and self.lstm_states is None:
+            lstm = policy.lstm_actor
+            zeros = torch.zeros(lstm.num_layers, len(infos), lstm.hidden_size)
+            self.lstm_states = (zeros, zeros.clone())
         with torch.no_grad():
             if self.recurrent:
                 starts = torch.zeros(len(infos))  # a stream never restarts: it is one episode
                 distribution, self.lstm_states = policy.get_distribution(tensors, self.lstm_states, starts)
             else:
                 distribution = policy.get_distribution(tensors)
-        probabilities = distribution.distribution.probs
-        return np.array([int(torch.multinomial(p, 1, generator=g)) for p, g in zip(probabilities, self.generators)])
+        return self.sampler.sample(distribution.distribution.probs.cpu()).numpy()
 
     def forget(self, streams: list[int]) -> None:
         """Wipe the LSTM state of ``streams`` back to a fresh stream's (con_bench.evaluation.forgetting); PPO has
