@@ -109,12 +109,9 @@ def markdown_table(rows: list[dict]) -> str:
 
 
 def plot(rows: list[dict], every: list[int], path: Path) -> None:
-    import matplotlib
+    from con_bench.evaluation.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = pyplot().subplots(1, 2, figsize=(11, 4))
     for (metric, title), ax in zip((("steps_to_goal", "steps to goal"), ("spl", "SPL")), axes):
         for agent in dict.fromkeys(r["agent"] for r in rows):
             mine = [r for r in rows if r["agent"] == agent]
@@ -142,8 +139,7 @@ def plot(rows: list[dict], every: list[int], path: Path) -> None:
         ax.set_title(title)
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 if __name__ == "__main__":

@@ -155,11 +155,9 @@ def memory_table(report: dict) -> str:
 
 
 def plot_norms(report: dict, arrays: dict, png: Path) -> None:
-    import matplotlib
+    from con_bench.evaluation.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     has_long = any("long_stream" in a for a in report["agents"])
     fig, axes = plt.subplots(1, 2 if has_long else 1, figsize=(12 if has_long else 6.4, 4.0), dpi=120, squeeze=False)
     for i, agent in enumerate(report["agents"]):
@@ -178,5 +176,4 @@ def plot_norms(report: dict, arrays: dict, png: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(png)
-    plt.close(fig)
+    save_figure(fig, png)

@@ -8,12 +8,31 @@ from pathlib import Path
 
 from con_bench.evaluation.report import check_comparable, has_ci, run_labels
 from con_bench.evaluation.scoring import REVISIT_GROUPS
+from con_bench.io import save_atomic
 
 CONTEXT_PLOTS = (
     ("success_rate", "success rate", "success_vs_context.png"),
     ("steps_to_goal", "steps to goal", "steps_vs_context.png"),
 )
 REVISIT_PLOT = "steps_vs_prior_visits.png"
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend: every con-bench figure is a file, none needs a display.
+    Imported on first use, so commands that draw nothing never load matplotlib."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | Path, **savefig_options) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (replaced atomically) and close it."""
+    save_atomic(path, lambda tmp: fig.savefig(tmp, format="png", **savefig_options))
+    pyplot().close(fig)
+    return Path(path)
 
 
 def _labels(runs: list[dict], sources: Sequence[str | Path] | None) -> list[str]:
@@ -46,8 +65,7 @@ def _finish(fig, ax, path: Path) -> Path:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_runs(runs: list[dict], out_dir: str | Path, sources: Sequence[str | Path] | None = None) -> list[Path]:
@@ -55,11 +73,7 @@ def plot_runs(runs: list[dict], out_dir: str | Path, sources: Sequence[str | Pat
     ``out_dir``, plus steps to goal against earlier visits to the same goal; return the paths written.
     ``sources``, the runs' results files, tell apart runs whose agent names and files agree."""
     check_comparable(runs, sources)
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only: never needs a display
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     env_id = runs[0]["env"]["id"]
@@ -77,7 +91,6 @@ def plot_runs(runs: list[dict], out_dir: str | Path, sources: Sequence[str | Pat
             ax.set_ylim(-0.02, 1.02)
         ax.set_title(f"{title} vs context length — {env_id}")
         written.append(_finish(fig, ax, out_dir / filename))
-        plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for results, label in zip(runs, labels):
@@ -89,5 +102,4 @@ def plot_runs(runs: list[dict], out_dir: str | Path, sources: Sequence[str | Pat
     ax.set_ylabel("steps to goal")
     ax.set_title(f"revisit gain — {env_id}")
     written.append(_finish(fig, ax, out_dir / REVISIT_PLOT))
-    plt.close(fig)
     return written

@@ -408,12 +408,9 @@ def plot_learning_curves(runs: dict[str, Path], path: Path) -> Path | None:
     curves = {label: binned_task_metrics(read_metrics(out)) for label, out in runs.items()}
     if not any(curves.values()):
         return None
-    import matplotlib
+    from con_bench.evaluation.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (sr, length) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, (sr, length) = pyplot().subplots(1, 2, figsize=(10, 3.6))
     for label, points in curves.items():
         steps, success, task_steps = zip(*points) if points else ((), (), ())
         sr.plot(steps, success, label=label)
@@ -423,9 +420,7 @@ def plot_learning_curves(runs: dict[str, Path], path: Path) -> Path | None:
     if len(runs) > 1:
         sr.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_learning_curve(out: Path) -> Path | None:

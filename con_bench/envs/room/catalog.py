@@ -148,6 +148,8 @@ MESH_OBJECTS = (
     MeshObject("bunny", "bunny.obj", 0.32, "z", (215, 200, 230)),
 )
 
+FURNITURE_BY_NAME = {f.name: f for f in FURNITURE}
+MESH_OBJECTS_BY_NAME = {m.name: m for m in MESH_OBJECTS}
 CATEGORIES = tuple(f.name for f in FURNITURE) + tuple(m.name for m in MESH_OBJECTS)
 NUM_CATEGORIES = len(CATEGORIES)
 CATEGORY_ID = {name: i for i, name in enumerate(CATEGORIES)}

@@ -15,14 +15,12 @@ import functools
 
 import numpy as np
 
-from con_bench.envs.room.catalog import BOX, CATEGORIES, CYLINDER, FURNITURE
+from con_bench.envs.room.catalog import BOX, CATEGORIES, CYLINDER, FURNITURE_BY_NAME
 from con_bench.envs.room.layout import HouseLayout, yaw_matrix
 from con_bench.envs.room.meshes import object_mesh
 
 AGENT_RADIUS = 0.2
 AGENT_BODY = (0.03, 1.7)  # the collision cylinder spans these heights (m): it clears the floor
-
-_FURNITURE = {f.name: f for f in FURNITURE}
 
 
 def _convex_hull(points: np.ndarray) -> np.ndarray:
@@ -75,8 +73,8 @@ class HouseCollision:
         for item in layout.items:
             name = CATEGORIES[item.category]
             rotation = yaw_matrix(item.yaw)
-            if name in _FURNITURE:
-                for part in _FURNITURE[name].parts:
+            if name in FURNITURE_BY_NAME:
+                for part in FURNITURE_BY_NAME[name].parts:
                     centre = rotation @ np.asarray(part.centre) + np.asarray(item.position)
                     if part.shape == BOX:
                         hx, hy, hz = part.size

@@ -19,6 +19,7 @@ from scipy import ndimage
 from con_bench.envs.room.catalog import (
     CATEGORY_ID,
     FURNITURE,
+    FURNITURE_BY_NAME,
     ROOM_TYPE_ID,
     ROOM_TYPES,
     Furniture,
@@ -271,7 +272,7 @@ def make_item(name: str, room: int, position, yaw: float = 0.0, colours=None) ->
     unless ``colours`` are given."""
     if name not in CATEGORY_ID:
         raise ValueError(f"unknown category {name!r}; known: {sorted(CATEGORY_ID)}")
-    furniture = next((f for f in FURNITURE if f.name == name), None)
+    furniture = FURNITURE_BY_NAME.get(name)
     if furniture is not None:
         extent = _FURNITURE_EXTENT[name]
         colours = tuple(tuple(slot[0]) for slot in furniture.palette) if colours is None else tuple(colours)
@@ -401,7 +402,6 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
         "floor": _FloorCheck((width * GRID, depth * GRID), walls),
     }
     items: list[Item] = []
-    furniture_by_name = {f.name: f for f in FURNITURE}
     count = dict.fromkeys(CATEGORY_ID, 0)
     cap = {name: int(rng.choice(MAX_INSTANCES)) for name in CATEGORY_ID}
     cap["chair"] = MAX_CHAIRS
@@ -414,11 +414,11 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
         tables = []
         for name, probability in rtype.furniture:
             if rng.random() < probability and room_for(name):
-                item = _place_furniture(rng, furniture_by_name[name], i, room, state)
+                item = _place_furniture(rng, FURNITURE_BY_NAME[name], i, room, state)
                 if item is not None:
                     items.append(item)
                     count[name] += 1
-                    if furniture_by_name[name].top_height is not None:
+                    if FURNITURE_BY_NAME[name].top_height is not None:
                         tables.append(item)
         for _ in range(int(rng.integers(rtype.min_objects, rtype.max_objects + 1))):
             name = rtype.objects[rng.integers(len(rtype.objects))]

@@ -16,7 +16,15 @@ import os
 import numpy as np
 import pybullet
 
-from con_bench.envs.room.catalog import BOX, CATEGORIES, CYLINDER, FURNITURE, MESH_OBJECTS, ROOM_TYPES, SPHERE
+from con_bench.envs.room.catalog import (
+    BOX,
+    CATEGORIES,
+    CYLINDER,
+    FURNITURE_BY_NAME,
+    MESH_OBJECTS_BY_NAME,
+    ROOM_TYPES,
+    SPHERE,
+)
 from con_bench.envs.room.collision import AGENT_BODY, AGENT_RADIUS
 from con_bench.envs.room.layout import (
     WALL_HEIGHT,
@@ -32,9 +40,6 @@ TEXEL = 0.025  # floor texture resolution (m)
 CEILING_RGB = (236, 236, 232)
 OUTSIDE_RGB = (60, 62, 66)
 EXTERIOR_WALL_RGB = (150, 150, 150)
-
-_FURNITURE = {f.name: f for f in FURNITURE}
-_MESHES = {m.name: m for m in MESH_OBJECTS}
 
 
 def floor_texture(layout: HouseLayout) -> np.ndarray:
@@ -92,8 +97,8 @@ def raster_scene(layout: HouseLayout, texture: np.ndarray) -> RasterScene:
     groups = [(0, tris, colours, True) for tris, colours in wall_groups(layout)]
     for k, item in enumerate(layout.items):
         name = CATEGORIES[item.category]
-        if name in _FURNITURE:
-            tris, colours = furniture_triangles(_FURNITURE[name], item.colours, item.position, item.yaw)
+        if name in FURNITURE_BY_NAME:
+            tris, colours = furniture_triangles(FURNITURE_BY_NAME[name], item.colours, item.position, item.yaw)
             groups.append((k + 1, tris, colours, True))
         else:
             tris, colours = object_triangles(name, item.position, item.yaw)
@@ -181,14 +186,14 @@ class HouseScene:
             name = CATEGORIES[item.category]
             yaw = item.yaw
             rotation = yaw_matrix(yaw)
-            if name in _FURNITURE:
-                for part in _FURNITURE[name].parts:
+            if name in FURNITURE_BY_NAME:
+                for part in FURNITURE_BY_NAME[name].parts:
                     centre = rotation @ np.asarray(part.centre) + np.asarray(item.position)
                     body = self._primitive(part.shape, part.size, item.colours[part.colour], centre, _quaternion(yaw))
                     self.body_item[body] = k
             else:
                 mesh = object_mesh(name)
-                path = os.path.join(pybullet_data_path(), _MESHES[name].file)
+                path = os.path.join(pybullet_data_path(), MESH_OBJECTS_BY_NAME[name].file)
                 frame = {"fileName": path, "meshScale": [mesh.scale] * 3, "physicsClientId": c}
                 orient = _matrix_quaternion(mesh.rotation)
                 collision = pybullet.createCollisionShape(
@@ -199,7 +204,7 @@ class HouseScene:
                 )
                 visual = -1
                 if visuals:
-                    colour = _MESHES[name].colour
+                    colour = MESH_OBJECTS_BY_NAME[name].colour
                     rgba = [1, 1, 1, 1] if colour is None else [*(np.asarray(colour) / 255), 1]
                     visual = pybullet.createVisualShape(
                         pybullet.GEOM_MESH,
