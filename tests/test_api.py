@@ -1,6 +1,5 @@
 """The Python entry point (con_bench.evaluate_agent), protocol defaults, and what the tables print."""
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -16,16 +15,14 @@ from con_bench.evaluation.plots import plot_runs
 from con_bench.evaluation.report import MIN_CI_ENVIRONMENTS, context_table, results_table, rollout_summary
 from con_bench.evaluation.results import ResultsError
 from con_bench.evaluation.runner import TaskRecord
+from tests.helpers import load_module
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 SMALL = {"n_envs": 2, "steps": 300, "task_max_steps": 40}  # short tasks: many of them, random outcomes
 
 
 def make_agent_from(path: Path, spec):
-    module_spec = importlib.util.spec_from_file_location(f"agent_{path.stem}", path)
-    module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    return module.make_agent(spec)
+    return load_module(path, f"agent_{path.stem}").make_agent(spec)
 
 
 def test_the_python_api_gives_the_cli_records_for_a_file_and_for_an_object(tmp_path, capsys):

@@ -8,8 +8,7 @@ from con_bench.cli import main
 from con_bench.envs.experts import OracleExpert
 from con_bench.envs.maze import ConMazeEnv
 from con_bench.envs.splits import SPLITS
-from con_bench.evaluation.results import ResultsError
-from con_bench.training.datasets import GenerateSettings, generate, load_trajectory, read_manifest
+from con_bench.training.datasets import DatasetError, GenerateSettings, generate, load_trajectory, read_manifest
 
 
 def _make(tmp_path, name="ds", **kwargs):
@@ -70,15 +69,15 @@ def test_generation_is_deterministic_parallel_and_resumable(tmp_path):
 
 def test_a_different_dataset_in_the_same_folder_is_refused(tmp_path):
     _make(tmp_path)
-    with pytest.raises(ResultsError, match="another label_policy"):
+    with pytest.raises(DatasetError, match="another label_policy"):
         _make(tmp_path, label_policy="oracle")
 
 
 def test_manifest_errors(tmp_path):
-    with pytest.raises(ResultsError, match="no dataset manifest"):
+    with pytest.raises(DatasetError, match="no dataset manifest"):
         read_manifest(tmp_path)
     (tmp_path / "manifest.json").write_text(json.dumps({"format": "other"}))
-    with pytest.raises(ResultsError, match="not a con-bench dataset"):
+    with pytest.raises(DatasetError, match="not a con-bench dataset"):
         read_manifest(tmp_path)
 
 
@@ -99,12 +98,12 @@ def test_a_crash_mid_generation_keeps_finished_shards_and_resumes(tmp_path, monk
             raise KeyboardInterrupt
         return real(job)
 
-    monkeypatch.setattr(datasets, "_worker", dies_on_the_second)
-    with pytest.raises(KeyboardInterrupt):
-        _make(tmp_path, "crashed", n_envs=3, traj_len=120)
+    with monkeypatch.context() as patch:  # the real worker is back when the block ends, even on a failure
+        patch.setattr(datasets, "_worker", dies_on_the_second)
+        with pytest.raises(KeyboardInterrupt):
+            _make(tmp_path, "crashed", n_envs=3, traj_len=120)
     partial = read_manifest(tmp_path / "crashed")
     assert not partial["complete"] and len(partial["trajectories"]) == 1
-    monkeypatch.setattr(datasets, "_worker", real)
     resumed, _ = _make(tmp_path, "crashed", n_envs=3, traj_len=120)
     assert resumed["complete"] and calls[0] == 2
     assert [r["sha256"] for r in resumed["trajectories"]] == [r["sha256"] for r in clean["trajectories"]]
@@ -156,12 +155,12 @@ def test_old_and_new_shard_formats_round_trip(tmp_path):
     shard = new_dir / new["trajectories"][0]["file"]
     written = shard.stat().st_mtime_ns
     assert _make(tmp_path, "new", n_envs=1, compress_level=1)[0] == new and shard.stat().st_mtime_ns == written
-    with pytest.raises(ResultsError, match="another level \\(1\\); pass --compress-level 1"):
+    with pytest.raises(DatasetError, match="another level \\(1\\); pass --compress-level 1"):
         _make(tmp_path, "new", n_envs=1)
-    with pytest.raises(ResultsError, match="another level \\(6\\); pass --compress-level 6"):
+    with pytest.raises(DatasetError, match="another level \\(6\\); pass --compress-level 6"):
         _make(tmp_path, "old", n_envs=1, compress_level=1)
     shard.write_bytes(b"damaged")
-    with pytest.raises(ResultsError, match="--compress-level 1 --out"):
+    with pytest.raises(DatasetError, match="--compress-level 1 --out"):
         load_trajectory(new_dir, new["trajectories"][0])
 
 
@@ -181,7 +180,7 @@ def test_a_bad_compress_level_is_a_clear_error(tmp_path, level):
 def test_a_bad_compress_level_in_a_manifest_or_on_the_command_line_is_a_clear_error(tmp_path, capsys):
     manifest, out = _make(tmp_path, n_envs=1)
     (out / "manifest.json").write_text(json.dumps({**manifest, "compress_level": "fast"}))
-    with pytest.raises(ResultsError, match="field 'compress_level': compress level must be an integer"):
+    with pytest.raises(DatasetError, match="field 'compress_level': compress level must be an integer"):
         read_manifest(out)
     command = ["generate", "--n-envs", "1", "--traj-len", "10", "--out", str(tmp_path / "cli")]
     assert main([*command, "--compress-level", "12"]) == 2

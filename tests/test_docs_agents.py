@@ -1,13 +1,13 @@
 """docs/agents.md is a contract: its example agent is read from the page itself and run on both envs,
 and its table of action names is checked against the specs the evaluator builds."""
 
-import importlib.util
 import re
 from pathlib import Path
 
 import pytest
 
 import con_bench
+from tests.helpers import load_module
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "agents.md"
 MOVES = {"move_forward", "turn_left", "turn_right"}  # what the example means to do, on any env
@@ -23,16 +23,9 @@ def example_agent_file(tmp_path: Path) -> Path:
     return path
 
 
-def load_module(path: Path):
-    module_spec = importlib.util.spec_from_file_location("docs_my_agent", path)
-    module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.parametrize("env_id, steps", [("ConMaze-v0", 300), ("ConRoom-v0", 40)])
 def test_the_example_agent_runs_on_both_envs_and_means_the_same_moves(tmp_path, env_id, steps):
-    module = load_module(example_agent_file(tmp_path))
+    module = load_module(example_agent_file(tmp_path), "docs_my_agent")
     spec = con_bench.make_spec(env_id, n_envs=1, steps=steps)
     agent = module.make_agent(spec)
     used = []

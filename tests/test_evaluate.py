@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -14,25 +13,16 @@ import pytest
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol, split_seeds
 from con_bench.evaluation.agent_api import AgentError
-from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+from con_bench.evaluation.evaluate import EvaluationError
 from con_bench.evaluation.results import ResultsError, load_results
+from tests.helpers import evaluate_quietly, without_run, write_agent
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 SMALL = Protocol("ConMaze-v0", n_envs=3, steps=400, task_max_steps=100)
 
 
 def run(agent, out, protocol=SMALL, **kwargs):
-    return evaluate(EvalSettings(agent_path=Path(agent), protocol=protocol, out_dir=out, **kwargs), show_progress=False)
-
-
-def without_run(results):
-    return {k: v for k, v in results.items() if k != "run"}
-
-
-def agent_file(tmp_path, name, body):
-    path = tmp_path / f"{name}.py"
-    path.write_text(textwrap.dedent(body))
-    return path
+    return evaluate_quietly(agent, protocol, out, **kwargs)
 
 
 def test_oracle_is_perfect_and_results_are_complete(tmp_path):
@@ -107,7 +97,7 @@ def make_agent(spec):
 
 
 def test_resume_after_a_killed_run_equals_an_uninterrupted_run(tmp_path):
-    agent = agent_file(tmp_path, "slow", SLOW_AGENT)
+    agent = write_agent(tmp_path, "slow", SLOW_AGENT)
     args = [str(agent), "--n-envs", "4", "--steps", "250", "--task-max-steps", "60"]
     out = tmp_path / "killed"
     process = subprocess.Popen(
@@ -131,7 +121,7 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(tmp_path):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_results(tmp_path, workers):
-    agent = agent_file(
+    agent = write_agent(
         tmp_path,
         "crashes",
         """
@@ -160,7 +150,7 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
 
 
 def test_an_agent_returning_a_bad_action_is_stopped(tmp_path):
-    agent = agent_file(
+    agent = write_agent(
         tmp_path,
         "bad_action",
         """
@@ -179,7 +169,7 @@ def test_an_agent_returning_a_bad_action_is_stopped(tmp_path):
 
 
 def test_a_hanging_agent_hits_the_step_time_limit(tmp_path):
-    agent = agent_file(
+    agent = write_agent(
         tmp_path,
         "hangs",
         """
@@ -215,7 +205,7 @@ def test_a_hanging_agent_hits_the_step_time_limit(tmp_path):
 )
 def test_malformed_agent_files(tmp_path, body, message):
     with pytest.raises(AgentError, match=message):
-        run(agent_file(tmp_path, "broken", body), tmp_path / "out")
+        run(write_agent(tmp_path, "broken", body), tmp_path / "out")
 
 
 def test_missing_agent_file(tmp_path):
@@ -238,14 +228,14 @@ def test_agents_see_public_info_only_unless_privileged(tmp_path):
             return Checks()
     """
     small = Protocol("ConMaze-v0", n_envs=1, steps=50, task_max_steps=20)
-    public = run(agent_file(tmp_path, "public", body.format(privileged=False)), tmp_path / "p", protocol=small)
-    privileged = run(agent_file(tmp_path, "priv", body.format(privileged=True)), tmp_path / "q", protocol=small)
+    public = run(write_agent(tmp_path, "public", body.format(privileged=False)), tmp_path / "p", protocol=small)
+    privileged = run(write_agent(tmp_path, "priv", body.format(privileged=True)), tmp_path / "q", protocol=small)
     assert public["complete"] and not public["agent"]["privileged"]
     assert privileged["complete"] and privileged["agent"]["privileged"]
 
 
 def test_batched_agent_matches_the_unbatched_one(tmp_path):
-    agent = agent_file(
+    agent = write_agent(
         tmp_path,
         "batched_oracle",
         """
@@ -274,7 +264,7 @@ def test_batched_agent_matches_the_unbatched_one(tmp_path):
 
 def test_resuming_with_another_agent_is_refused(tmp_path):
     run(AGENTS / "oracle.py", tmp_path / "out")
-    with pytest.raises(ResultsError, match="belongs to another run"):
+    with pytest.raises(ResultsError, match="holds a run with another"):
         run(AGENTS / "random_agent.py", tmp_path / "out")
 
 
@@ -320,7 +310,7 @@ def test_cli_rejects_bad_protocol_arguments(capsys):
 
 
 def test_batched_groups_do_not_depend_on_workers(tmp_path):
-    agent = agent_file(
+    agent = write_agent(
         tmp_path,
         "batched_random",
         """

@@ -4,6 +4,7 @@ import pytest
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.maze import ConMazeEnv
 from con_bench.evaluation.runner import run_stream
+from tests.helpers import load_module
 
 
 @pytest.mark.parametrize("require_stop", [False, True])
@@ -89,14 +90,9 @@ def test_expert_arguments_are_checked():
 
 
 def _load_agent_file(name):
-    import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).parents[1] / "agents" / name
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.make_agent(None)
+    return load_module(Path(__file__).parents[1] / "agents" / name).make_agent(None)
 
 
 def test_episodic_expert_forgets_at_each_task_start_and_pays_for_it():

@@ -1,7 +1,6 @@
 """The memoryless heuristic baseline (agents/forward_until_stuck.py): its rule on hand-made views,
 reproducible on both envs, and above random on a fixed ConMaze evaluation."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -9,15 +8,13 @@ import pytest
 
 import con_bench
 from con_bench.api import make_spec
+from tests.helpers import load_module
 
 AGENT_FILE = Path(__file__).parents[1] / "agents" / "forward_until_stuck.py"
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("forward_until_stuck", AGENT_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(AGENT_FILE)
 
 
 def test_it_walks_while_the_view_changes_and_turns_when_a_move_forward_changes_nothing(monkeypatch):

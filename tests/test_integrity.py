@@ -8,14 +8,12 @@ Both score perfectly on the public scenes and collapse on hidden ones.
 
 import json
 import shutil
-import textwrap
 from pathlib import Path
 
 import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import SPLITS, Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
 from con_bench.leaderboard.board import Leaderboard, LeaderboardError, standing
 from con_bench.leaderboard.integrity import (
     HIDDEN_SEED_BASE,
@@ -28,6 +26,7 @@ from con_bench.leaderboard.integrity import (
     signature_valid,
 )
 from con_bench.leaderboard.verify import VerifySettings, build_record, rerun_choice, verify
+from tests.helpers import evaluate_quietly, write_agent
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 REPO_BOARD = AGENTS.parent / "leaderboard"
@@ -140,14 +139,8 @@ def make_agent(spec):
 """
 
 
-def write_agent(tmp_path: Path, name: str, source: str) -> Path:
-    path = tmp_path / f"{name}.py"
-    path.write_text(textwrap.dedent(source))
-    return path
-
-
 def run(agent: Path, out: Path, workers: int = 1) -> Path:
-    evaluate(EvalSettings(agent_path=agent, protocol=PROTOCOL, out_dir=out, workers=workers), show_progress=False)
+    evaluate_quietly(agent, PROTOCOL, out, workers=workers)
     return out / "results.json"
 
 

@@ -64,8 +64,9 @@ def test_every_committed_entry_is_verified_with_the_ranking_key():
 
 def test_every_committed_entry_names_an_agent_file_that_loads():
     from con_bench.envs.splits import official_protocol
-    from con_bench.evaluation.agent_api import file_sha256, load_agent
+    from con_bench.evaluation.agent_api import load_agent
     from con_bench.evaluation.evaluate import agent_spec
+    from con_bench.io import file_sha256
 
     files = {file_sha256(path): path for path in AGENTS.glob("*.py")}
     for entry in committed_entries():
@@ -201,12 +202,12 @@ def test_a_failed_write_leaves_the_old_file_intact(board, random_results, monkey
             raise OSError("disk full")
         real_fsync(fd)
 
-    monkeypatch.setattr(os, "fsync", fsync_fails_on_the_leaderboard)
-    with pytest.raises(OSError, match="disk full"):
-        board.submit(other, "second", [])
-    assert board.path.read_bytes() == before
-    assert not [p for p in board.directory.iterdir() if p.name.endswith(".tmp")]
-    monkeypatch.setattr(os, "fsync", real_fsync)
+    with monkeypatch.context() as patch:  # the real fsync is back when the block ends, even on a failure
+        patch.setattr(os, "fsync", fsync_fails_on_the_leaderboard)
+        with pytest.raises(OSError, match="disk full"):
+            board.submit(other, "second", [])
+        assert board.path.read_bytes() == before
+        assert not [p for p in board.directory.iterdir() if p.name.endswith(".tmp")]
     assert [e["name"] for e in board.check()] == ["first"]
 
 

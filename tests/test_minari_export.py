@@ -7,16 +7,15 @@ import numpy as np
 import pytest
 
 from con_bench.cli import main
-from con_bench.training.datasets import GenerateSettings, generate, load_trajectory
+from con_bench.training.datasets import load_trajectory
+from tests.helpers import generate_dataset
 
 minari = pytest.importorskip("minari")
 
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "tiny"
-    generate(GenerateSettings("ConMaze-v0", out, n_envs=2, traj_len=60, image_size=16), show_progress=False)
-    return out
+    return generate_dataset(tmp_path_factory, "tiny", n_envs=2, traj_len=60, image_size=16)
 
 
 def test_the_minari_dataset_equals_the_shards(tiny_dataset, tmp_path, monkeypatch):

@@ -10,9 +10,10 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+from con_bench.evaluation.evaluate import EvaluationError
 from con_bench.parallel.local import FAULT_VARIABLE
 from con_bench.training.datasets import GenerateSettings, generate, manifest_sha256
+from tests.helpers import evaluate_quietly
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.slow  # a local Ray cluster takes seconds to start and to start its workers
@@ -76,7 +77,7 @@ def _starts(agent: Path) -> list[str]:
 
 
 def _evaluate(agent: Path, out: Path, **settings) -> dict:
-    return evaluate(EvalSettings(agent, PROTOCOL, out, **settings), show_progress=False)
+    return evaluate_quietly(agent, PROTOCOL, out, **settings)
 
 
 @pytest.mark.parametrize("kind", ["Agent", "Batched"])

@@ -80,7 +80,7 @@ def test_ppo_trains_checkpoints_resumes_and_evaluates_reproducibly(tmp_path):
     assert json.loads((out / "config.json").read_text())["algo"] == "ppo"
     with pytest.raises(ValueError, match="--resume"):
         train_rl(RLSettings("ppo", out, timesteps=2048, **TINY), show_progress=False)
-    with pytest.raises(ValueError, match="other settings"):
+    with pytest.raises(ValueError, match="holds a run with another"):
         train_rl(RLSettings("ppo", out, timesteps=2048, seed=9, **TINY), resume=True, show_progress=False)
     # A run stopped after its last checkpoint logged rollouts it will train again: they are dropped.
     with open(out / "metrics.csv", "a", newline="") as f:
@@ -147,6 +147,20 @@ def test_an_rl_checkpoint_is_refused_for_other_weights_or_another_env():
     room = agent_spec("ConRoom-v0", Protocol("ConRoom-v0", n_envs=1, steps=10))
     with pytest.raises(ValueError, match="trained on other spaces than ConRoom-v0's"):
         RLAgent(checkpoint, "ppo", "ppo", spec=room)
+
+
+@pytest.mark.parametrize("algo, file", [("ppo", "ppo.pt"), ("recurrent-ppo", "recurrent_ppo.pt")])
+def test_an_rl_agent_reset_without_seeds_acts_for_every_stream_of_the_batch(algo, file):
+    # A user's own loop: reset() names no seeds, then three streams step together.
+    env = make_vec_env("ConMaze-v0", 3, seed=0)
+    observations = env.reset()
+    infos = [{"task_step": 0}] * 3
+    agent = RLAgent(AGENTS / "checkpoints" / file, algo, algo)
+    agent.reset()
+    first = agent.act_batch(observations, infos)
+    assert first.shape == (3,)
+    agent.reset(seeds=[0, 1, 2])  # stream i without seeds draws as if seeded with i
+    assert np.array_equal(agent.act_batch(observations, infos), first)
 
 
 def test_learning_curve_points_weight_each_stretch_by_its_tasks(tmp_path):

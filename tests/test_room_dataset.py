@@ -7,15 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from con_bench.training.datasets import FAST_COMPRESS_LEVEL, GenerateSettings, generate, load_trajectory, read_manifest
+from con_bench.training.datasets import FAST_COMPRESS_LEVEL, load_trajectory, read_manifest
+from tests.helpers import generate_dataset
 
 
 @pytest.fixture(scope="module")
 def room_dataset(tmp_path_factory):
     """Tasks capped at 20 steps, so a short stream holds several task starts."""
-    out = tmp_path_factory.mktemp("data") / "room"
-    generate(GenerateSettings("ConRoom-v0", out, n_envs=1, traj_len=70, task_max_steps=20), show_progress=False)
-    return out
+    return generate_dataset(tmp_path_factory, "room", "ConRoom-v0", n_envs=1, traj_len=70, task_max_steps=20)
 
 
 def test_room_shards_hold_full_resolution_frames_at_the_fast_level(room_dataset):

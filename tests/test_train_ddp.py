@@ -11,8 +11,8 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from con_bench.training.datasets import GenerateSettings, generate
 from con_bench.training.imitation import TrainConfig, train
+from tests.helpers import generate_dataset
 
 WORLD = 2
 # 4 trajectories of 160 steps: each process gets 2, one per batch row, read in 8 segments of 20 steps.
@@ -24,9 +24,7 @@ CRASH_AT = 5  # the 5th optimizer step of the first run: after the step-3 checkp
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "maze"
-    generate(GenerateSettings("ConMaze-v0", out, n_envs=4, traj_len=160), show_progress=False)
-    return out
+    return generate_dataset(tmp_path_factory, "maze", n_envs=4, traj_len=160)
 
 
 def _free_port() -> int:
@@ -130,15 +128,18 @@ def _assert_same_memory(a, b, what):
 @pytest.fixture(scope="module")
 def runs(dataset, tmp_path_factory):
     """An uninterrupted run, and a run stopped after the step-3 checkpoint (kept aside: a test that
-    resumes it gets a fresh copy in the same --out, which the saved config names)."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    root = tmp_path_factory.mktemp("ddp")
-    base = dict(data=str(dataset), **CONFIG)
-    straight = _run({**base, "out": str(root / "straight")}, root / "rec-straight")
-    crashed = _run({**base, "out": str(root / "resumed")}, root / "rec-crashed", crash_at=CRASH_AT)
-    assert [r["summary"] for r in crashed] == ["crashed"] * WORLD
-    shutil.copytree(root / "resumed", root / "stopped")
-    return dict(root=root, base=base, straight=straight)
+    resumes it gets a fresh copy in the same --out, which the saved config names). The processes this
+    module starts get OMP_NUM_THREADS=1 unless it is set; the rest of the session keeps its own."""
+    with pytest.MonkeyPatch.context() as patch:
+        if "OMP_NUM_THREADS" not in os.environ:
+            patch.setenv("OMP_NUM_THREADS", "1")
+        root = tmp_path_factory.mktemp("ddp")
+        base = dict(data=str(dataset), **CONFIG)
+        straight = _run({**base, "out": str(root / "straight")}, root / "rec-straight")
+        crashed = _run({**base, "out": str(root / "resumed")}, root / "rec-crashed", crash_at=CRASH_AT)
+        assert [r["summary"] for r in crashed] == ["crashed"] * WORLD
+        shutil.copytree(root / "resumed", root / "stopped")
+        yield dict(root=root, base=base, straight=straight)
 
 
 def _stopped_run(runs) -> Path:

@@ -10,15 +10,11 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
 from con_bench.evaluation.video import StreamVideo, VideoError, check_video_path
+from tests.helpers import evaluate_quietly, without_run
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"
 PROTOCOL = Protocol("ConMaze-v0", n_envs=3, steps=120, task_max_steps=40)
-
-
-def without_run(results: dict) -> dict:
-    return {k: v for k, v in results.items() if k != "run"}
 
 
 def frames_of(path: Path) -> int:
@@ -50,16 +46,8 @@ def test_a_stream_video_has_one_frame_per_step_with_view_and_map(tmp_path, env_i
 
 
 def test_video_does_not_change_results(tmp_path):
-    plain = evaluate(
-        EvalSettings(agent_path=AGENTS / "random_agent.py", protocol=PROTOCOL, out_dir=tmp_path / "plain"),
-        show_progress=False,
-    )
-    filmed = evaluate(
-        EvalSettings(
-            agent_path=AGENTS / "random_agent.py", protocol=PROTOCOL, out_dir=tmp_path / "filmed", video_streams=2
-        ),
-        show_progress=False,
-    )
+    plain = evaluate_quietly(AGENTS / "random_agent.py", PROTOCOL, tmp_path / "plain")
+    filmed = evaluate_quietly(AGENTS / "random_agent.py", PROTOCOL, tmp_path / "filmed", video_streams=2)
     assert without_run(plain) == without_run(filmed)
     videos = sorted((tmp_path / "filmed" / "videos").iterdir())
     assert [v.stem for v in videos] == [str(s) for s in PROTOCOL.seeds()[:2]]
