@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
-from con_bench.envs.room.core import FAR
 from con_bench.envs.room.env import ConRoomEnv
+from con_bench.envs.room.house import FAR
 from con_bench.envs.room.navigation import HEADING_STEP, MOVE_BACKWARD, MOVE_FORWARD, heading_yaw, move_target
 from con_bench.envs.room.scene import HouseScene
 from con_bench.training.datasets import GenerateSettings, record_trajectory

@@ -78,7 +78,7 @@ def test_generated_houses_are_sound(seed):
     layout = env.layout
     assert 3 <= len(layout.rooms) <= 8
     # Every room is reachable from the start.
-    reachable = env.house.reachable_cells(env.state).reshape(env.lattice.depth, env.lattice.width)
+    reachable = env.house.reachable_cells(env.state).reshape(env.lattice.rows, env.lattice.columns)
     for room in layout.rooms:
         x0, y0, x1, y1 = room.cells
         assert reachable[y0:y1, x0:x1].any(), f"room {room} unreachable"

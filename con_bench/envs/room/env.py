@@ -19,7 +19,7 @@ from gymnasium import spaces
 
 from con_bench.envs.contract import check_render_mode, image_shape, invalid_action_error
 from con_bench.envs.room.catalog import CATEGORIES, NUM_CATEGORIES
-from con_bench.envs.room.core import FAR, RENDERERS, House
+from con_bench.envs.room.house import FAR, RENDERERS, House
 from con_bench.envs.room.layout import NUM_HEADINGS, ROOM_COUNTS, HouseLayout, generate_house
 from con_bench.envs.room.navigation import ACTION_NAMES, STOP, heading_yaw
 from con_bench.envs.room.raster import Camera, Rasteriser
@@ -79,7 +79,7 @@ class ConRoomEnv(gym.Env):
         height, width = image_shape(image_size)
         self.render_mode = render_mode
         self.camera = Camera(width, height, vertical_fov_degrees, camera_height, camera_pitch_degrees)
-        self.depth = depth
+        self.depth_observation = depth
         self.require_stop = require_stop
         self.privileged = privileged
         self.renderer = renderer
@@ -249,7 +249,7 @@ class ConRoomEnv(gym.Env):
 
     def _observation(self) -> dict:
         obs = {"image": self._rgb.copy(), "goal": int(self.streams.goal[0])}
-        if self.depth:
+        if self.depth_observation:
             obs["depth"] = np.minimum(self.depth_image, FAR)
         return obs
 
@@ -283,7 +283,7 @@ class ConRoomEnv(gym.Env):
             cell = lat.cell_of(self.x, self.y)
             info["privileged"] = {
                 "pose": self.state,
-                "cell": (cell // lat.width, cell % lat.width),
+                "cell": (cell // lat.columns, cell % lat.columns),
                 "heading": self.heading,
                 "position": (self.x, self.y),
                 "exact_pose": (self.x, self.y, self.heading),

@@ -47,11 +47,11 @@ def move_target(x: float, y: float, heading: int, action: int) -> tuple[float, f
     return x + sign * MOVE_DISTANCE * math.cos(yaw), y + sign * MOVE_DISTANCE * math.sin(yaw)
 
 
-def grid_cell(x: float, y: float, width: int, depth: int) -> int:
-    """The cell holding point (x, y) on a grid of ``width`` x ``depth`` cells; -1 off the grid."""
+def grid_cell(x: float, y: float, columns: int, rows: int) -> int:
+    """The cell holding point (x, y) on a grid of ``columns`` (x) by ``rows`` (y) cells; -1 off the grid."""
     col, row = math.floor(x / GRID), math.floor(y / GRID)
-    if 0 <= col < width and 0 <= row < depth:
-        return row * width + col
+    if 0 <= col < columns and 0 <= row < rows:
+        return row * columns + col
     return -1
 
 
@@ -59,11 +59,11 @@ class Lattice:
     """Cells and states of one house."""
 
     def __init__(self, layout: HouseLayout, collision: HouseCollision, num_actions: int):
-        self.width, self.depth = layout.size_cells
-        self.num_cells = self.width * self.depth
+        self.columns, self.rows = layout.size_cells  # the lattice's grid: x columns, y rows
+        self.num_cells = self.columns * self.rows
         self.num_actions = num_actions
         cell = np.arange(self.num_cells)
-        self.centres = np.stack([(cell % self.width + 0.5) * GRID, (cell // self.width + 0.5) * GRID], 1)
+        self.centres = np.stack([(cell % self.columns + 0.5) * GRID, (cell // self.columns + 0.5) * GRID], 1)
         self.blocked = collision.collides_many(self.centres)
         self.state_cell, self.free_next_state, self.entered_cell = self._free_graph()
         self.next_state = self.free_next_state.copy()
@@ -76,14 +76,14 @@ class Lattice:
         # agent sqrt(2) moves of 0.2 m: it costs that much, so lattice distances stay achievable.
         self.step_cost = np.ones(self.next_state.shape)
         target = np.maximum(entered, 0)
-        diagonal = (target % self.width != self.state_cell[:, None] % self.width) & (
-            target // self.width != self.state_cell[:, None] // self.width
+        diagonal = (target % self.columns != self.state_cell[:, None] % self.columns) & (
+            target // self.columns != self.state_cell[:, None] // self.columns
         )
         self.step_cost[:, moves] = np.where(diagonal & ~stuck, np.sqrt(2.0), 1.0)
 
     def cell_of(self, x: float, y: float) -> int:
         """The cell holding point (x, y); -1 off the grid."""
-        return grid_cell(x, y, self.width, self.depth)
+        return grid_cell(x, y, self.columns, self.rows)
 
     def state_of(self, x: float, y: float, heading: int) -> int:
         return self.cell_of(x, y) * NUM_HEADINGS + heading
@@ -98,8 +98,8 @@ class Lattice:
             x = self.centres[cell, 0] + sign * MOVE_DISTANCE * np.cos(yaw)
             y = self.centres[cell, 1] + sign * MOVE_DISTANCE * np.sin(yaw)
             col, row = np.floor(x / GRID).astype(np.int64), np.floor(y / GRID).astype(np.int64)
-            inside = (col >= 0) & (col < self.width) & (row >= 0) & (row < self.depth)
-            target = row * self.width + col
+            inside = (col >= 0) & (col < self.columns) & (row >= 0) & (row < self.rows)
+            target = row * self.columns + col
             entered[:, action] = np.where(inside, target, -1)
             next_state[:, action] = np.where(inside, target * NUM_HEADINGS + heading, states)
         for action, step in HEADING_STEP.items():

@@ -85,9 +85,9 @@ class RoomDynamics:
     num_headings = NUM_HEADINGS
     cell_size = GRID
 
-    def __init__(self, collision: HouseCollision, width: int, depth: int):
+    def __init__(self, collision: HouseCollision, columns: int, rows: int):
         self.collision = collision
-        self.grid_shape = (depth, width)  # rows, columns; cell = row * width + column
+        self.grid_shape = (rows, columns)  # cell = row * columns + column
 
     def step(self, pose: tuple, action: int) -> tuple:
         """The pose ``action`` leads to; a move that would collide leaves the agent in place."""
@@ -103,8 +103,8 @@ class RoomDynamics:
 
     def cell_of(self, x: float, y: float) -> int:
         """The cell holding point (x, y); -1 off the grid."""
-        depth, width = self.grid_shape
-        return grid_cell(x, y, width, depth)
+        rows, columns = self.grid_shape
+        return grid_cell(x, y, columns, rows)
 
     def state_of(self, pose: tuple) -> int:
         return self.cell_of(pose[0], pose[1]) * NUM_HEADINGS + int(pose[2])
@@ -149,7 +149,7 @@ class House:
         )
         self.collision = HouseCollision(layout)
         self.lattice = Lattice(layout, self.collision, num_actions)
-        self.dynamics = RoomDynamics(self.collision, self.lattice.width, self.lattice.depth)
+        self.dynamics = RoomDynamics(self.collision, self.lattice.columns, self.lattice.rows)
         self._rasteriser = rasteriser if rasteriser is not None else Rasteriser(camera)
         self._raster = None if pybullet_renders else raster_scene(layout, floor_texture(layout))
         self._body_ids = np.zeros(max(self.scene.body_item, default=0) + 2, dtype=np.int32)  # body -> item + 1
@@ -170,7 +170,7 @@ class House:
     def main_region(self) -> np.ndarray:
         """(num_cells,) bool: the free cells of the largest 8-connected free region."""
         lat = self.lattice
-        free = ~lat.blocked.reshape(lat.depth, lat.width)
+        free = ~lat.blocked.reshape(lat.rows, lat.columns)
         labels, _ = ndimage.label(free, structure=np.ones((3, 3)))
         main = np.argmax(np.bincount(labels.ravel())[1:]) + 1
         return (labels == main).ravel()
@@ -338,7 +338,7 @@ class House:
         col = np.floor(points[..., 0] / GRID).astype(np.int64)
         row = np.floor(points[..., 1] / GRID).astype(np.int64)
         lat = self.lattice
-        ok = (col >= 0) & (col < lat.width) & (row >= 0) & (row < lat.depth)
-        seen = row[ok] * lat.width + col[ok]
+        ok = (col >= 0) & (col < lat.columns) & (row >= 0) & (row < lat.rows)
+        seen = row[ok] * lat.columns + col[ok]
         near = np.flatnonzero(np.hypot(lat.centres[:, 0] - x, lat.centres[:, 1] - y) <= 0.6)
         return np.union1d(seen, near)
