@@ -125,7 +125,7 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
         tmp_path,
         "crashes",
         """
-        from con_bench.leaderboard.integrity import agent_seed
+        from con_bench.evaluation.seeding import agent_seed
         class Crashes:
             def reset(self, seed=None):
                 self.seed = seed

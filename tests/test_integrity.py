@@ -14,11 +14,11 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import SPLITS, Protocol
+from con_bench.evaluation.seeding import agent_seed
 from con_bench.leaderboard.board import Leaderboard, LeaderboardError, standing
 from con_bench.leaderboard.integrity import (
     HIDDEN_SEED_BASE,
     IntegrityError,
-    agent_seed,
     hidden_seeds,
     key_id,
     load_key,
@@ -71,7 +71,7 @@ class Cheat:
 SEED_TWIN = (
     CHEAT_COMMON
     + """
-from con_bench.leaderboard.integrity import agent_seed
+from con_bench.evaluation.seeding import agent_seed
 
 class SeedTwin(Cheat):
     name = "seed twin"

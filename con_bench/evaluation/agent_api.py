@@ -4,8 +4,8 @@ An agent file is a Python file defining ``make_agent(spec)``. It returns an obje
 
 - ``reset()`` — called once at the start of each environment stream (not at each task: memory
   across tasks is the point). If it accepts a ``seed`` keyword, the evaluator passes a seed for the
-  agent's own randomness derived from the stream (``integrity.agent_seed``: SHA-256 of a fixed tag
-  and the env seed), never the env seed itself (a batched agent accepting ``seeds`` gets one per
+  agent's own randomness derived from the stream (``seeding.agent_seed``: SHA-256 of a fixed tag and
+  the env seed), never the env seed itself (a batched agent accepting ``seeds`` gets one per
   stream of its group), so a stochastic agent is reproducible however streams are spread over
   workers, and cannot rebuild the scene from its seed;
 - ``act(observation, info) -> action`` — every step;
@@ -33,8 +33,8 @@ import gymnasium as gym
 
 from con_bench.envs.splits import Protocol
 from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
+from con_bench.evaluation.seeding import agent_seed
 from con_bench.io import file_sha256
-from con_bench.leaderboard.integrity import agent_seed
 
 
 class AgentError(RuntimeError):

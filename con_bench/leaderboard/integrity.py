@@ -1,10 +1,11 @@
-"""Leaderboard integrity: the seed an agent is given, the hidden scenes, and the verification rule.
+"""Leaderboard integrity: the hidden scenes, the verification rule and its signatures.
 
 Three things stop an agent from winning by knowing the scene instead of navigating it:
 
-- **The agent never receives the env seed.** ``agent_seed(env_seed)`` (SHA-256 of a fixed tag and the
-  env seed, 63 bits) seeds the agent's own randomness; runs stay reproducible and independent of
-  ``--workers``, but the agent cannot rebuild the scene from what it is handed.
+- **The agent never receives the env seed.** ``agent_seed(env_seed)`` (con_bench/evaluation/seeding.py:
+  SHA-256 of a fixed tag and the env seed, 63 bits) seeds the agent's own randomness; runs stay
+  reproducible and independent of ``--workers``, but the agent cannot rebuild the scene from what it
+  is handed.
 - **Hidden scenes.** ``hidden_seeds(key, n)`` draws scene seeds as HMAC-SHA256(key, index), reduced
   into a 63-bit range disjoint from the ``train``/``val``/``test`` splits. Only the leaderboard's
   maintainers hold the key (a file or ``$CON_BENCH_HIDDEN_KEY``, never the repository); without it
@@ -26,10 +27,10 @@ import json
 import os
 from pathlib import Path
 
-AGENT_SEED_TAG = b"con-bench agent seed v1:"
+from con_bench.evaluation.seeding import SEED_BITS, hash63
+
 HIDDEN_SCENE_TAG = b"con-bench hidden scene v1:"
 SIGNATURE_TAG = b"con-bench verification signature v1"
-SEED_BITS = 63
 HIDDEN_SEED_BASE = 2**32  # above every public split (they end below 2**22)
 KEY_ENV_VAR = "CON_BENCH_HIDDEN_KEY"
 MIN_KEY_BYTES = 16
@@ -46,20 +47,11 @@ class IntegrityError(ValueError):
     """A key, an agent file or a results file cannot be used for verification; the message says why."""
 
 
-def _hash63(digest: bytes) -> int:
-    return int.from_bytes(digest[:8], "big") >> (64 - SEED_BITS)
-
-
-def agent_seed(env_seed: int) -> int:
-    """The seed an agent's ``reset`` receives for the stream on scene ``env_seed``."""
-    return _hash63(hashlib.sha256(AGENT_SEED_TAG + str(int(env_seed)).encode()).digest())
-
-
 def hidden_seeds(key: bytes, n: int) -> list[int]:
     """The first ``n`` hidden scene seeds of ``key``: in [2**32, 2**63), so never a public seed."""
     span = 2**SEED_BITS - HIDDEN_SEED_BASE
     return [
-        HIDDEN_SEED_BASE + _hash63(hmac.new(key, HIDDEN_SCENE_TAG + str(i).encode(), hashlib.sha256).digest()) % span
+        HIDDEN_SEED_BASE + hash63(hmac.new(key, HIDDEN_SCENE_TAG + str(i).encode(), hashlib.sha256).digest()) % span
         for i in range(n)
     ]
 
