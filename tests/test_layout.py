@@ -1,0 +1,57 @@
+"""The package layout: each layer imports only the layers below it, every folder is a package (so a
+wheel holds it), and the import paths that leaderboard-pinned agent files use keep working."""
+
+import ast
+import inspect
+from pathlib import Path
+
+import con_bench
+
+PACKAGE = Path(con_bench.__file__).parent
+# A layer may import the layers listed for it (and itself); io and progress are for everyone.
+ALLOWED = {
+    "envs": set(),
+    "evaluation": {"envs", "parallel"},
+    "leaderboard": {"envs", "evaluation", "parallel"},
+    "models": {"envs", "evaluation"},
+    "training": {"envs", "evaluation", "models", "parallel"},
+    "parallel": set(),
+}
+SHARED = {"io", "progress"}
+
+
+def imported_layers(path: Path) -> set[str]:
+    layers = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("con_bench."):
+            layers.add(node.module.split(".")[1])
+        elif isinstance(node, ast.Import):
+            layers.update(a.name.split(".")[1] for a in node.names if a.name.startswith("con_bench."))
+    return layers
+
+
+def test_each_layer_imports_only_the_layers_below_it():
+    wrong = []
+    for layer, allowed in ALLOWED.items():
+        for path in (PACKAGE / layer).rglob("*.py"):
+            for other in imported_layers(path) - allowed - SHARED - {layer}:
+                wrong.append(f"{path.relative_to(PACKAGE)} imports con_bench.{other}")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_every_source_folder_is_a_package():
+    folders = {p.parent for p in PACKAGE.rglob("*.py") if "__pycache__" not in p.parts}
+    assert [str(f) for f in sorted(folders) if not (f / "__init__.py").exists()] == []
+
+
+def test_the_import_paths_of_pinned_agent_files_keep_their_signatures():
+    from con_bench.envs.experts import ExploringExpert, OracleExpert
+    from con_bench.experts import ExploringExpert as OldExploringExpert
+    from con_bench.experts import OracleExpert as OldOracleExpert
+    from con_bench.models.policy import make_agent_from_checkpoint
+    from con_bench.rl import RLAgent as OldRLAgent
+    from con_bench.training.rl import RLAgent
+
+    assert OldOracleExpert is OracleExpert and OldExploringExpert is ExploringExpert and OldRLAgent is RLAgent
+    assert list(inspect.signature(make_agent_from_checkpoint).parameters) == ["path", "spec", "device", "name", "sha256"]
+    assert list(inspect.signature(RLAgent).parameters) == ["checkpoint", "algo", "name", "spec", "sha256"]
