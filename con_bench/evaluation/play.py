@@ -117,27 +117,53 @@ def _human_agent(settings: PlaySettings, privileged: bool, steps_played: dict[in
     }
 
 
-def play(
-    settings: PlaySettings,
-    next_events: Callable[[], list] | None = None,
-    show_progress: bool = True,
-) -> dict:
-    """Play one stream; write the journal and results.json under ``out_dir`` and return the results.
-    ``next_events`` replaces ``pygame.event.get`` (the tests script key presses with it)."""
+class _Screen:
+    """The play window: the first-person view, the top-down map beside it (``--map`` only) and two
+    lines of status under them."""
+
+    def __init__(self, pygame, env, settings: PlaySettings, seed: int, view_shape: tuple[int, int]):
+        self.pygame, self.env, self.show_map = pygame, env, settings.show_map
+        scale = VIEW_PIXELS / view_shape[0]
+        self.view_size = (int(view_shape[1] * scale), VIEW_PIXELS)
+        self.map_size = (0, 0)
+        if settings.show_map:
+            top = env.unwrapped.render_top_down()
+            self.map_size = (int(top.shape[1] * VIEW_PIXELS / top.shape[0]), VIEW_PIXELS)
+        size = (self.view_size[0] + self.map_size[0], VIEW_PIXELS + 70)
+        self.window = _open_window(pygame, size, f"con-bench play: {settings.env_id}, scene {seed}")
+        self.font = pygame.font.Font(None, 26)
+
+    def _blit(self, image, size: tuple[int, int], corner: tuple[int, int], scale) -> None:
+        surface = self.pygame.surfarray.make_surface(np.ascontiguousarray(np.asarray(image).swapaxes(0, 1)))
+        self.window.blit(scale(surface, size), corner)
+
+    def draw(self, observation: dict, lines: tuple[str, ...]) -> None:
+        pygame = self.pygame
+        self.window.fill((245, 245, 245))
+        self._blit(observation["image"], self.view_size, (0, 0), pygame.transform.scale)
+        if self.show_map:
+            top = self.env.unwrapped.render_top_down()
+            self._blit(top, self.map_size, (self.view_size[0], 0), pygame.transform.smoothscale)
+        for row, text in enumerate(lines):
+            self.window.blit(self.font.render(text, True, (20, 20, 20)), (10, VIEW_PIXELS + 8 + 28 * row))
+        pygame.display.flip()
+
+
+def _claim(settings: PlaySettings) -> tuple[Journal, dict | None, dict, int]:
+    """The journal, what it holds, this play's header and the scene to play; refuses a folder holding
+    another play and a scene already played there."""
     if settings.env_id not in OFFICIAL:
         raise PlayError(f"no protocol for env {settings.env_id!r}; known: {sorted(OFFICIAL)}")
     if settings.steps < 1:
         raise PlayError(f"--steps must be >= 1, got {settings.steps}")
-    official = OFFICIAL[settings.env_id]
-    out = Path(settings.out_dir)
-    journal = Journal(out / "journal.jsonl")
+    journal = Journal(Path(settings.out_dir) / "journal.jsonl")
     header, finished = journal.read()
     wanted = {
         "human": True,
         "player": settings.player,
         "env_id": settings.env_id,
         "steps": settings.steps,
-        "task_max_steps": official.task_max_steps,
+        "task_max_steps": OFFICIAL[settings.env_id].task_max_steps,
         "privileged": settings.show_map,
     }
     claim_output_folder(journal.path, header, wanted, "a play", error=ResultsError)
@@ -145,76 +171,61 @@ def play(
     if seed is None:
         seed = next((s for s in split_seeds("test", 1000) if s not in finished), None)
     if seed in finished:
-        raise PlayError(f"scene {seed} is already played in {out}; choose another --seed or --out")
+        raise PlayError(f"scene {seed} is already played in {settings.out_dir}; choose another --seed or --out")
+    return journal, header, wanted, seed
 
-    pygame = _pygame()
-    env = gym.make(settings.env_id, max_steps=settings.steps, task_max_steps=official.task_max_steps)
+
+def _play_stream(pygame, env, settings: PlaySettings, seed: int, next_events: Callable[[], list]) -> TaskRecorder:
+    """Step the env on key presses until the stream ends or the player leaves; the stream's tasks."""
+    task_max_steps = OFFICIAL[settings.env_id].task_max_steps
     observation, info = env.reset(seed=seed)
-    view_shape = observation["image"].shape[:2]
-    scale = VIEW_PIXELS / view_shape[0]
-    view_size = (int(view_shape[1] * scale), VIEW_PIXELS)
-    map_size = (0, 0)
-    if settings.show_map:
-        top = env.unwrapped.render_top_down()
-        map_size = (int(top.shape[1] * VIEW_PIXELS / top.shape[0]), VIEW_PIXELS)
-    size = (view_size[0] + map_size[0], VIEW_PIXELS + 70)
-    window = _open_window(pygame, size, f"con-bench play: {settings.env_id}, scene {seed}")
-    font = pygame.font.Font(None, 26)
+    screen = _Screen(pygame, env, settings, seed, observation["image"].shape[:2])
     keys = key_actions(tuple(env.unwrapped.action_names))
     names = {pygame.K_UP: "up", pygame.K_DOWN: "down", pygame.K_LEFT: "left", pygame.K_RIGHT: "right"}
     names[pygame.K_SPACE] = "space"
     recorder = TaskRecorder(seed, observation, info)
     clock = pygame.time.Clock()
-    next_events = next_events or pygame.event.get
     steps, successes, playing = 0, 0, True
 
     def draw() -> None:
-        window.fill((245, 245, 245))
-        view = np.asarray(observation["image"])
-        surface = pygame.surfarray.make_surface(np.ascontiguousarray(view.swapaxes(0, 1)))
-        window.blit(pygame.transform.scale(surface, view_size), (0, 0))
-        if settings.show_map:
-            top = np.asarray(env.unwrapped.render_top_down())
-            surface = pygame.surfarray.make_surface(np.ascontiguousarray(top.swapaxes(0, 1)))
-            window.blit(pygame.transform.smoothscale(surface, map_size), (view_size[0], 0))
-        tasks = len(recorder.records)
-        lines = (
-            f"goal: {info['goal_text']}",
-            f"task {info['task_index']} (step {info['task_step']}/{official.task_max_steps})   "
-            f"reached {successes}/{tasks}   stream step {steps}/{settings.steps}   Esc: stop",
+        screen.draw(
+            observation,
+            (
+                f"goal: {info['goal_text']}",
+                f"task {info['task_index']} (step {info['task_step']}/{task_max_steps})   "
+                f"reached {successes}/{len(recorder.records)}   stream step {steps}/{settings.steps}   Esc: stop",
+            ),
         )
-        for row, text in enumerate(lines):
-            window.blit(font.render(text, True, (20, 20, 20)), (10, VIEW_PIXELS + 8 + 28 * row))
-        pygame.display.flip()
 
-    try:
+    draw()
+    while playing:
+        for event in next_events():
+            if event.type == pygame.QUIT or (event.type == pygame.KEYDOWN and event.key == pygame.K_ESCAPE):
+                playing = False
+                break
+            if event.type != pygame.KEYDOWN or event.key not in names:
+                continue
+            action = keys.get((names[event.key], bool(getattr(event, "mod", 0) & pygame.KMOD_SHIFT)))
+            if action is None:
+                continue
+            observation, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            successes += bool(info["task_success"])
+            recorder.update(observation, info, terminated or truncated)
+            if terminated or truncated:
+                playing = False
+                break
         draw()
-        while playing:
-            for event in next_events():
-                if event.type == pygame.QUIT or (event.type == pygame.KEYDOWN and event.key == pygame.K_ESCAPE):
-                    playing = False
-                    break
-                if event.type != pygame.KEYDOWN or event.key not in names:
-                    continue
-                shift = bool(getattr(event, "mod", 0) & pygame.KMOD_SHIFT)
-                action = keys.get((names[event.key], shift))
-                if action is None:
-                    continue
-                observation, _, terminated, truncated, info = env.step(action)
-                steps += 1
-                successes += bool(info["task_success"])
-                recorder.update(observation, info, terminated or truncated)
-                if terminated or truncated:
-                    playing = False
-                    break
-            draw()
-            clock.tick(FRAME_RATE)
-    finally:
-        pygame.display.quit()
-        env.close()
+        clock.tick(FRAME_RATE)
     if steps == 0:
         raise PlayError("no step was played: nothing is saved")
     recorder.finish(info)  # a stream left early: its open task is cut off
+    return recorder
+
+
+def _save(settings: PlaySettings, journal: Journal, header: dict | None, wanted: dict, seed: int, recorder) -> dict:
+    """Journal the stream, then rebuild results.json (and its plots) from every stream played."""
+    from con_bench.evaluation.plots import plot_runs
 
     if header is None:
         journal.start(wanted)
@@ -224,12 +235,29 @@ def play(
     seeds = sorted(finished)
     short = [f"scene {s}: {n} of {settings.steps} steps" for s, n in played.items() if n < settings.steps]
     error = f"streams left before their end ({'; '.join(short)})" if short else None
-    protocol = Protocol(settings.env_id, "test", len(seeds), settings.steps, official.task_max_steps)
+    protocol = Protocol(settings.env_id, "test", len(seeds), settings.steps, wanted["task_max_steps"])
     agent = _human_agent(settings, settings.show_map, played)
     results = build_results(agent, settings.env_id, protocol, seeds, finished, error)
     results["run"] = {"created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "human": True}
+    out = Path(settings.out_dir)
     write_json_atomic(out / "results.json", results)
-    from con_bench.evaluation.plots import plot_runs
-
     plot_runs([results], out)
     return results
+
+
+def play(
+    settings: PlaySettings,
+    next_events: Callable[[], list] | None = None,
+    show_progress: bool = True,
+) -> dict:
+    """Play one stream; write the journal and results.json under ``out_dir`` and return the results.
+    ``next_events`` replaces ``pygame.event.get`` (the tests script key presses with it)."""
+    journal, header, wanted, seed = _claim(settings)
+    pygame = _pygame()
+    env = gym.make(settings.env_id, max_steps=settings.steps, task_max_steps=wanted["task_max_steps"])
+    try:
+        recorder = _play_stream(pygame, env, settings, seed, next_events or pygame.event.get)
+    finally:
+        pygame.display.quit()
+        env.close()
+    return _save(settings, journal, header, wanted, seed, recorder)
