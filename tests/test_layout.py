@@ -53,5 +53,14 @@ def test_the_import_paths_of_pinned_agent_files_keep_their_signatures():
     from con_bench.training.rl import RLAgent
 
     assert OldOracleExpert is OracleExpert and OldExploringExpert is ExploringExpert and OldRLAgent is RLAgent
-    assert list(inspect.signature(make_agent_from_checkpoint).parameters) == ["path", "spec", "device", "name", "sha256"]
+    parameters = list(inspect.signature(make_agent_from_checkpoint).parameters)
+    assert parameters == ["path", "spec", "device", "name", "sha256"]
     assert list(inspect.signature(RLAgent).parameters) == ["checkpoint", "algo", "name", "spec", "sha256"]
+
+
+def test_the_model_kinds_the_command_line_offers_are_the_ones_checkpoints_and_the_trainer_know():
+    from con_bench.models import MODEL_KINDS
+    from con_bench.models.policy import MODELS
+    from con_bench.training.imitation import ADAPTERS
+
+    assert set(MODEL_KINDS) == set(MODELS) == set(ADAPTERS)

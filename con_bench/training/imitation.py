@@ -17,6 +17,11 @@ Loss: cross-entropy of the label action given the behaviour history (behaviour p
 AdamW, linear learning-rate decay to zero, gradient clipping. Under ``torchrun`` each process takes
 its share of the trajectories and DistributedDataParallel keeps the weights in sync; ``latest.pt``
 holds every process's carried memory, and a resumed process takes back its own.
+
+``train`` reads as the run goes: ``setup`` (processes, data, model, optimizer), ``resume_from_latest``,
+then a ``train_step`` on each step's segments from ``batches``; ``RunLog`` writes a metrics.csv row every
+``log_every`` steps, and ``save_checkpoints`` writes model.pt, agent.py and latest.pt every
+``checkpoint_every`` steps and at the end.
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from con_bench.models.encoders import encoder_for
+from con_bench.io import file_sha256, save_atomic, write_bytes_atomic
+from con_bench.models.encoders import EncoderConfig, encoder_for
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
@@ -199,7 +205,9 @@ def carry_state(previous: RecurrentState, segments: list[Segment | None], memory
 class ModelAdapter:
     """What the training loop needs to know about one model family: which segments each batch row
     reads, how a batch goes through the model, and the memory (if any) carried between steps. A new
-    model is one new subclass in ``ADAPTERS``."""
+    model is its module in ``con_bench/models/``, its name in ``models.MODEL_KINDS``, its classes in
+    ``policy.MODELS`` and its adapter in ``ADAPTERS`` (an existing one where it carries memory the same
+    way: the GRU trains with ``RecurrentAdapter``); tests/test_layout.py checks the three agree."""
 
     memory_modes: tuple[str, ...] = ()
     memory_mode_note = ""  # why a memory mode is missing, for the error message
@@ -280,7 +288,7 @@ class WindowAdapter(ModelAdapter):
         return model(batch["images"], batch["goals"], batch["previous"], batch["task_steps"], batch["mask"])
 
 
-ADAPTERS: dict[str, type[ModelAdapter]] = {
+ADAPTERS: dict[str, type[ModelAdapter]] = {  # keys: models.MODEL_KINDS
     "statelinformer": RecurrentAdapter,
     "spoc": WindowAdapter,
     "gru": RecurrentAdapter,
@@ -351,32 +359,126 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     }
 
 
-# -- the loop ---------------------------------------------------------------------------------------
-def _save_atomic(payload: dict, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+# -- one run: setup, resume, the step, the log, the save ---------------------------------------------
+@dataclass
+class Run:
+    """What a run trains with, and how far it has got: ``step`` and ``frames`` count the whole run (all
+    processes together); ``epoch`` and ``position`` are this process's place in its plan, the next step's."""
+
+    config: TrainConfig
+    rank: int
+    world: int
+    device: torch.device
+    out: Path
+    env_id: str
+    data_hash: str  # the dataset's manifest SHA-256: a resumed run must read the same data
+    store: TrajectoryStore
+    adapter: ModelAdapter
+    core: torch.nn.Module  # the model itself: what is saved and loaded
+    model: torch.nn.Module  # the model the step runs: ``core``, or its DistributedDataParallel wrapper
+    optimizer: torch.optim.Optimizer
+    schedule: torch.optim.lr_scheduler.LambdaLR
+    steps_per_epoch: list[int]
+    total_steps: int
+    step: int = 0
+    epoch: int = 0
+    position: int = 0
+    frames: int = 0
+    elapsed: float = 0.0
 
 
-def _processes(n: int) -> str:
-    return f"{n} process" if n == 1 else f"{n} processes"
+def setup(config: TrainConfig) -> Run:
+    """Processes, device, dataset, model and optimizer of a run at step 0. Writes nothing: a resume that
+    is refused must leave ``--out`` as it was."""
+    config.check()
+    flush_denormals()
+    rank, world = _distributed()
+    device = torch.device(
+        ("cuda" if torch.cuda.is_available() else "cpu") if config.device == "auto" else config.device
+    )
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", rank % torch.cuda.device_count())
+    torch.manual_seed(config.seed)
+    data_dir = Path(config.data)
+    manifest = read_manifest(data_dir)
+    records = manifest["trajectories"]
+    if not records:
+        raise ValueError(f"dataset {data_dir} holds no trajectories")
+    data_hash = manifest_sha256(data_dir)
+    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2)
+    first = store.get(0)
+    adapter = ADAPTERS[config.model](
+        config,
+        [r["length"] for r in records],
+        lambda: [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records],
+    )
+    core = build_model(config.model, config.preset, _encoder(manifest, first["images"])).to(device)
+    model = core
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            core, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    steps_per_epoch = [plan_steps(adapter, e, world) for e in range(config.epochs)]
+    total_steps = sum(steps_per_epoch)
+    if config.max_frames is not None:
+        total_steps = steps_for_budget(adapter, config.epochs, world, config.max_frames)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
+    adapter.start(core, device)
+    return Run(
+        config=config,
+        rank=rank,
+        world=world,
+        device=device,
+        out=Path(config.out),
+        env_id=manifest["env_id"],
+        data_hash=data_hash,
+        store=store,
+        adapter=adapter,
+        core=core,
+        model=model,
+        optimizer=optimizer,
+        schedule=schedule,
+        steps_per_epoch=steps_per_epoch,
+        total_steps=total_steps,
+    )
 
 
-def _every_rank(memory, epoch: int, position: int, world: int, device) -> list[dict]:
-    """Every process's carried memory and data position, in rank order; every process must call it.
-    A process's rows read its own trajectories, so its memory is its own and cannot stand in for another's."""
-    if world == 1:
-        return [{"memory": memory, "epoch": epoch, "position": position}]
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (torch.distributed.get_rank(), world) if world > 1 else (0, 1)
 
-    def gather(tensor: torch.Tensor) -> list[torch.Tensor]:
-        # Tensors on the process's device, not objects: NCCL gathers only CUDA tensors.
-        parts = [torch.empty_like(tensor) for _ in range(world)]
-        torch.distributed.all_gather(parts, tensor.contiguous())
-        return [p.cpu() for p in parts]
 
-    positions = gather(torch.tensor([epoch, position], device=device))
-    memories = [None] * world if memory is None else list(zip(*(gather(t.to(device)) for t in memory)))
-    return [{"memory": m, "epoch": int(p[0]), "position": int(p[1])} for m, p in zip(memories, positions)]
+def _encoder(manifest: dict, images: np.ndarray) -> EncoderConfig:
+    """The step encoder for the dataset's env: image size from the data; goal and action counts from the
+    env's spaces, which only a built env tells."""
+    import gymnasium as gym
+
+    import con_bench  # noqa: F401
+
+    env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
+    encoder = encoder_for(images.shape[1:], env.observation_space["goal"].n, env.action_space.n)
+    env.close()
+    return encoder
+
+
+def resume_from_latest(run: Run) -> None:
+    """Take up ``latest.pt`` (when there is one): weights, optimizer, schedule, progress, and this
+    process's own data position and carried memory."""
+    latest = run.out / "latest.pt"
+    saved = _read_latest(latest, run.rank, run.world, run.device)
+    if saved is None:
+        return
+    _check_latest_fits(run, latest, saved)
+    own = saved["ranks"][run.rank] if saved.get("world_size") is not None else saved
+    run.core.load_state_dict(saved["model"])
+    run.optimizer.load_state_dict(saved["optimizer"])
+    run.schedule.load_state_dict(saved["schedule"])
+    run.step, run.frames, run.elapsed = (saved[k] for k in ("step", "frames", "elapsed"))
+    run.epoch, run.position = own["epoch"], own["position"]
+    run.adapter.load_memory(own["memory"], run.device)
 
 
 def _read_latest(latest: Path, rank: int, world: int, device) -> dict | None:
@@ -424,224 +526,223 @@ _LATEST_KEYS = (
 )
 
 
-def _distributed() -> tuple[int, int]:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-    return (torch.distributed.get_rank(), world) if world > 1 else (0, 1)
+def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
+    """Refuse a ``latest.pt`` of another run: config, dataset, architecture or number of processes."""
+    config, world = asdict(run.config), run.world
+    saved_config = upgrade_config(saved["config"], str(latest))
+    differ = sorted(k for k in config if saved_config.get(k) != config[k])
+    if differ or saved["data_manifest_sha256"] != run.data_hash:
+        what = f"another config ({', '.join(differ)} differ)" if differ else "another dataset"
+        raise ValueError(f"{latest} was written with {what}; start a new --out")
+    if saved.get("model_config", run.core.config.to_dict()) != run.core.config.to_dict():
+        raise ValueError(
+            f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
+        )
+    saved_world = saved.get("world_size")
+    if saved_world is None and world > 1:
+        raise ValueError(
+            f"{latest} was written before con-bench saved every process's carried memory (it holds rank 0's "
+            f"only) and cannot resume a run of {_processes(world)}; start a new --out"
+        )
+    if saved_world is not None and saved_world != world:
+        raise ValueError(
+            f"{latest} was written by a run of {_processes(saved_world)} and this run has {_processes(world)}: "
+            f"each process carries the memory of its own trajectories, so resume with {_processes(saved_world)} "
+            "in all (torchrun's --nnodes times --nproc-per-node) or start a new --out"
+        )
+
+
+def _processes(n: int) -> str:
+    return f"{n} process" if n == 1 else f"{n} processes"
+
+
+def batches(run: Run):
+    """Each optimizer step's segments, one per batch row (None: the row has run out), and whether this
+    process has run out altogether. Advances ``run.epoch`` and ``run.position`` as it goes, so while a
+    step runs they already name the next one, which is what ``latest.pt`` must hold."""
+    config = run.config
+    while run.step < run.total_steps and run.epoch < config.epochs:
+        plan = run.adapter.plan(run.epoch, run.rank, run.world)
+        while run.position < run.steps_per_epoch[run.epoch] and run.step < run.total_steps:
+            segments = [row[run.position] if run.position < len(row) else None for row in plan]
+            run.position += 1
+            if all(s is None for s in segments):
+                # Still a step (DDP's all-reduce needs every process), on any segment, with nothing to learn.
+                yield [next(s for row in plan for s in row)] + [None] * (config.batch_size - 1), True
+            else:
+                yield segments, False
+        if run.position >= run.steps_per_epoch[run.epoch]:
+            run.epoch, run.position = run.epoch + 1, 0
+            run.adapter.start(run.core, run.device)  # a new epoch deals new trajectories to every row
+
+
+def train_step(run: Run, segments: list[Segment | None], idle: bool) -> tuple[float, int, int]:
+    """One optimizer step; returns the batch's mean loss, correct labels and labelled frames (this
+    process's). An idle step's mask is all zero: its loss and gradients are zero."""
+    batch = {k: v.to(run.device) for k, v in collate(run.store, segments, run.core.encoder.no_action).items()}
+    logits = run.adapter.forward(run.model, batch, segments)
+    mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
+    token_loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none")
+    loss = (token_loss * mask.reshape(-1)).sum() / mask.sum().clamp(min=1)
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.config.grad_clip)
+    run.optimizer.step()
+    run.schedule.step()
+    run.step += 1
+    n_tokens = int(mask.sum())
+    counts = torch.tensor([n_tokens], device=run.device)
+    if run.world > 1:
+        torch.distributed.all_reduce(counts)
+    run.frames += int(counts)
+    correct = int(((logits.argmax(-1) == batch["labels"]) & mask).sum())
+    return float(loss.detach()), correct, n_tokens
+
+
+class RunLog:
+    """What a run reports: rank 0 writes config.json, a metrics.csv row (and TensorBoard scalars, when
+    TensorBoard is installed) every ``log_every`` steps, averaged over the steps since the last row; the
+    progress bar shows the last row's loss and speed. The time between rows adds up to ``run.elapsed``."""
+
+    COLUMNS = ["step", "epoch", "frames", "loss", "accuracy", "lr", "frames_per_second", "elapsed_seconds"]
+
+    def __init__(self, run: Run, resume: bool, show_progress: bool):
+        from con_bench.progress import progress_bar
+
+        self.path = run.out / "metrics.csv"
+        self.writer = None
+        if run.rank == 0:
+            run.out.mkdir(parents=True, exist_ok=True)
+            (run.out / "config.json").write_text(json.dumps(asdict(run.config), indent=1))
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.writer = SummaryWriter(run.out / "tensorboard")
+            except Exception:  # noqa: BLE001 - TensorBoard is optional
+                self.writer = None
+            if not resume or not self.path.exists():  # a resumed run appends to the rows it wrote before
+                with open(self.path, "w", newline="") as f:
+                    csv.writer(f).writerow(self.COLUMNS)
+        self.bar = progress_bar(
+            total=run.total_steps,
+            initial=run.step,
+            unit="step",
+            desc=f"{run.config.model} {run.config.memory_mode}",
+            disable=not show_progress or run.rank != 0,
+        )
+        self._start_window()
+
+    def _start_window(self) -> None:
+        self.loss, self.correct, self.tokens, self.started = 0.0, 0, 0, time.perf_counter()
+
+    def step(self, run: Run, loss: float, correct: int, tokens: int) -> None:
+        """After each optimizer step, with what ``train_step`` returned."""
+        self.loss += loss * tokens
+        self.correct += correct
+        self.tokens += tokens
+        if run.step % run.config.log_every == 0 or run.step == run.total_steps:
+            seconds = time.perf_counter() - self.started
+            run.elapsed += seconds
+            row = [
+                run.step,
+                run.epoch,
+                run.frames,
+                self.loss / max(1, self.tokens),
+                self.correct / max(1, self.tokens),
+                run.schedule.get_last_lr()[0],
+                self.tokens * run.world / max(seconds, 1e-9),
+                round(run.elapsed, 3),
+            ]
+            if run.rank == 0:
+                with open(self.path, "a", newline="") as f:
+                    csv.writer(f).writerow(row)
+                if self.writer is not None:
+                    for name, value in zip(self.COLUMNS[3:7], row[3:7]):
+                        self.writer.add_scalar(name, value, run.frames)
+            self.bar.set_postfix(loss=f"{row[3]:.3f}", fps=f"{row[6]:.0f}")
+            self._start_window()
+        self.bar.update(1)
+
+
+def save_checkpoints(run: Run) -> None:
+    """model.pt (the policy), agent.py and latest.pt (the training state), each replaced atomically.
+    Every process must call it: it gathers every process's memory; rank 0 writes."""
+    ranks = _every_rank(run.adapter.memory(), run.epoch, run.position, run.world, run.device)
+    if run.rank != 0:
+        return
+    config = run.config
+    meta = dict(
+        memory_mode=config.memory_mode,
+        steps=run.step,
+        frames=run.frames,
+        data_manifest_sha256=run.data_hash,
+        env_id=run.env_id,
+        train_config=asdict(config),
+    )
+    policy = checkpoint_payload(run.core, **meta)
+    # suffix="": torch.save names the archive inside the file after the file's name less its last extension,
+    # so the temporary ".model.pt.<random>" gives ".model.pt" every time: a run's model.pt is the same bytes
+    # (and agent.py pins the same SHA-256) whenever the run is repeated.
+    save_atomic(run.out / "model.pt", lambda tmp: torch.save(policy, tmp), suffix="")
+    write_agent_file(run.out, f"{config.model}-{config.memory_mode}")
+    state = {
+        "config": asdict(config),
+        "data_manifest_sha256": run.data_hash,
+        "model": run.core.state_dict(),
+        "model_config": run.core.config.to_dict(),
+        "optimizer": run.optimizer.state_dict(),
+        "schedule": run.schedule.state_dict(),
+        "step": run.step,
+        "epoch": run.epoch,
+        "position": run.position,
+        "frames": run.frames,
+        "elapsed": run.elapsed,
+        "memory": ranks[0]["memory"],  # rank 0's, as before "ranks" (the same tensors: stored once)
+        "world_size": run.world,
+        "ranks": ranks,  # per process: its carried memory and data position
+    }
+    save_atomic(run.out / "latest.pt", lambda tmp: torch.save(state, tmp), suffix="")
+
+
+def _every_rank(memory, epoch: int, position: int, world: int, device) -> list[dict]:
+    """Every process's carried memory and data position, in rank order; every process must call it.
+    A process's rows read its own trajectories, so its memory is its own and cannot stand in for another's."""
+    if world == 1:
+        return [{"memory": memory, "epoch": epoch, "position": position}]
+
+    def gather(tensor: torch.Tensor) -> list[torch.Tensor]:
+        # Tensors on the process's device, not objects: NCCL gathers only CUDA tensors.
+        parts = [torch.empty_like(tensor) for _ in range(world)]
+        torch.distributed.all_gather(parts, tensor.contiguous())
+        return [p.cpu() for p in parts]
+
+    positions = gather(torch.tensor([epoch, position], device=device))
+    memories = [None] * world if memory is None else list(zip(*(gather(t.to(device)) for t in memory)))
+    return [{"memory": m, "epoch": int(p[0]), "position": int(p[1])} for m, p in zip(memories, positions)]
 
 
 def train(config: TrainConfig, resume: bool = False, show_progress: bool = True) -> dict:
     """Train; returns a summary. Writes metrics.csv, training_curve.png, latest.pt (resumable
     training state) and model.pt (the policy checkpoint agents load) under ``config.out``."""
-    from con_bench.progress import progress_bar
-
-    config.check()
-    flush_denormals()
-    rank, world = _distributed()
-    device = torch.device(
-        ("cuda" if torch.cuda.is_available() else "cpu") if config.device == "auto" else config.device
-    )
-    if device.type == "cuda" and world > 1:
-        device = torch.device("cuda", rank % torch.cuda.device_count())
-    torch.manual_seed(config.seed)
-    out = Path(config.out)
-    data_dir = Path(config.data)
-    manifest = read_manifest(data_dir)
-    records = manifest["trajectories"]
-    if not records:
-        raise ValueError(f"dataset {data_dir} holds no trajectories")
-    data_hash = manifest_sha256(data_dir)
-    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2)
-    first = store.get(0)
-    lengths = [r["length"] for r in records]
-    adapter = ADAPTERS[config.model](
-        config, lengths, lambda: [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records]
-    )
-
-    import gymnasium as gym
-
-    import con_bench  # noqa: F401
-
-    env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
-    encoder = encoder_for(first["images"].shape[1:], env.observation_space["goal"].n, env.action_space.n)
-    env.close()
-    model = build_model(config.model, config.preset, encoder).to(device)
-    no_action = model.encoder.no_action
-    core = model
-    if world > 1:
-        model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
-
-    steps_per_epoch = [plan_steps(adapter, e, world) for e in range(config.epochs)]
-    total_steps = sum(steps_per_epoch)
-    if config.max_frames is not None:
-        total_steps = steps_for_budget(adapter, config.epochs, world, config.max_frames)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
-
-    step, epoch, position, frames, elapsed = 0, 0, 0, 0, 0.0
-    adapter.start(core, device)
-    latest = out / "latest.pt"
-    saved = _read_latest(latest, rank, world, device) if resume else None
-    if saved is not None:
-        saved_config = upgrade_config(saved["config"], str(latest))
-        differ = sorted(k for k in asdict(config) if saved_config.get(k) != asdict(config)[k])
-        if differ or saved["data_manifest_sha256"] != data_hash:
-            what = f"another config ({', '.join(differ)} differ)" if differ else "another dataset"
-            raise ValueError(f"{latest} was written with {what}; start a new --out")
-        if saved.get("model_config", core.config.to_dict()) != core.config.to_dict():
-            raise ValueError(
-                f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
-            )
-        saved_world = saved.get("world_size")
-        if saved_world is None and world > 1:
-            raise ValueError(
-                f"{latest} was written before con-bench saved every process's carried memory (it holds rank 0's "
-                f"only) and cannot resume a run of {_processes(world)}; start a new --out"
-            )
-        if saved_world is not None and saved_world != world:
-            raise ValueError(
-                f"{latest} was written by a run of {_processes(saved_world)} and this run has {_processes(world)}: "
-                f"each process carries the memory of its own trajectories, so resume with {_processes(saved_world)} "
-                "in all (torchrun's --nnodes times --nproc-per-node) or start a new --out"
-            )
-        own = saved["ranks"][rank] if saved_world is not None else saved
-        core.load_state_dict(saved["model"])
-        optimizer.load_state_dict(saved["optimizer"])
-        schedule.load_state_dict(saved["schedule"])
-        step, frames, elapsed = (saved[k] for k in ("step", "frames", "elapsed"))
-        epoch, position = own["epoch"], own["position"]
-        adapter.load_memory(own["memory"], device)
-
-    writer = None
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(asdict(config), indent=1))
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            writer = SummaryWriter(out / "tensorboard")
-        except Exception:  # noqa: BLE001 - TensorBoard is optional
-            writer = None
-    metrics_path = out / "metrics.csv"
-    columns = ["step", "epoch", "frames", "loss", "accuracy", "lr", "frames_per_second", "elapsed_seconds"]
-    if rank == 0 and (not resume or not metrics_path.exists()):
-        with open(metrics_path, "w", newline="") as f:
-            csv.writer(f).writerow(columns)
-
-    def save() -> None:
-        ranks = _every_rank(adapter.memory(), epoch, position, world, device)  # a collective: every process
-        if rank != 0:
-            return
-        meta = dict(
-            memory_mode=config.memory_mode,
-            steps=step,
-            frames=frames,
-            data_manifest_sha256=data_hash,
-            env_id=manifest["env_id"],
-            train_config=asdict(config),
-        )
-        _save_atomic(checkpoint_payload(core, **meta), out / "model.pt")
-        write_agent_file(out, f"{config.model}-{config.memory_mode}")
-        _save_atomic(
-            {
-                "config": asdict(config),
-                "data_manifest_sha256": data_hash,
-                "model": core.state_dict(),
-                "model_config": core.config.to_dict(),
-                "optimizer": optimizer.state_dict(),
-                "schedule": schedule.state_dict(),
-                "step": step,
-                "epoch": epoch,
-                "position": position,
-                "frames": frames,
-                "elapsed": elapsed,
-                "memory": ranks[0]["memory"],  # rank 0's, as before "ranks" (the same tensors: stored once)
-                "world_size": world,
-                "ranks": ranks,  # per process: its carried memory and data position
-            },
-            latest,
-        )
-
-    bar = progress_bar(
-        total=total_steps,
-        initial=step,
-        unit="step",
-        desc=f"{config.model} {config.memory_mode}",
-        disable=not show_progress or rank != 0,
-    )
-    window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
-    model.train()
-    while step < total_steps and epoch < config.epochs:
-        plan = adapter.plan(epoch, rank, world)
-        while position < steps_per_epoch[epoch] and step < total_steps:
-            segments = [row[position] if position < len(row) else None for row in plan]
-            position += 1
-            if all(s is None for s in segments):  # this process has run out; keep DDP in step
-                segments = [next(s for row in plan for s in row)] + [None] * (config.batch_size - 1)
-                idle = True
-            else:
-                idle = False
-            batch = {k: v.to(device) for k, v in collate(store, segments, no_action).items()}
-            logits = adapter.forward(model, batch, segments)
-            mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
-            token_loss = F.cross_entropy(
-                logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none"
-            )
-            loss = (token_loss * mask.reshape(-1)).sum() / mask.sum().clamp(min=1)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            schedule.step()
-            step += 1
-            n_tokens = int(mask.sum())
-            counts = torch.tensor([n_tokens], device=device)
-            if world > 1:
-                torch.distributed.all_reduce(counts)
-            frames += int(counts)
-            window_loss += float(loss.detach()) * n_tokens
-            window_correct += int(((logits.argmax(-1) == batch["labels"]) & mask).sum())
-            window_tokens += n_tokens
-            if step % config.log_every == 0 or step == total_steps:
-                seconds = time.perf_counter() - window_start
-                elapsed += seconds
-                row = [
-                    step,
-                    epoch,
-                    frames,
-                    window_loss / max(1, window_tokens),
-                    window_correct / max(1, window_tokens),
-                    schedule.get_last_lr()[0],
-                    window_tokens * world / max(seconds, 1e-9),
-                    round(elapsed, 3),
-                ]
-                if rank == 0:
-                    with open(metrics_path, "a", newline="") as f:
-                        csv.writer(f).writerow(row)
-                    if writer is not None:
-                        for name, value in zip(columns[3:7], row[3:7]):
-                            writer.add_scalar(name, value, frames)
-                bar.set_postfix(loss=f"{row[3]:.3f}", fps=f"{row[6]:.0f}")
-                window_loss, window_correct, window_tokens, window_start = 0.0, 0, 0, time.perf_counter()
-            bar.update(1)
-            if step % config.checkpoint_every == 0:
-                save()
-        if position >= steps_per_epoch[epoch]:
-            epoch, position = epoch + 1, 0
-            adapter.start(core, device)  # a new epoch deals new trajectories to every row
-    bar.close()
-    save()
-    summary = {"steps": step, "frames": frames, "out": str(out)}
-    if world > 1:
-        summary["in_sync"] = _check_in_sync(core, out, rank, world)
+    run = setup(config)
+    if resume:
+        resume_from_latest(run)
+    log = RunLog(run, resume, show_progress)
+    run.model.train()
+    for segments, idle in batches(run):
+        log.step(run, *train_step(run, segments, idle))
+        if run.step % config.checkpoint_every == 0:
+            save_checkpoints(run)
+    log.bar.close()
+    save_checkpoints(run)
+    summary = {"steps": run.step, "frames": run.frames, "out": str(run.out)}
+    if run.world > 1:
+        summary["in_sync"] = _check_in_sync(run.core, run.out, run.rank, run.world)
         torch.distributed.destroy_process_group()
-    if rank == 0:
-        plot_training_curve(metrics_path, out / "training_curve.png", f"{config.model} ({config.memory_mode})")
-        if writer is not None:
-            writer.close()
+    if run.rank == 0:
+        plot_training_curve(log.path, run.out / "training_curve.png", f"{config.model} ({config.memory_mode})")
+        if log.writer is not None:
+            log.writer.close()
     return summary
 
 
@@ -664,17 +765,13 @@ def make_agent(spec):
 
 
 def write_agent_file(directory: Path, name: str) -> Path:
-    import hashlib
-
-    from con_bench.io import write_bytes_atomic
-
     checkpoint = directory / "model.pt"
     payload = torch.load(checkpoint, map_location="cpu", weights_only=True)
     text = AGENT_FILE.format(
         name=name,
         directory=directory,
         env_id=payload.get("env_id", "ConMaze-v0"),
-        sha256=hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
+        sha256=file_sha256(checkpoint),
     )
     write_bytes_atomic(directory / "agent.py", text.encode())
     return directory / "agent.py"
@@ -695,17 +792,14 @@ def _check_in_sync(model: torch.nn.Module, out: Path, rank: int, world: int) -> 
 
 
 def plot_training_curve(metrics_csv: Path, png: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from con_bench.evaluation.plots import pyplot, save_figure
 
     with open(metrics_csv) as f:
         rows = list(csv.DictReader(f))
     if not rows:
         return
     frames = [int(r["frames"]) for r in rows]
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    fig, ax = pyplot().subplots(figsize=(6.4, 4.0), dpi=120)
     ax.plot(frames, [float(r["loss"]) for r in rows], label="loss")
     ax2 = ax.twinx()
     ax2.plot(frames, [float(r["accuracy"]) for r in rows], color="tab:orange", label="label accuracy")
@@ -715,5 +809,4 @@ def plot_training_curve(metrics_csv: Path, png: Path, title: str) -> None:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(png)
-    plt.close(fig)
+    save_figure(fig, png)
