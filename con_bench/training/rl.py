@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -40,6 +39,7 @@ from con_bench.io import (
     claim_output_folder,
     file_sha256,
     read_json,
+    save_atomic,
     write_bytes_atomic,
     write_json_atomic,
 )
@@ -193,13 +193,10 @@ class _Progress(BaseCallback):
 def save_checkpoint(model, out: Path, settings: RLSettings | None = None) -> None:
     """``latest.zip`` (the whole model, to resume from) and ``policy.pt`` (the policy, to act with),
     each replaced atomically; with ``settings``, also the ``agent.py`` that pins this ``policy.pt``."""
-    latest, policy = out / "latest.zip", out / POLICY_FILE
-    tmp = latest.with_name(f".{latest.name}.tmp.zip")
-    model.save(tmp)
-    os.replace(tmp, latest)
-    tmp = policy.with_name(f".{policy.name}.tmp")
-    model.policy.save(tmp)
-    os.replace(tmp, policy)
+    # SB3 adds ".zip" to a path without it; torch names policy.pt's archive after the temporary file
+    # minus its last suffix, so the temporary name must end in the random part for stable bytes.
+    save_atomic(out / "latest.zip", model.save, suffix=".zip")
+    save_atomic(out / POLICY_FILE, model.policy.save, suffix="")
     if settings is not None:
         write_agent_file(out, settings)
 
