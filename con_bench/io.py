@@ -121,6 +121,4 @@ def claim_output_folder(
     skip = set(may_change)
     for key, value in wanted.items():
         if key not in skip and held.get(key) != value:
-            raise error(
-                f"{record} holds {what} with another {key} ({held.get(key)!r}; this run: {value!r}); {advice}"
-            )
+            raise error(f"{record} holds {what} with another {key} ({held.get(key)!r}; this run: {value!r}); {advice}")

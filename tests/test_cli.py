@@ -1,7 +1,9 @@
 import subprocess
 import sys
 
-from con_bench.cli import main
+import pytest
+
+from con_bench.cli import build_parser, main
 
 
 def test_rollout_prints_tasks_and_summary(capsys):
@@ -13,8 +15,8 @@ def test_rollout_prints_tasks_and_summary(capsys):
 
 def test_rollout_is_reproducible(capsys, monkeypatch):
     """The expert's own random draws are seeded from --seed, so the same command prints the same tasks."""
-    import con_bench.cli as cli
     from con_bench.envs.experts import ExploringExpert
+    from con_bench.evaluation.rollout import EXPERTS
 
     seeds = []
 
@@ -23,7 +25,7 @@ def test_rollout_is_reproducible(capsys, monkeypatch):
             seeds.append(seed)
             super().__init__(noise_start=0.5, noise_end=0.5, seed=seed)  # noisy: every run draws
 
-    monkeypatch.setitem(cli.EXPERTS, "exploring", Recording)
+    monkeypatch.setitem(EXPERTS, "exploring", Recording)
     outputs = []
     for _ in range(2):
         assert main(["rollout", "--steps", "300", "--seed", "3"]) == 0
@@ -46,3 +48,18 @@ def test_bad_arguments_are_reported():
         [sys.executable, "-m", "con_bench.cli", "rollout", "--steps", "0"], capture_output=True, text=True
     )
     assert out.returncode == 2 and "--steps" in out.stderr
+
+
+def test_train_rl_help_states_the_rl_settings_defaults():
+    """train-rl's help repeats RLSettings' defaults (its module needs stable-baselines3): they must agree."""
+    pytest.importorskip("stable_baselines3")
+    from con_bench.cli.common import default
+    from con_bench.cli.train import RL_DEFAULTS
+    from con_bench.training.rl import RLSettings
+
+    assert RL_DEFAULTS == {name: default(RLSettings, name) for name in RL_DEFAULTS}
+    commands = next(a for a in build_parser()._actions if a.dest == "command")
+    helps = {a.dest: a.help for a in commands.choices["train-rl"]._actions}
+    for name, value in RL_DEFAULTS.items():
+        stated = helps[name].split("(default ")[1].rstrip(")")
+        assert float(stated.replace(",", "")) == value, (name, helps[name])

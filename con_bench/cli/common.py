@@ -1,0 +1,61 @@
+"""What several commands share: their error lines, the parallel-run flags, settings defaults, image sizes."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from con_bench.parallel.local import BACKENDS, Stopped
+
+
+def fail(command: str | None, error: object, code: int = 2) -> int:
+    """Print ``con-bench COMMAND: ERROR`` (``con-bench: ERROR`` for no command) on stderr; the exit status ``code``."""
+    print(f"con-bench {command}: {error}" if command else f"con-bench: {error}", file=sys.stderr)
+    return code
+
+
+def stopped(command: str, stop: Stopped, kept: str, again: str = "to resume") -> int:
+    """SIGTERM or Ctrl-C ended a run: say what was kept and how to go on; the shell's exit status."""
+    print(f"con-bench {command}: {stop}; {kept}: run the same command again {again}", file=sys.stderr)
+    return stop.exit_code
+
+
+def default(settings: type, name: str):
+    """A settings dataclass's default for field ``name``: argparse repeats no default."""
+    return next(f.default for f in dataclasses.fields(settings) if f.name == name)
+
+
+def image_size_arg(text: str) -> int | tuple[int, int]:
+    """``64`` (square) or ``224x394`` (height x width)."""
+    try:
+        parts = [int(p) for p in text.lower().split("x")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or min(parts, default=0) < 8:
+        raise argparse.ArgumentTypeError(f"image size must be N or HxW with sides >= 8, got {text!r}")
+    return parts[0] if len(parts) == 1 else (parts[0], parts[1])
+
+
+WORKERS_HELP = "{what} at once: local processes (default {local}); with --backend ray, the most tasks (default: no cap)"
+
+
+def parallel_arguments(command: argparse.ArgumentParser, what: str, settings: type) -> None:
+    """--workers (its local default: ``settings``'s), --backend and --ray-address."""
+    command.add_argument("--workers", type=int, help=WORKERS_HELP.format(what=what, local=default(settings, "workers")))
+    command.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="local: a process pool on this machine; ray: Ray tasks on a cluster (docs/cluster.md)",
+    )
+    command.add_argument(
+        "--ray-address", help="the Ray cluster (default $RAY_ADDRESS; none: a new local cluster); with --backend ray"
+    )
+
+
+def workers(args: argparse.Namespace, settings: type) -> int:
+    """--workers, or its default: ``settings``'s locally (the one its help states), no cap on Ray tasks (0)."""
+    if args.workers is not None:
+        return args.workers
+    return 0 if args.backend == "ray" else default(settings, "workers")

@@ -1,0 +1,132 @@
+"""``con-bench evaluate`` and ``con-bench compare``: score an agent file, and set several scores side by side."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from con_bench.cli.common import default, fail, parallel_arguments, stopped, workers
+from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol
+from con_bench.evaluation.agent_api import AgentError
+from con_bench.evaluation.forgetting import ForgetSchedule
+from con_bench.evaluation.report import context_table, results_table, revisit_table
+from con_bench.evaluation.results import load_results
+from con_bench.io import FileFormatError
+from con_bench.parallel.local import Stopped, stop_on_signals
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    from con_bench.evaluation.evaluate import EvalSettings
+
+    evaluate = commands.add_parser("evaluate", help="run an agent file through the CON protocol and score it")
+    evaluate.add_argument("agent", help="agent file defining make_agent(spec) (see docs/agents.md)")
+    evaluate.add_argument("--env", default="ConMaze-v0")
+    evaluate.add_argument("--split", choices=sorted(SPLITS), default="test")
+    evaluate.add_argument("--n-envs", type=int, help="environments (default: the official protocol's)")
+    evaluate.add_argument("--steps", type=int, help="steps per environment stream (default: official)")
+    evaluate.add_argument("--task-max-steps", type=int, help="step cap per task (default: official)")
+    evaluate.add_argument("--seed-offset", type=int, default=0, help="skip this many seeds of the split")
+    parallel_arguments(evaluate, "streams", EvalSettings)
+    evaluate.add_argument("--out", help="output folder (default runs/AGENT-ENV); re-running resumes")
+    evaluate.add_argument(
+        "--step-time-limit",
+        type=float,
+        default=default(EvalSettings, "step_time_limit"),
+        help="seconds per agent call (0: none)",
+    )
+    evaluate.add_argument(
+        "--context-bin", type=int, default=default(EvalSettings, "context_bin"), help="steps per context-length bin"
+    )
+    evaluate.add_argument(
+        "--batch-size",
+        type=int,
+        default=default(EvalSettings, "batch_size"),
+        help="streams per act_batch call (batched agents)",
+    )
+    evaluate.add_argument(
+        "--video-streams",
+        type=int,
+        default=default(EvalSettings, "video_streams"),
+        help="also film the first K streams (OUT/videos/<seed>.mp4)",
+    )
+    evaluate.add_argument(
+        "--forget-every",
+        type=int,
+        metavar="N",
+        help="analysis: wipe the agent's memory every N stream steps (its forget(streams), see docs/agents.md)",
+    )
+    evaluate.add_argument(
+        "--forget-at-task-start", action="store_true", help="analysis: wipe the agent's memory at every task start"
+    )
+    evaluate.set_defaults(run=_evaluate)
+
+    compare = commands.add_parser("compare", help="tabulate and plot several results.json files together")
+    compare.add_argument("results", nargs="+")
+    compare.add_argument("--out", required=True, help="folder for the PNG plots")
+    compare.set_defaults(run=_compare)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+
+    official = OFFICIAL.get(args.env)
+    if official is None:
+        return fail(None, f"no protocol for env {args.env!r}; known: {', '.join(sorted(OFFICIAL))}")
+    protocol = Protocol(
+        env_id=args.env,
+        split=args.split,
+        n_envs=official.n_envs if args.n_envs is None else args.n_envs,
+        steps=official.steps if args.steps is None else args.steps,
+        task_max_steps=official.task_max_steps if args.task_max_steps is None else args.task_max_steps,
+        seed_offset=args.seed_offset,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.agent).stem}-{args.env}"
+    try:
+        forget = ForgetSchedule(args.forget_every, args.forget_at_task_start)
+    except ValueError as error:
+        return fail("evaluate", f"--forget-every: {error}")
+    settings = EvalSettings(
+        agent_path=Path(args.agent),
+        protocol=protocol,
+        out_dir=out,
+        workers=workers(args, EvalSettings),
+        step_time_limit=args.step_time_limit or None,
+        context_bin=args.context_bin,
+        batch_size=args.batch_size,
+        video_streams=args.video_streams,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        forget=forget if forget.active else None,
+    )
+    try:
+        protocol.seeds()
+        with stop_on_signals():
+            results = evaluate(settings)
+    except Stopped as stop:
+        return stopped("evaluate", stop, f"the finished streams are kept in {out / 'journal.jsonl'}")
+    except (AgentError, FileFormatError, ValueError) as error:
+        return fail("evaluate", error)
+    except EvaluationError as error:
+        return fail("evaluate", error, 1)
+    print(results_table([results]))
+    print(context_table(results))
+    print(revisit_table(results))
+    print(f"results: {out / 'results.json'}  plots: {out}/*.png")
+    if args.video_streams:
+        print(f"videos: {out / 'videos'}/ (the first {args.video_streams} streams)")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from con_bench.evaluation.plots import plot_runs
+    from con_bench.evaluation.report import check_comparable
+
+    try:
+        runs = [load_results(path) for path in args.results]
+        check_comparable(runs, args.results)
+    except (FileFormatError, ValueError) as error:
+        return fail("compare", error)
+    print(results_table(runs, args.results))
+    written = plot_runs(runs, args.out, args.results)
+    print("plots: " + ", ".join(str(p) for p in written))
+    return 0

@@ -1,0 +1,74 @@
+"""``con-bench generate``: write an imitation dataset of the experts' cross-episode trajectories."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from con_bench.cli.common import default, fail, image_size_arg, parallel_arguments, stopped, workers
+from con_bench.io import FileFormatError
+from con_bench.parallel.local import BackendError, Stopped, stop_on_signals
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    from con_bench.training.datasets import (
+        FAST_COMPRESS_LEVEL,
+        LABEL_POLICIES,
+        LEGACY_COMPRESS_LEVEL,
+        LEGACY_LEVEL_ENVS,
+        GenerateSettings,
+    )
+
+    gen = commands.add_parser("generate", help="write an imitation dataset of cross-episode trajectories (train split)")
+    gen.add_argument("--env", default="ConMaze-v0")
+    gen.add_argument("--n-envs", type=int, required=True, help="trajectories, one per train scene")
+    gen.add_argument("--traj-len", type=int, default=default(GenerateSettings, "traj_len"))
+    gen.add_argument("--out", required=True)
+    gen.add_argument("--label-policy", choices=LABEL_POLICIES, default=default(GenerateSettings, "label_policy"))
+    parallel_arguments(gen, "trajectories", GenerateSettings)
+    gen.add_argument(
+        "--seed-offset", type=int, default=default(GenerateSettings, "seed_offset"), help="skip this many train scenes"
+    )
+    gen.add_argument("--image-size", type=image_size_arg, help="N or HxW (default: the env's own)")
+    gen.add_argument(
+        "--compress-level",
+        type=int,
+        help="deflate level of the shards, 0 (stored) to 9 (smallest); lossless at any level "
+        f"(default: {LEGACY_COMPRESS_LEVEL} for {', '.join(LEGACY_LEVEL_ENVS)}, {FAST_COMPRESS_LEVEL} for other envs)",
+    )
+    gen.set_defaults(run=_generate)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from con_bench.training.datasets import GenerateSettings, generate
+
+    settings = GenerateSettings(
+        env_id=args.env,
+        out_dir=Path(args.out),
+        n_envs=args.n_envs,
+        traj_len=args.traj_len,
+        label_policy=args.label_policy,
+        seed_offset=args.seed_offset,
+        workers=workers(args, GenerateSettings),
+        image_size=args.image_size,
+        backend=args.backend,
+        ray_address=args.ray_address,
+        compress_level=args.compress_level,
+    )
+    try:
+        with stop_on_signals():
+            manifest = generate(settings)
+    except Stopped as stop:
+        return stopped("generate", stop, f"the finished trajectories are kept in {args.out}")
+    except (FileFormatError, ValueError, BackendError) as error:
+        return fail("generate", error)
+    records = manifest["trajectories"]
+    frames = sum(r["length"] for r in records)
+    tasks = sum(r["tasks"] for r in records)
+    size = sum((Path(args.out) / r["file"]).stat().st_size for r in records)
+    print(
+        f"{len(records)} trajectories, {frames} frames, "
+        f"{tasks} tasks ({sum(r['successes'] for r in records)} reached), "
+        f"label policy {manifest['label_policy']}, {size / 2**20:.1f} MiB in {args.out}"
+    )
+    return 0

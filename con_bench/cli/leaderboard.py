@@ -1,0 +1,158 @@
+"""``con-bench submit``, ``leaderboard`` and ``verify``: the leaderboard's entries, their checks and its page."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from con_bench.cli.common import fail, parallel_arguments, stopped, workers
+from con_bench.evaluation.agent_api import AgentError
+from con_bench.io import FileFormatError, read_json, write_json_atomic
+from con_bench.parallel.local import BackendError, Stopped, stop_on_signals
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    from con_bench.leaderboard.integrity import KEY_ENV_VAR
+    from con_bench.leaderboard.verify import DEFAULT_RERUN_STREAMS, VerifySettings
+
+    submit = commands.add_parser("submit", help="check a results.json and add it to the leaderboard")
+    submit.add_argument("results")
+    submit.add_argument("--name", required=True, help="the entry's name, unique per env")
+    submit.add_argument("--authors", nargs="*", default=[])
+    submit.add_argument("--url", default="", help="paper or code (http:// or https://)")
+    _leaderboard_argument(submit)
+    submit.set_defaults(run=_submit)
+
+    board = commands.add_parser("leaderboard", help="print the ranked leaderboard (or check it, or serve its page)")
+    board.add_argument("--env", help="only this env")
+    _leaderboard_argument(board)
+    board.add_argument("--check", action="store_true", help="re-verify every entry against its stored results file")
+    board.add_argument("--serve", action="store_true", help="serve leaderboard/index.html on localhost")
+    board.add_argument("--port", type=int, default=8000)
+    board.add_argument("--migrate", action="store_true", help="rewrite an older leaderboard file in the current schema")
+    board.add_argument("--key-file", help="the maintainers' key: with --check, also check verification signatures")
+    board.add_argument(
+        "--rotate-key",
+        action="store_true",
+        help="rank by the --key-file key from now on (entries wait for re-verification with it)",
+    )
+    board.add_argument(
+        "--attach", nargs="+", metavar="RECORD", help="store verification records (from con-bench verify --out)"
+    )
+    board.set_defaults(run=_leaderboard)
+
+    ver = commands.add_parser(
+        "verify", help="re-run an agent on public streams and on the hidden scenes, and judge its results file"
+    )
+    ver.add_argument("results", help="the results.json to verify")
+    ver.add_argument("--agent", required=True, help="the agent file that made it (its SHA-256 must match)")
+    ver.add_argument("--key-file", help=f"the hidden-split key (default: ${KEY_ENV_VAR})")
+    ver.add_argument("--public-only", action="store_true", help="no key: only the agent file and public re-run")
+    ver.add_argument("--streams", type=int, default=DEFAULT_RERUN_STREAMS, help="public streams to re-run")
+    parallel_arguments(ver, "streams", VerifySettings)
+    ver.add_argument("--out", help="verification record (default runs/verify/<results sha256>.json)")
+    ver.add_argument("--leaderboard", help="also store the record in this leaderboard's entry of the results file")
+    ver.set_defaults(run=_verify)
+
+
+def _leaderboard_argument(command: argparse.ArgumentParser) -> None:
+    command.add_argument("--leaderboard", default="leaderboard", help="leaderboard folder (default ./leaderboard)")
+
+
+def _submit(args: argparse.Namespace) -> int:
+    from con_bench.leaderboard.board import Leaderboard, LeaderboardError, leaderboard_table
+
+    board = Leaderboard(args.leaderboard)
+    try:
+        entry = board.submit(args.results, args.name, args.authors, args.url)
+    except (LeaderboardError, FileFormatError) as error:
+        return fail("submit", error)
+    print(f"added {entry['name']!r} to {board.path} (results stored as {board.directory / entry['results_file']})")
+    print(leaderboard_table(board.load(), entry["env_id"], board.ranking_key_id))
+    print("the entry is listed as awaiting verification until the maintainers verify it (docs/leaderboard.md)")
+    return 0
+
+
+def _leaderboard(args: argparse.Namespace) -> int:
+    from con_bench.leaderboard.board import SCHEMA_VERSION, Leaderboard, LeaderboardError, leaderboard_table
+    from con_bench.leaderboard.integrity import IntegrityError, load_key
+
+    board = Leaderboard(args.leaderboard)
+    try:
+        key = load_key(args.key_file) if args.key_file else None
+        if (args.rotate_key or args.attach) and key is None:
+            raise IntegrityError("--rotate-key and --attach need the maintainers' key (--key-file)")
+        if args.migrate:
+            changed = board.migrate()
+            print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+        if args.rotate_key:
+            waiting = board.rotate_key(key)
+            print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
+        for path in args.attach or []:
+            entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
+            print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
+        entries = board.check(key) if args.check else board.load()
+    except (LeaderboardError, FileFormatError, IntegrityError) as error:
+        return fail("leaderboard", error)
+    print(leaderboard_table(entries, args.env, board.ranking_key_id))
+    if args.check:
+        signed = "; verification signatures checked with the key" if key else ""
+        print(
+            f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry, "
+            f"every verification record matches its entry{signed}"
+        )
+        for note in board.notes:
+            print(f"note: {note}")
+    if args.serve:
+        _serve(board.directory, args.port)
+    return 0
+
+
+def _serve(directory: Path, port: int) -> None:
+    import functools
+    import http.server
+
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(directory))
+    with http.server.ThreadingHTTPServer(("127.0.0.1", port), handler) as server:
+        print(f"serving {directory} at http://127.0.0.1:{server.server_address[1]}/ (Ctrl-C to stop)", flush=True)
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from con_bench.evaluation.evaluate import EvaluationError
+    from con_bench.leaderboard.board import Leaderboard, LeaderboardError
+    from con_bench.leaderboard.integrity import IntegrityError, load_key
+    from con_bench.leaderboard.verify import VerifySettings, verification_table, verify
+
+    try:
+        key = None if args.public_only else load_key(args.key_file)
+        if args.public_only and args.leaderboard:
+            raise IntegrityError("--leaderboard needs the hidden scenes: drop --public-only")
+        if args.workers is not None and args.workers < 1:
+            raise IntegrityError(f"--workers must be >= 1, got {args.workers}")
+        settings = VerifySettings(
+            Path(args.results),
+            Path(args.agent),
+            key,
+            args.streams,
+            workers(args, VerifySettings),
+            args.backend,
+            args.ray_address,
+        )
+        with stop_on_signals():
+            record = verify(settings, show_progress=True)
+        out = Path(args.out) if args.out else Path("runs") / "verify" / f"{record['results_sha256'][:16]}.json"
+        write_json_atomic(out, record)
+        if args.leaderboard:
+            entry = Leaderboard(args.leaderboard).attach(record, key)
+            print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
+    except Stopped as stop:
+        return stopped("verify", stop, "nothing was written before a verdict", "to verify from the start")
+    except (IntegrityError, FileFormatError, LeaderboardError, AgentError, EvaluationError, BackendError) as error:
+        return fail("verify", error)
+    print(verification_table(record))
+    print(f"verification record: {out}")
+    return 1 if record["verdict"] == "failed" else 0

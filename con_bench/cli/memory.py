@@ -1,0 +1,57 @@
+"""``con-bench analyze-memory``: how steady recurrent agents' memory-state norms stay along long streams."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from con_bench.cli.common import default, fail
+from con_bench.envs.splits import SPLITS
+from con_bench.evaluation.agent_api import AgentError
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    from con_bench.evaluation.memory_norms import MemorySettings
+
+    memory = commands.add_parser(
+        "analyze-memory", help="record the memory-state norm of recurrent agents along long streams (RSD per layer)"
+    )
+    memory.add_argument("agents", nargs="+", help="agent files with a recurrent memory (e.g. StateLinFormer)")
+    memory.add_argument("--env", default=default(MemorySettings, "env_id"))
+    memory.add_argument("--split", choices=sorted(SPLITS), default=default(MemorySettings, "split"))
+    memory.add_argument("--n-envs", type=int, default=default(MemorySettings, "n_envs"), help="streams per agent")
+    memory.add_argument("--steps", type=int, default=default(MemorySettings, "steps"), help="steps per stream")
+    memory.add_argument(
+        "--long-steps",
+        type=int,
+        default=default(MemorySettings, "long_steps"),
+        help="one further stream this long (0: none)",
+    )
+    memory.add_argument("--out", help="output folder (default runs/memory-ENV)")
+    memory.set_defaults(run=_analyze_memory)
+
+
+def _analyze_memory(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.evaluation.memory_norms import MemorySettings, analyze, memory_table
+    except ModuleNotFoundError as error:
+        print(f"con-bench analyze-memory needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / f"memory-{args.env}"
+    settings = MemorySettings(
+        agent_paths=[Path(a) for a in args.agents],
+        out_dir=out,
+        env_id=args.env,
+        n_envs=args.n_envs,
+        steps=args.steps,
+        long_steps=args.long_steps,
+        split=args.split,
+    )
+    try:
+        report = analyze(settings)
+    except (AgentError, ValueError) as error:
+        return fail("analyze-memory", error)
+    print(memory_table(report))
+    print(f"report: {out / 'memory.json'}  norms: {out / 'memory_norms.npz'}  plot: {out / 'memory_norms.png'}")
+    return 0
