@@ -6,7 +6,6 @@ import argparse
 
 import con_bench
 from con_bench.cli import evaluate, export_minari, generate, leaderboard, memory, play, rollout, train
-from con_bench.cli.common import fail
 
 # In the order `con-bench --help` lists their commands.
 COMMAND_MODULES = (evaluate, leaderboard, play, generate, train, export_minari, memory, rollout)
@@ -23,8 +22,4 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for name in ("steps", "n_envs", "task_max_steps", "workers", "traj_len", "segment_len", "batch_size", "epochs"):
-        value = getattr(args, name, None)
-        if value is not None and value < 1:
-            return fail(None, f"--{name.replace('_', '-')} must be >= 1")
     return args.run(args)

@@ -26,6 +26,18 @@ def default(settings: type, name: str):
     return next(f.default for f in dataclasses.fields(settings) if f.name == name)
 
 
+def count(text: str) -> int:
+    """An argparse type: a whole number >= 1 (steps, streams, workers, a batch), refused at parse time
+    with the flag's name, before anything runs. The settings dataclasses check the same for Python callers."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def image_size_arg(text: str) -> int | tuple[int, int]:
     """``64`` (square) or ``224x394`` (height x width)."""
     try:
@@ -42,7 +54,9 @@ WORKERS_HELP = "{what} at once: local processes (default {local}); with --backen
 
 def parallel_arguments(command: argparse.ArgumentParser, what: str, settings: type) -> None:
     """--workers (its local default: ``settings``'s), --backend and --ray-address."""
-    command.add_argument("--workers", type=int, help=WORKERS_HELP.format(what=what, local=default(settings, "workers")))
+    command.add_argument(
+        "--workers", type=count, help=WORKERS_HELP.format(what=what, local=default(settings, "workers"))
+    )
     command.add_argument(
         "--backend",
         choices=BACKENDS,

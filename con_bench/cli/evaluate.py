@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from con_bench.cli.common import default, fail, parallel_arguments, stopped, workers
+from con_bench.cli.common import count, default, fail, parallel_arguments, stopped, workers
 from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol
 from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.forgetting import ForgetSchedule
@@ -22,9 +22,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("agent", help="agent file defining make_agent(spec) (see docs/agents.md)")
     evaluate.add_argument("--env", default="ConMaze-v0")
     evaluate.add_argument("--split", choices=sorted(SPLITS), default="test")
-    evaluate.add_argument("--n-envs", type=int, help="environments (default: the official protocol's)")
-    evaluate.add_argument("--steps", type=int, help="steps per environment stream (default: official)")
-    evaluate.add_argument("--task-max-steps", type=int, help="step cap per task (default: official)")
+    evaluate.add_argument("--n-envs", type=count, help="streams, one per scene of the split (default: official)")
+    evaluate.add_argument("--steps", type=count, help="steps per environment stream (default: official)")
+    evaluate.add_argument("--task-max-steps", type=count, help="step cap per task (default: official)")
     evaluate.add_argument("--seed-offset", type=int, default=0, help="skip this many seeds of the split")
     parallel_arguments(evaluate, "streams", EvalSettings)
     evaluate.add_argument("--out", help="output folder (default runs/AGENT-ENV); re-running resumes")
@@ -39,7 +39,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     evaluate.add_argument(
         "--batch-size",
-        type=int,
+        type=count,
         default=default(EvalSettings, "batch_size"),
         help="streams per act_batch call (batched agents)",
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from con_bench.cli.common import default, fail, image_size_arg, parallel_arguments, stopped, workers
+from con_bench.cli.common import count, default, fail, image_size_arg, parallel_arguments, stopped, workers
 from con_bench.io import FileFormatError
 from con_bench.parallel.local import BackendError, Stopped, stop_on_signals
 
@@ -21,8 +21,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
     gen = commands.add_parser("generate", help="write an imitation dataset of cross-episode trajectories (train split)")
     gen.add_argument("--env", default="ConMaze-v0")
-    gen.add_argument("--n-envs", type=int, required=True, help="trajectories, one per train scene")
-    gen.add_argument("--traj-len", type=int, default=default(GenerateSettings, "traj_len"))
+    gen.add_argument("--n-envs", type=count, required=True, help="trajectories, one per train scene")
+    gen.add_argument("--traj-len", type=count, default=default(GenerateSettings, "traj_len"))
     gen.add_argument("--out", required=True)
     gen.add_argument("--label-policy", choices=LABEL_POLICIES, default=default(GenerateSettings, "label_policy"))
     parallel_arguments(gen, "trajectories", GenerateSettings)

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from con_bench.cli.common import default, fail
+from con_bench.cli.common import count, default, fail
 from con_bench.envs.splits import SPLITS
 from con_bench.evaluation.agent_api import AgentError
 
@@ -20,8 +20,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     memory.add_argument("agents", nargs="+", help="agent files with a recurrent memory (e.g. StateLinFormer)")
     memory.add_argument("--env", default=default(MemorySettings, "env_id"))
     memory.add_argument("--split", choices=sorted(SPLITS), default=default(MemorySettings, "split"))
-    memory.add_argument("--n-envs", type=int, default=default(MemorySettings, "n_envs"), help="streams per agent")
-    memory.add_argument("--steps", type=int, default=default(MemorySettings, "steps"), help="steps per stream")
+    memory.add_argument("--n-envs", type=count, default=default(MemorySettings, "n_envs"), help="streams per agent")
+    memory.add_argument("--steps", type=count, default=default(MemorySettings, "steps"), help="steps per stream")
     memory.add_argument(
         "--long-steps",
         type=int,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from con_bench.cli.common import default, fail
+from con_bench.cli.common import count, default, fail
 from con_bench.evaluation.report import results_table
 from con_bench.io import FileFormatError
 
@@ -16,7 +16,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     play = commands.add_parser("play", help="play a CON stream yourself with the keyboard (saved as a results file)")
     play.add_argument("--env", default="ConMaze-v0")
     play.add_argument("--seed", type=int, help="scene (default: the next official test scene not played in --out)")
-    play.add_argument("--steps", type=int, default=default(PlaySettings, "steps"), help="stream length")
+    play.add_argument("--steps", type=count, default=default(PlaySettings, "steps"), help="stream length")
     play.add_argument("--player", default=default(PlaySettings, "player"), help="your name, for the results")
     play.add_argument("--map", action="store_true", help="show the top-down map (privileged: marked so)")
     play.add_argument("--out", help="output folder (default runs/human-PLAYER-ENV); playing again continues it")

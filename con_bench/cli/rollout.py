@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from con_bench.cli.common import fail, image_size_arg
+from con_bench.cli.common import count, fail, image_size_arg
 from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.report import rollout_summary, task_table
 from con_bench.evaluation.rollout import EXPERTS
@@ -21,7 +21,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     rollout.add_argument("--env", default="ConMaze-v0")
     rollout.add_argument("--agent", choices=sorted(EXPERTS), default="exploring", help="expert, without an agent file")
     rollout.add_argument("--seed", type=int, default=0, help="scene (env seed)")
-    rollout.add_argument("--steps", type=int, default=1000, help="stream length (max_steps)")
+    rollout.add_argument("--steps", type=count, default=1000, help="stream length (max_steps)")
     rollout.add_argument("--image-size", type=image_size_arg, help="N or HxW, experts only (default: the env's own)")
     rollout.add_argument("--video", help="also write the stream as a video (.mp4, or .gif)")
     rollout.set_defaults(run=_rollout)

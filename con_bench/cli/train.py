@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from con_bench.cli.common import fail
+from con_bench.cli.common import count, fail
 from con_bench.io import FileFormatError, read_json
 from con_bench.models import MODEL_KINDS
 
@@ -36,10 +36,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     tr.add_argument("--protocol", dest="old_protocol", choices=("stateful", "stateless"), help=argparse.SUPPRESS)
     tr.add_argument("--preset", choices=("small", "paper"))
-    tr.add_argument("--segment-len", type=int, help="steps per training segment (SPOC: window length, at most 100)")
-    tr.add_argument("--batch-size", type=int)
+    tr.add_argument("--segment-len", type=count, help="steps per training segment (SPOC: window length, at most 100)")
+    tr.add_argument("--batch-size", type=count)
     tr.add_argument("--lr", type=float)
-    tr.add_argument("--epochs", type=int)
+    tr.add_argument("--epochs", type=count)
     tr.add_argument("--max-frames", type=int, help="frames budget")
     tr.add_argument("--seed", type=int)
     tr.add_argument("--checkpoint-every", type=int)
@@ -53,7 +53,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     rl.add_argument("--env", dest="env_id", default="ConMaze-v0")
     rl.add_argument("--timesteps", type=int, help=f"total env steps (default {RL_DEFAULTS['timesteps']:,})")
     rl.add_argument("--out", dest="out_dir", required=True)
-    rl.add_argument("--n-envs", type=int, help=f"parallel streams (default {RL_DEFAULTS['n_envs']})")
+    rl.add_argument("--n-envs", type=count, help=f"parallel streams (default {RL_DEFAULTS['n_envs']})")
     rl.add_argument("--seed", type=int)
     rl.add_argument(
         "--step-penalty",

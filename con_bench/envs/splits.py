@@ -19,6 +19,7 @@ n_envs=2)`` keeps ConRoom's 1000-step task cap.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
+from numbers import Integral
 
 SPLITS: dict[str, range] = {
     "train": range(0, 1_000_000),
@@ -48,8 +49,13 @@ class Protocol:
 
     def __post_init__(self) -> None:
         missing = [f.name for f in fields(self) if getattr(self, f.name) is None]
-        if not missing:
-            return
+        if missing:
+            self._take_official(missing)
+        for name, least in (("n_envs", 1), ("steps", 1), ("task_max_steps", 1), ("seed_offset", 0)):
+            if not isinstance(getattr(self, name), Integral) or getattr(self, name) < least:
+                raise ValueError(f"protocol {name} must be a whole number >= {least}, got {getattr(self, name)!r}")
+
+    def _take_official(self, missing: list[str]) -> None:
         if self.env_id not in _OFFICIAL_FIELDS:
             raise ValueError(
                 f"env {self.env_id!r} has no official protocol to take {', '.join(missing)} from: give them "
