@@ -5,6 +5,7 @@ import os
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +38,9 @@ def _train_until_a_crash(config: TrainConfig, monkeypatch, crash_at_step: int) -
             raise KeyboardInterrupt
         return real_step(self, *args, **kwargs)
 
-    monkeypatch.setattr(torch.optim.AdamW, "step", crashing_step)
-    with pytest.raises(KeyboardInterrupt):
+    with monkeypatch.context() as patch, pytest.raises(KeyboardInterrupt):
+        patch.setattr(torch.optim.AdamW, "step", crashing_step)
         train(config, show_progress=False)
-    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
 
 
 def test_segment_plan_reads_every_trajectory_once_in_order():
@@ -322,6 +322,22 @@ def test_a_damaged_latest_pt_is_one_clear_error_and_writes_nothing(dataset, tmp_
     assert len(message) == 1 and message[0].startswith(f"con-bench train: {latest} is damaged (truncated"), message
     assert "without --resume" in message[0] and "new --out" in message[0]
     assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_resuming_a_folder_of_another_run_is_refused_naming_what_differs(dataset, tmp_path):
+    data, out = tmp_path / "data", tmp_path / "run"
+    shutil.copytree(dataset, data)  # changed below: the module's dataset stays as it is
+    flags = ["--data", str(data), "--out", str(out), "--epochs", "1", "--segment-len", "40", "--batch-size", "2"]
+    assert main(["train", *flags]) == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    config = TrainConfig(data=str(data), out=str(out), epochs=1, segment_len=40, batch_size=2)
+    with pytest.raises(ValueError, match=r"latest.pt holds a run with another lr \(0.001; this run: 0.002\)"):
+        train(replace(config, lr=0.002), resume=True, show_progress=False)
+    manifest = json.loads((data / "manifest.json").read_text())
+    (data / "manifest.json").write_text(json.dumps({**manifest, "trajectories": manifest["trajectories"][:3]}))
+    with pytest.raises(ValueError, match="latest.pt holds a run with another data_manifest_sha256"):
+        train(config, resume=True, show_progress=False)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 def test_the_old_protocol_name_still_works_with_a_deprecation_message(tmp_path, capsys):

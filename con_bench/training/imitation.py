@@ -40,7 +40,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from con_bench.io import file_sha256, save_atomic, write_bytes_atomic
+from con_bench.io import claim_output_folder, file_sha256, save_atomic, write_bytes_atomic
 from con_bench.models.encoders import EncoderConfig, encoder_for
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
@@ -530,10 +530,13 @@ def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
     """Refuse a ``latest.pt`` of another run: config, dataset, architecture or number of processes."""
     config, world = asdict(run.config), run.world
     saved_config = upgrade_config(saved["config"], str(latest))
-    differ = sorted(k for k in config if saved_config.get(k) != config[k])
-    if differ or saved["data_manifest_sha256"] != run.data_hash:
-        what = f"another config ({', '.join(differ)} differ)" if differ else "another dataset"
-        raise ValueError(f"{latest} was written with {what}; start a new --out")
+    claim_output_folder(
+        latest,
+        {**saved_config, "data_manifest_sha256": saved["data_manifest_sha256"]},
+        {**config, "data_manifest_sha256": run.data_hash},
+        "a run",
+        advice="start a new --out",
+    )
     if saved.get("model_config", run.core.config.to_dict()) != run.core.config.to_dict():
         raise ValueError(
             f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
