@@ -251,6 +251,14 @@ def test_bad_input_gets_a_clear_error_and_writes_nothing(tmp_path, capsys, monke
         == 2
     )
     assert "no task records" in capsys.readouterr().err
+    # a protocol edited by hand: no steps, or a field con-bench does not know
+    for name, protocol in (("no_steps", {"steps": 0}), ("extra_field", {"speed": 2})):
+        edited = json.loads(results_path.read_text())
+        edited["protocol"] = {**edited["protocol"], **protocol}
+        (tmp_path / f"{name}.json").write_text(json.dumps(edited))
+        args = (str(tmp_path / f"{name}.json"), "--agent", str(AGENTS / "random_agent.py"), "--key-file", str(key_file))
+        assert verify_cli(*args) == 2
+        assert "its protocol is not one con-bench runs" in capsys.readouterr().err
     # no key at all, and a key file that is not there
     assert verify_cli(str(results_path), "--agent", str(AGENTS / "random_agent.py")) == 2
     assert "no hidden-split key" in capsys.readouterr().err

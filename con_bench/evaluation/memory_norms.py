@@ -93,9 +93,11 @@ def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
         raise ValueError(f"long_steps must be >= 0, got {settings.long_steps}")
     task_max_steps = OFFICIAL[settings.env_id].task_max_steps
     short = Protocol(settings.env_id, settings.split, settings.n_envs, settings.steps, task_max_steps)
-    long = Protocol(settings.env_id, settings.split, 1, settings.long_steps, task_max_steps, settings.n_envs)
     seeds = short.seeds()  # raises a ValueError naming the split when it has too few scenes
-    long_seed = long.seeds() if settings.long_steps else []
+    long = None  # long_steps 0: no long stream
+    if settings.long_steps:
+        long = Protocol(settings.env_id, settings.split, 1, settings.long_steps, task_max_steps, settings.n_envs)
+    long_seed = long.seeds() if long else []
     loaded = [load_recurrent_agent(Path(p), settings.env_id, short) for p in settings.agent_paths]
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -112,7 +112,10 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
             f"(SHA-256 {file_sha256(agent_path)[:12]}..., results file: {results['agent']['sha256'][:12]}...)"
         )
     results_sha = file_sha256(results_path)
-    protocol = Protocol(**results["protocol"])
+    try:
+        protocol = Protocol(**results["protocol"])
+    except (TypeError, ValueError) as error:  # a results file edited by hand
+        raise IntegrityError(f"results file {results_path}: its protocol is not one con-bench runs ({error})") from None
     seeds, batch_size = results["seeds"], results["agent"].get("batch_size")
 
     chosen = rerun_choice(results_sha, seeds, min(settings.rerun_streams, len(seeds)))
