@@ -72,8 +72,9 @@ def test_bad_video_requests_get_clear_errors(tmp_path, capsys):
     blocked.write_text("")
     with pytest.raises(VideoError, match="cannot create"):
         check_video_path(blocked / "v.mp4")
-    assert main(["rollout", "--steps", "0", "--video", str(tmp_path / "v.mp4")]) == 2
-    assert "--steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as parse_error:  # refused while parsing, like any malformed flag
+        main(["rollout", "--steps", "0", "--video", str(tmp_path / "v.mp4")])
+    assert parse_error.value.code == 2 and "argument --steps: must be >= 1" in capsys.readouterr().err
     assert main(["rollout", "--steps", "10", "--video", str(blocked / "v.mp4")]) == 2
     assert "cannot create" in capsys.readouterr().err
 
