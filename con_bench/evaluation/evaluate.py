@@ -42,13 +42,11 @@ from con_bench.parallel.local import BACKENDS, BackendError, fault_point, locati
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
 PROGRESS_EVERY = 50  # steps between progress reports from worker processes
+DEFAULT_BATCH_SIZE = 16  # streams per act_batch call when the results file or user names none
 
 
 class EvaluationError(RuntimeError):
     """The run could not finish; results so far are in the output folder."""
-
-
-DEFAULT_BATCH_SIZE = 16  # streams per act_batch call when the results file or user names none
 
 
 @dataclass(frozen=True)
