@@ -1,8 +1,9 @@
 """Files, the one way: atomic replacement, SHA-256 of files, JSON reading with errors that name the
 file, and the output-folder claim every long command makes before it writes.
 
-- **Atomic.** A file is written to a temporary file in the same folder, flushed and fsynced, then
-  renamed over the target: a reader (or a crash) sees the old file or the new one, never half of one.
+- **Atomic.** A file is written to a temporary file in the same folder, fsynced, renamed over the
+  target, and the folder fsynced: a reader (or a crash) sees the old file or the new one, never half
+  of one.
   ``save_atomic`` does the same for a writer that wants a path (``torch.save``, SB3's ``model.save``).
 - **Errors.** ``FileFormatError`` is the base of every "this file is missing, damaged or someone
   else's" error (results, datasets, checkpoints, leaderboards); the message names the file and what is
@@ -32,10 +33,15 @@ class OutputFolderTaken(FileFormatError):
     """``--out`` holds another run (other settings) or is not a folder."""
 
 
-def _umask() -> int:
+def _read_umask() -> int:
+    # Once, at import: os.umask can only be read by setting it, and a thread creating a file while it is
+    # 0 would make a world-writable file.
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+_UMASK = _read_umask()
 
 
 def save_atomic(path: str | Path, write: Callable[[Path], Any], suffix: str = ".tmp") -> None:
@@ -48,14 +54,28 @@ def save_atomic(path: str | Path, write: Callable[[Path], Any], suffix: str = ".
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; outputs are meant to be shared
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs are meant to be shared
         write(tmp)
-        with open(tmp, "rb+") as f:
+        with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_folder(path.parent)  # the rename itself survives a crash only once its folder is on disk
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _fsync_folder(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # a platform without folder handles (Windows): the rename is as durable as it gets
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

@@ -194,11 +194,10 @@ def test_a_failed_write_leaves_the_old_file_intact(board, random_results, monkey
     shutil.copy(committed_results("oracle"), other)
 
     real_fsync = os.fsync
-    calls = []
 
     def fsync_fails_on_the_leaderboard(fd):
-        calls.append(fd)
-        if len(calls) == 2:  # the results file goes first, then the leaderboard itself
+        # The results file is written first, then the leaderboard's temporary file: that one fails.
+        if Path(os.readlink(f"/proc/self/fd/{fd}")).name.startswith(f".{board.path.name}."):
             raise OSError("disk full")
         real_fsync(fd)
 

@@ -51,8 +51,11 @@ class Protocol:
         missing = [f.name for f in fields(self) if getattr(self, f.name) is None]
         if missing:
             self._take_official(missing)
+        if self.split not in SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; choose from {sorted(SPLITS)}")
         for name, least in (("n_envs", 1), ("steps", 1), ("task_max_steps", 1), ("seed_offset", 0)):
-            if not isinstance(getattr(self, name), Integral) or getattr(self, name) < least:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, Integral) or value < least:
                 raise ValueError(f"protocol {name} must be a whole number >= {least}, got {getattr(self, name)!r}")
 
     def _take_official(self, missing: list[str]) -> None:

@@ -149,7 +149,7 @@ def _call_agent(loaded: LoadedAgent, seed: int | list[int], step: int, limit: fl
 
 
 class GuardedAgent:
-    """The evaluator's ``act`` for ``streams.run_streams``: the agent sees public info only, and a
+    """The evaluator's ``act`` for ``runner.run_streams``: the agent sees public info only, and a
     raise, a hang past the time limit or an invalid action stops the run with a message naming the
     agent file, the stream(s) and the step. With a ``forget`` schedule, the streams due are wiped
     (``forget(streams)``, see con_bench.evaluation.forgetting) before the agent acts."""
@@ -300,7 +300,7 @@ _worker: dict = {}
 def _init_worker(
     agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter, forget=None
 ) -> None:
-    # Signals, thread counts and the parent watch are con_bench.parallel.local' (the pool's initializer).
+    # Signals, thread counts and the parent watch are con_bench.parallel.local's (the pool's initializer).
     _worker.clear()  # a Ray worker process serves one run after another
     _worker["counter"] = counter
     try:

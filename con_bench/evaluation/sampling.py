@@ -3,8 +3,9 @@ baselines' ``RLAgent``).
 
 Each stream draws from its own torch generator, seeded from the seed the evaluator gave that stream
 (``reset(seed=)`` or ``reset(seeds=)``): a stream's actions then depend only on its own seed, never on
-which other streams share its batch or worker. Without seeds (a user's own loop), stream ``i`` of the
-batch is seeded with ``i``. Generators are made at the first draw, when the batch size is known.
+which other streams share its batch or worker. Without seeds (a user's own loop), or with a number of
+seeds other than the batch's, stream ``i`` of the batch is seeded with ``i``. Generators are made at
+the first draw, when the batch size is known.
 """
 
 from __future__ import annotations

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from con_bench.io import claim_output_folder, file_sha256, save_atomic, write_bytes_atomic
+from con_bench.io import claim_output_folder, file_sha256, save_atomic, write_bytes_atomic, write_json_atomic
 from con_bench.models.encoders import EncoderConfig, encoder_for
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
@@ -616,7 +616,7 @@ class RunLog:
         self.writer = None
         if run.rank == 0:
             run.out.mkdir(parents=True, exist_ok=True)
-            (run.out / "config.json").write_text(json.dumps(asdict(run.config), indent=1))
+            write_json_atomic(run.out / "config.json", asdict(run.config))
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
