@@ -1,6 +1,7 @@
 """ConRoom datasets: frames stored at the env's 394x224, losslessly at the fast level, and fed to the
-model exactly as evaluation feeds it (the encoder's area downscale to 128x73 happens in the model,
-on the same pixels, in training and in acting)."""
+model exactly as evaluation feeds it (the encoder's area downscale to 128x73, ``prepare_images``, is
+one function: the trainer applies it once to each stored frame as it loads a trajectory, the acting
+model to each rendered frame)."""
 
 import gymnasium as gym
 import numpy as np
@@ -37,7 +38,7 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     env through the acting agent (its previous actions forced to the recorded ones) and through the
     trainer's batch builder; the step encoder's inputs, and the downscaled frames its CNN sees, are
     the same at every step."""
-    from con_bench.models.encoders import encoder_for
+    from con_bench.models.encoders import encoder_for, prepare_images
     from con_bench.models.policy import PolicyAgent, build_model
     from con_bench.training.imitation import ADAPTERS, TrainConfig, TrajectoryStore, collate
 
@@ -78,7 +79,7 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     )
     adapter = ADAPTERS[kind](config, [record["length"]], lambda: [recorded["task_index"]])
     adapter.start(model, "cpu")
-    store = TrajectoryStore(room_dataset, manifest["trajectories"], capacity=1)
+    store = TrajectoryStore(room_dataset, manifest["trajectories"], capacity=1, input_size=encoder.input_size)
     segments = sorted((s for row in adapter.plan(0, 0, 1) for s in row), key=lambda s: s.start)
     assert [(a.end, b.start) for a, b in zip(segments, segments[1:]) if a.end != b.start] == []
     masks = []
@@ -89,9 +90,67 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
             masks.append(batch["mask"].reshape(-1))
     mask = torch.cat(masks)
     training = [torch.cat(column)[mask] for column in zip(*inputs)]
-    assert len(training[0]) == record["length"] and training[0].shape[1:] == (224, 394, 3)
-    for name, a, b in zip(("images", "goals", "previous actions"), acting, training):
+    # The trainer keeps each frame as the encoder prepares it (downscaled once, when loaded); acting, the
+    # encoder prepares the env's 394x224 frame itself.
+    assert acting[0].shape[1:] == (224, 394, 3) and acting[0].dtype == torch.uint8
+    assert len(training[0]) == record["length"] and training[0].shape[1:] == (73, 128, 3)
+    torch.testing.assert_close(prepare_images(acting[0], encoder.input_size), training[0], rtol=0, atol=0)
+    for name, a, b in zip(("goals", "previous actions"), acting[1:], training[1:]):
         torch.testing.assert_close(a.long(), b.long(), rtol=0, atol=0, msg=name)
     training_cnn = torch.cat(cnn_inputs)[mask]
     assert acting_cnn.shape == training_cnn.shape == (record["length"], 3, 73, 128)
     torch.testing.assert_close(acting_cnn, training_cnn, rtol=0, atol=0)
+
+
+def test_frames_prepared_while_loading_are_the_encoders_own_preparation(room_dataset):
+    """Chunked decompression (64 frames at a time; 70 here, so the last chunk is short) with the
+    downscale applied per chunk gives the frames the encoder would make of the whole raw trajectory,
+    and the encoder gives the same features for raw frames and for prepared ones."""
+    from con_bench.models.encoders import ImageEncoder, encoder_for, prepare_images
+    from con_bench.training.datasets import frame_shape
+
+    manifest = read_manifest(room_dataset)
+    record = manifest["trajectories"][0]
+    assert frame_shape(room_dataset, record) == (224, 394, 3)
+    config = encoder_for((224, 394, 3), 10, 6)
+    raw = load_trajectory(room_dataset, record)
+    chunks = []
+
+    def prepare(frames):
+        chunks.append(len(frames))
+        return prepare_images(torch.from_numpy(frames), config.input_size).numpy()
+
+    prepared = load_trajectory(room_dataset, record, prepare_images=prepare)
+    assert chunks == [64, 6]
+    assert prepared["images"].shape == (70, 73, 128, 3) and prepared["images"].dtype == np.float32
+    whole = prepare_images(torch.from_numpy(raw["images"]), config.input_size)
+    torch.testing.assert_close(torch.from_numpy(prepared["images"]), whole, rtol=0, atol=0)
+    for name in raw:
+        if name != "images":
+            np.testing.assert_array_equal(prepared[name], raw[name])
+
+    torch.manual_seed(0)
+    encoder = ImageEncoder(config, 32).eval()
+    with torch.no_grad():
+        from_raw = encoder(torch.from_numpy(raw["images"][:5]))
+        from_prepared = encoder(torch.from_numpy(prepared["images"][:5]))
+    torch.testing.assert_close(from_raw, from_prepared, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"prepared frames are \(224, 394\); this encoder takes \(73, 128\)"):
+        encoder(torch.zeros(1, 224, 394, 3))
+
+
+def test_a_shard_whose_frames_are_not_images_is_refused_by_name(tmp_path):
+    import io
+    import zipfile
+
+    from con_bench.training.datasets import DatasetError, frame_shape
+
+    buffer = io.BytesIO()
+    np.savez(buffer, images=np.zeros((4, 8, 8), dtype=np.float32))
+    (tmp_path / "traj_0.npz").write_bytes(buffer.getvalue())
+    record = {"file": "traj_0.npz"}
+    with pytest.raises(DatasetError, match=r"traj_0.npz is unreadable \(images.npy holds float32 \(4, 8, 8\)"):
+        frame_shape(tmp_path, record)
+    with pytest.raises(DatasetError, match="traj_0.npz is unreadable"):
+        load_trajectory(tmp_path, record, ("images",))
+    assert zipfile.is_zipfile(tmp_path / "traj_0.npz")

@@ -78,13 +78,30 @@ class ImageEncoder(nn.Module):
         self.input_size = config.input_size
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """uint8 (..., H, W, 3) -> (..., out_dim)."""
+        """(..., H, W, 3) -> (..., out_dim): uint8 frames as the env renders them, or floating-point
+        frames that ``prepare_images`` already made of them (the trainer prepares each stored frame once)."""
         lead = images.shape[:-3]
+        if not images.is_floating_point():
+            images = prepare_images(images, self.input_size)
+        elif self.input_size is not None and tuple(images.shape[-3:-1]) != tuple(self.input_size):
+            raise ValueError(
+                f"prepared frames are {tuple(images.shape[-3:-1])}; this encoder takes {tuple(self.input_size)}"
+            )
         x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2)  # a channels-last view of NHWC
-        x = x.to(self.proj.weight.dtype, memory_format=torch.channels_last) / 255.0
-        if self.input_size is not None and tuple(x.shape[-2:]) != tuple(self.input_size):
-            x = F.interpolate(x, size=self.input_size, mode="area")
+        x = x.to(self.proj.weight.dtype, memory_format=torch.channels_last)
         return self.proj(self.conv(x).flatten(1)).reshape(*lead, -1)
+
+
+def prepare_images(images: torch.Tensor, input_size: tuple[int, int] | None) -> torch.Tensor:
+    """uint8 (..., H, W, 3) -> float32 (..., h, w, 3) in [0, 1]: what the CNN sees, area-downscaled to
+    ``input_size`` where one is set. One function for acting and training, so both give the CNN the
+    same numbers; per frame, so a frame comes out the same in any batch."""
+    lead = images.shape[:-3]
+    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2)
+    x = x.to(torch.float32, memory_format=torch.channels_last) / 255.0
+    if input_size is not None and tuple(x.shape[-2:]) != tuple(input_size):
+        x = F.interpolate(x, size=input_size, mode="area")
+    return x.permute(0, 2, 3, 1).reshape(*lead, *x.shape[-2:], 3)
 
 
 class StepEncoder(nn.Module):

@@ -477,9 +477,17 @@ def _manifest(header: dict, records: dict[int, dict], wanted: int) -> dict:
     return {**header, "complete": len(trajectories) == wanted, "trajectories": trajectories}
 
 
-def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...] = ARRAYS) -> dict[str, np.ndarray]:
+def load_trajectory(
+    directory: str | Path,
+    record: dict,
+    arrays: tuple[str, ...] = ARRAYS,
+    prepare_images: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
     """The named arrays of one shard (npz members are decompressed only when named), once its bytes
-    are checked against the manifest's SHA-256."""
+    are checked against the manifest's SHA-256. ``prepare_images`` maps a chunk of frames (n, H, W, 3)
+    to what is kept of them (n, ...): the frames are decompressed a chunk at a time into one reused
+    buffer, so a trajectory kept smaller (ConRoom's, downscaled for the model) is never held whole at
+    full size (2000 of its frames are 530 MB: allocating and filling them took longer than inflating)."""
     directory = Path(directory)
     path = directory / record["file"]
     try:
@@ -492,7 +500,63 @@ def load_trajectory(directory: str | Path, record: dict, arrays: tuple[str, ...]
             f"{repair_hint(directory)}"
         )
     try:
-        with np.load(io.BytesIO(data)) as arrays_in:
-            return {name: arrays_in[name] for name in arrays}
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            loaded = {}
+            for name in arrays:
+                with archive.open(f"{name}.npy") as member:
+                    if name == "images":
+                        loaded[name] = _read_frames(member, prepare_images)
+                    else:
+                        loaded[name] = np.lib.format.read_array(member, allow_pickle=False)
+            return loaded
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
         raise DatasetError(f"dataset shard {path} is unreadable ({error}); {repair_hint(directory)}") from None
+
+
+FRAMES_PER_CHUNK = 64
+
+
+def _read_frames(member, prepare: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
+    shape = _frames_header(member)
+    if shape[0] == 0:
+        return np.empty(shape, dtype=np.uint8)
+    chunk = np.empty((min(FRAMES_PER_CHUNK, shape[0]), *shape[1:]), dtype=np.uint8)
+    frames = np.empty(shape, dtype=np.uint8) if prepare is None else None
+    for start in range(0, shape[0], len(chunk)):
+        n = min(len(chunk), shape[0] - start)
+        target = chunk[:n] if prepare is not None else frames[start : start + n]
+        _read_exactly(member, memoryview(target).cast("B"))
+        if prepare is not None:
+            prepared = prepare(target)
+            if frames is None:
+                frames = np.empty((shape[0], *prepared.shape[1:]), dtype=prepared.dtype)
+            frames[start : start + n] = prepared
+    return frames
+
+
+def _frames_header(member) -> tuple[int, ...]:
+    version = np.lib.format.read_magic(member)
+    read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran_order, dtype = read_header(member)
+    if dtype != np.uint8 or fortran_order or len(shape) != 4 or shape[-1] != 3:
+        raise ValueError(f"images.npy holds {dtype} {shape}{' (Fortran order)' if fortran_order else ''}, not (T, H, W, 3) uint8")
+    return tuple(int(n) for n in shape)
+
+
+def _read_exactly(member, view: memoryview) -> None:
+    filled = 0
+    while filled < len(view):
+        n = member.readinto(view[filled:])
+        if not n:
+            raise EOFError(f"images.npy ends {len(view) - filled} bytes early")
+        filled += n
+
+
+def frame_shape(directory: str | Path, record: dict) -> tuple[int, int, int]:
+    """(H, W, 3) of a shard's frames, from its images header alone (nothing is decompressed but that)."""
+    path = Path(directory) / record["file"]
+    try:
+        with zipfile.ZipFile(path) as archive, archive.open("images.npy") as member:
+            return _frames_header(member)[1:]
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        raise DatasetError(f"dataset shard {path} is unreadable ({error}); {repair_hint(Path(directory))}") from None

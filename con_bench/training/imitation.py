@@ -41,11 +41,11 @@ import torch
 import torch.nn.functional as F
 
 from con_bench.io import claim_output_folder, file_sha256, save_atomic, write_bytes_atomic, write_json_atomic
-from con_bench.models.encoders import EncoderConfig, encoder_for
+from con_bench.models.encoders import EncoderConfig, encoder_for, prepare_images
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
-from con_bench.training.datasets import load_trajectory, manifest_sha256, read_manifest
+from con_bench.training.datasets import frame_shape, load_trajectory, manifest_sha256, read_manifest
 
 RecurrentState = RWKV7State | GruState  # what a recurrent model carries between segments
 
@@ -299,10 +299,15 @@ ADAPTERS: dict[str, type[ModelAdapter]] = {  # keys: models.MODEL_KINDS
 class TrajectoryStore:
     """Loads trajectories on demand and keeps the few that batch rows are reading: the least recently
     read goes first, so a cache of one trajectory per row (plus a spare) never drops one still being
-    read. Whole ConRoom trajectories are large (2000 frames of 394x224: 530 MB), so it stays that small."""
+    read. Where the model downscales its frames, they are kept as ``encoder.prepare_images`` makes
+    them (ConRoom's 394x224 become 128x73 float32: 224 MB per 2000-step trajectory instead of 530 MB,
+    each frame prepared once rather than once per batch it is in)."""
 
-    def __init__(self, directory: Path, records: list[dict], capacity: int):
+    def __init__(self, directory: Path, records: list[dict], capacity: int, input_size: tuple[int, int] | None = None):
         self.directory, self.records, self.capacity = directory, records, capacity
+        self.prepare = None
+        if input_size is not None:
+            self.prepare = lambda frames: prepare_images(torch.from_numpy(frames), input_size).numpy()
         self._cache: dict[int, dict] = {}
 
     def get(self, index: int) -> dict:
@@ -311,7 +316,7 @@ class TrajectoryStore:
         else:
             if len(self._cache) >= self.capacity:
                 self._cache.pop(next(iter(self._cache)))
-            data = load_trajectory(self.directory, self.records[index])
+            data = load_trajectory(self.directory, self.records[index], prepare_images=self.prepare)
             previous = np.empty(len(data["behaviour_actions"]), dtype=np.int64)
             previous[1:] = data["behaviour_actions"][:-1]
             previous[0] = -1  # replaced by the model's "no previous action" id
@@ -334,7 +339,7 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     length = max(s.end - s.start for s in segments if s is not None)
     sample = store.get(first.trajectory)["images"]
     batch = len(segments)
-    images = np.zeros((batch, length, *sample.shape[1:]), dtype=np.uint8)
+    images = np.zeros((batch, length, *sample.shape[1:]), dtype=sample.dtype)
     goals = np.zeros((batch, length), dtype=np.int64)
     previous = np.full((batch, length), no_action, dtype=np.int64)
     labels = np.zeros((batch, length), dtype=np.int64)
@@ -405,14 +410,14 @@ def setup(config: TrainConfig) -> Run:
     if not records:
         raise ValueError(f"dataset {data_dir} holds no trajectories")
     data_hash = manifest_sha256(data_dir)
-    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2)
-    first = store.get(0)
+    encoder = _encoder(manifest, frame_shape(data_dir, records[0]))
+    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2, input_size=encoder.input_size)
     adapter = ADAPTERS[config.model](
         config,
         [r["length"] for r in records],
         lambda: [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records],
     )
-    core = build_model(config.model, config.preset, _encoder(manifest, first["images"])).to(device)
+    core = build_model(config.model, config.preset, encoder).to(device)
     model = core
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(
@@ -451,7 +456,7 @@ def _distributed() -> tuple[int, int]:
     return (torch.distributed.get_rank(), world) if world > 1 else (0, 1)
 
 
-def _encoder(manifest: dict, images: np.ndarray) -> EncoderConfig:
+def _encoder(manifest: dict, frame: tuple[int, int, int]) -> EncoderConfig:
     """The step encoder for the dataset's env: image size from the data; goal and action counts from the
     env's spaces, which only a built env tells."""
     import gymnasium as gym
@@ -459,7 +464,7 @@ def _encoder(manifest: dict, images: np.ndarray) -> EncoderConfig:
     import con_bench  # noqa: F401
 
     env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
-    encoder = encoder_for(images.shape[1:], env.observation_space["goal"].n, env.action_space.n)
+    encoder = encoder_for(frame, env.observation_space["goal"].n, env.action_space.n)
     env.close()
     return encoder
 
