@@ -12,15 +12,24 @@ from con_bench.evaluation.agent_api import load_agent
 from con_bench.evaluation.evaluate import EvalSettings, agent_spec, evaluate
 
 AGENTS = Path(__file__).parents[1] / "agents"
+# agent file: (model kind, memory mode, env, labelled frames at least)
 SHIPPED = {
-    "statelinformer.py": ("statelinformer", "stateful"),
-    "statelinformer_stateless.py": ("statelinformer", "stateless"),
-    "spoc.py": ("spoc", "stateless"),
+    "statelinformer.py": ("statelinformer", "stateful", "ConMaze-v0", 3_000_000),
+    "statelinformer_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 3_000_000),
+    "spoc.py": ("spoc", "stateless", "ConMaze-v0", 3_000_000),
+    "conroom_statelinformer.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
+    "conroom_statelinformer_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
+    "conroom_spoc.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
 }
 
 
+def memory_mode(payload: dict) -> str:
+    return payload.get("memory_mode", payload.get("protocol"))  # the ConMaze checkpoints predate the rename
+
+
 @pytest.mark.parametrize("filename", sorted(SHIPPED))
-def test_shipped_agent_loads_its_pinned_checkpoint_and_acts(filename):
+def test_shipped_agent_loads_its_pinned_checkpoint_and_acts_reproducibly(filename):
+    import gymnasium as gym
     import torch
 
     text = (AGENTS / filename).read_text()
@@ -29,26 +38,31 @@ def test_shipped_agent_loads_its_pinned_checkpoint_and_acts(filename):
     digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
     assert f'CHECKPOINT_SHA256 = "{digest}"' in text
     payload = torch.load(checkpoint, weights_only=True)
-    kind, protocol = SHIPPED[filename]
-    assert (payload["kind"], payload["protocol"], payload["env_id"]) == (kind, protocol, "ConMaze-v0")
+    kind, mode, env_id, frames = SHIPPED[filename]
+    assert (payload["kind"], memory_mode(payload), payload["env_id"]) == (kind, mode, env_id)
     card = json.loads(checkpoint.with_suffix(".json").read_text())  # how it was made
-    assert card["checkpoint_sha256"] == digest
+    assert card["checkpoint_sha256"] == digest and card["env_id"] == env_id
     assert card["data_manifest_sha256"] == payload["data_manifest_sha256"]
-    assert card["train_config"] == payload["train_config"] and card["frames"] == payload["frames"] >= 3_000_000
-    assert card["commands"]
+    assert card["train_config"] == payload["train_config"] and card["frames"] == payload["frames"] >= frames
+    assert card["commands"] and card["training_wall_seconds"] > 0
 
-    spec = agent_spec("ConMaze-v0", official_protocol("ConMaze-v0"))
-    loaded = load_agent(AGENTS / filename, spec)
-    assert not loaded.privileged and loaded.batched
-    import gymnasium as gym
-
-    env = gym.make("ConMaze-v0")
-    observation, info = env.reset(seed=5)
-    loaded.reset([5])
-    for _ in range(20):
-        action = loaded.agent.act(observation, info)
-        assert env.action_space.contains(action)
-        observation, _, _, _, info = env.step(action)
+    spec = agent_spec(env_id, official_protocol(env_id))
+    runs = []
+    for _ in range(2):
+        loaded = load_agent(AGENTS / filename, spec)
+        assert not loaded.privileged and loaded.batched
+        env = gym.make(env_id)
+        observation, info = env.reset(seed=5)
+        loaded.reset([5])
+        actions = []
+        for _ in range(20):
+            action = loaded.agent.act(observation, info)
+            assert env.action_space.contains(action)
+            actions.append(int(action))
+            observation, _, _, _, info = env.step(action)
+        env.close()
+        runs.append(actions)
+    assert runs[0] == runs[1]
 
 
 def test_shipped_agent_refuses_a_changed_checkpoint(tmp_path):
@@ -77,3 +91,15 @@ def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
     assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.25, (trained, random)
     assert trained["steps_to_goal"]["value"] < 0.75 * random["steps_to_goal"]["value"], (trained, random)
     assert trained["spl"]["value"] >= 3 * random["spl"]["value"], (trained, random)
+
+
+def test_conroom_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
+    protocol = Protocol("ConRoom-v0", "val", n_envs=2, steps=1500, task_max_steps=1000)
+    summaries = {}
+    for name in ("conroom_statelinformer.py", "random_agent.py"):
+        results = evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)
+        summaries[name] = results["summary"]
+    trained, random = summaries["conroom_statelinformer.py"], summaries["random_agent.py"]
+    # MEASURED
+    assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.25, (trained, random)
+    assert trained["spl"]["value"] > random["spl"]["value"], (trained, random)

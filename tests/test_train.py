@@ -272,6 +272,7 @@ def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, 
         batch_size=2,
         lr=1e-3,
         checkpoint_every=5,
+        log_every=1,
     )
     train(TrainConfig(out=str(tmp_path / "straight"), **base), show_progress=False)
 
@@ -284,6 +285,13 @@ def test_resume_after_a_crash_continues_exactly(dataset, tmp_path, monkeypatch, 
     b, _ = load_model(tmp_path / "resumed" / "model.pt")
     for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+
+    def logged(run):  # (step, frames) of each metrics row
+        lines = (tmp_path / run / "metrics.csv").read_text().splitlines()[1:]
+        return [tuple(line.split(",")[1:3]) for line in lines], [int(line.split(",")[0]) for line in lines]
+
+    # The crashed run had logged steps 11-13 past its checkpoint; they ran again, and each step has one row.
+    assert logged("resumed") == logged("straight")
 
 
 def test_a_latest_pt_from_before_per_process_memory_still_resumes(dataset, tmp_path, monkeypatch):

@@ -628,9 +628,11 @@ class RunLog:
                 self.writer = SummaryWriter(run.out / "tensorboard")
             except Exception:  # noqa: BLE001 - TensorBoard is optional
                 self.writer = None
-            if not resume or not self.path.exists():  # a resumed run appends to the rows it wrote before
+            if not resume or not self.path.exists():
                 with open(self.path, "w", newline="") as f:
                     csv.writer(f).writerow(self.COLUMNS)
+            else:
+                self._drop_rows_after(run.step)
         self.bar = progress_bar(
             total=run.total_steps,
             initial=run.step,
@@ -639,6 +641,17 @@ class RunLog:
             disable=not show_progress or run.rank != 0,
         )
         self._start_window()
+
+    def _drop_rows_after(self, step: int) -> None:
+        """A resumed run appends to the rows it wrote before, once the rows logged after the checkpoint
+        it resumes from are gone: those steps run again, and each step must have one row."""
+        with open(self.path, newline="") as f:
+            rows = list(csv.reader(f))
+        kept = [rows[0]] + [row for row in rows[1:] if row and int(row[0]) <= step]
+        if len(kept) < len(rows):
+            text = io.StringIO()
+            csv.writer(text).writerows(kept)
+            write_bytes_atomic(self.path, text.getvalue().encode())
 
     def _start_window(self) -> None:
         self.loss, self.correct, self.tokens, self.started = 0.0, 0, 0, time.perf_counter()
