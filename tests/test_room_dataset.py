@@ -102,7 +102,7 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     torch.testing.assert_close(acting_cnn, training_cnn, rtol=0, atol=0)
 
 
-def test_frames_prepared_while_loading_are_the_encoders_own_preparation(room_dataset):
+def test_frames_prepared_while_loading_are_the_encoders_own_preparation(room_dataset, monkeypatch):
     """Chunked decompression (64 frames at a time; 70 here, so the last chunk is short) with the
     downscale applied per chunk gives the frames the encoder would make of the whole raw trajectory,
     and the encoder gives the same features for raw frames and for prepared ones."""
@@ -122,6 +122,11 @@ def test_frames_prepared_while_loading_are_the_encoders_own_preparation(room_dat
 
     prepared = load_trajectory(room_dataset, record, prepare_images=prepare)
     assert chunks == [64, 6]
+    import con_bench.training.datasets as datasets
+
+    if datasets.isal_zlib is not None:  # ISA-L and zlib inflate the same bytes
+        monkeypatch.setattr(datasets, "isal_zlib", None)
+        np.testing.assert_array_equal(load_trajectory(room_dataset, record)["images"], raw["images"])
     assert prepared["images"].shape == (70, 73, 128, 3) and prepared["images"].dtype == np.float32
     whole = prepare_images(torch.from_numpy(raw["images"]), config.input_size)
     torch.testing.assert_close(torch.from_numpy(prepared["images"]), whole, rtol=0, atol=0)
@@ -154,3 +159,22 @@ def test_a_shard_whose_frames_are_not_images_is_refused_by_name(tmp_path):
     with pytest.raises(DatasetError, match="traj_0.npz is unreadable"):
         load_trajectory(tmp_path, record, ("images",))
     assert zipfile.is_zipfile(tmp_path / "traj_0.npz")
+
+
+def test_the_area_downscale_is_adaptive_average_pooling():
+    """Exact integer bin sums, one division: F.interpolate's "area" mode up to float rounding, for
+    frame sizes whose bins are 3 to 5 pixels wide, and a flat image stays flat."""
+    import torch.nn.functional as F
+
+    from con_bench.models.encoders import area_downscale
+
+    rng = np.random.default_rng(0)
+    for height, width, size in [(224, 394, (73, 128)), (100, 37, (30, 20)), (17, 9, (5, 4))]:
+        frames = rng.integers(0, 256, (2, height, width, 3), dtype=np.uint8)
+        expected = F.interpolate(torch.from_numpy(frames).permute(0, 3, 1, 2) / 255.0, size=size, mode="area")
+        got = torch.from_numpy(area_downscale(frames, size)).permute(0, 3, 1, 2)
+        torch.testing.assert_close(got, expected, rtol=0, atol=5e-7)
+    flat = area_downscale(np.full((1, 224, 394, 3), 200, dtype=np.uint8), (73, 128))
+    assert np.all(flat == np.float32(200) / np.float32(255))
+    with pytest.raises(ValueError, match="too large a downscale"):
+        area_downscale(np.zeros((1, 400, 400, 3), dtype=np.uint8), (20, 20))

@@ -503,17 +503,56 @@ def load_trajectory(
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             loaded = {}
             for name in arrays:
+                if name == "images":
+                    loaded[name] = _read_frames(_open_member(archive, "images.npy", data), prepare_images)
+                    continue
                 with archive.open(f"{name}.npy") as member:
-                    if name == "images":
-                        loaded[name] = _read_frames(member, prepare_images)
-                    else:
-                        loaded[name] = np.lib.format.read_array(member, allow_pickle=False)
+                    loaded[name] = np.lib.format.read_array(member, allow_pickle=False)
             return loaded
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
         raise DatasetError(f"dataset shard {path} is unreadable ({error}); {repair_hint(directory)}") from None
 
 
 FRAMES_PER_CHUNK = 64
+
+try:  # ISA-L inflates deflate streams ~3x faster than zlib (the same bytes out): the trainer's loads are mostly that
+    from isal import isal_zlib
+except ImportError:  # a plain install reads the shards with zlib
+    isal_zlib = None
+
+
+def _open_member(archive: zipfile.ZipFile, name: str, data: bytes):
+    """A readable stream of one member of the zip ``archive`` made of ``data``: inflated by ISA-L where
+    that is installed (the shard's SHA-256, checked before, already stands for zip's CRC-32), else zipfile's own."""
+    info = archive.getinfo(name)
+    if isal_zlib is None or info.compress_type != zipfile.ZIP_DEFLATED:
+        return archive.open(info)
+    local = memoryview(data)[info.header_offset : info.header_offset + 30]
+    if bytes(local[:4]) != b"PK\x03\x04":
+        raise zipfile.BadZipFile(f"{name}: no local file header where the directory says")
+    start = info.header_offset + 30 + int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+    return _RawInflater(memoryview(data)[start : start + info.compress_size])
+
+
+class _RawInflater:
+    """``read``/``readinto`` over raw deflate bytes, inflating no more than each call asks for."""
+
+    def __init__(self, compressed: memoryview):
+        self.inflater, self.pending = isal_zlib.decompressobj(-15), compressed
+
+    def readinto(self, view) -> int:
+        view = memoryview(view).cast("B")
+        filled = 0
+        while filled < len(view) and not self.inflater.eof and (self.pending or self.inflater.unconsumed_tail):
+            out = self.inflater.decompress(self.pending, len(view) - filled)
+            self.pending = self.inflater.unconsumed_tail
+            view[filled : filled + len(out)] = out
+            filled += len(out)
+        return filled
+
+    def read(self, size: int) -> bytes:
+        buffer = bytearray(size)
+        return bytes(buffer[: self.readinto(buffer)])
 
 
 def _read_frames(member, prepare: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:

@@ -33,6 +33,7 @@ import math
 import os
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -307,7 +308,18 @@ class TrajectoryStore:
         self.directory, self.records, self.capacity = directory, records, capacity
         self.prepare = None
         if input_size is not None:
-            self.prepare = lambda frames: prepare_images(torch.from_numpy(frames), input_size).numpy()
+            threads = max(1, torch.get_num_threads())  # the downscale's numpy work releases the GIL
+            pool = ThreadPoolExecutor(threads, thread_name_prefix="prepare-frames") if threads > 1 else None
+
+            def prepare_part(frames: np.ndarray) -> np.ndarray:
+                return prepare_images(torch.from_numpy(frames), input_size).numpy()
+
+            def prepare(frames: np.ndarray) -> np.ndarray:
+                if pool is None:
+                    return prepare_part(frames)
+                return np.concatenate(list(pool.map(prepare_part, np.array_split(frames, threads))))
+
+            self.prepare = prepare
         self._cache: dict[int, dict] = {}
 
     def get(self, index: int) -> dict:
