@@ -559,18 +559,21 @@ def _read_frames(member, prepare: Callable[[np.ndarray], np.ndarray] | None) -> 
     shape = _frames_header(member)
     if shape[0] == 0:
         return np.empty(shape, dtype=np.uint8)
+    if prepare is None:
+        frames = np.empty(shape, dtype=np.uint8)
+        for start in range(0, shape[0], FRAMES_PER_CHUNK):
+            _read_exactly(member, memoryview(frames[start : start + FRAMES_PER_CHUNK]).cast("B"))
+        return frames
     chunk = np.empty((min(FRAMES_PER_CHUNK, shape[0]), *shape[1:]), dtype=np.uint8)
-    frames = np.empty(shape, dtype=np.uint8) if prepare is None else None
-    for start in range(0, shape[0], len(chunk)):
-        n = min(len(chunk), shape[0] - start)
-        target = chunk[:n] if prepare is not None else frames[start : start + n]
-        _read_exactly(member, memoryview(target).cast("B"))
-        if prepare is not None:
-            prepared = prepare(target)
-            if frames is None:
-                frames = np.empty((shape[0], *prepared.shape[1:]), dtype=prepared.dtype)
-            frames[start : start + n] = prepared
-    return frames
+    prepared = None
+    for start in range(0, shape[0], FRAMES_PER_CHUNK):
+        part = chunk[: min(FRAMES_PER_CHUNK, shape[0] - start)]
+        _read_exactly(member, memoryview(part).cast("B"))
+        out = prepare(part)
+        if prepared is None:
+            prepared = np.empty((shape[0], *out.shape[1:]), dtype=out.dtype)
+        prepared[start : start + len(part)] = out
+    return prepared
 
 
 def _frames_header(member) -> tuple[int, ...]:
