@@ -33,7 +33,9 @@ def time_loads(directory: Path, records: list[dict], indices: list[int]) -> floa
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", default="data/room", help="a ConRoom-v0 dataset folder")
-    parser.add_argument("--loads", type=int, default=9, help="trajectories loaded per inflater (the first is not timed)")
+    parser.add_argument(
+        "--loads", type=int, default=9, help="trajectories loaded per inflater (the first is not timed)"
+    )
     args = parser.parse_args()
     directory = Path(args.data)
     records = read_manifest(directory)["trajectories"]

@@ -117,7 +117,9 @@ def test_the_trajectory_store_drops_the_least_recently_read_trajectory(dataset, 
 
     loads = []
     original = train_module.load_trajectory
-    monkeypatch.setattr(train_module, "load_trajectory", lambda d, r, **kw: loads.append(r["index"]) or original(d, r, **kw))
+    monkeypatch.setattr(
+        train_module, "load_trajectory", lambda d, r, **kw: loads.append(r["index"]) or original(d, r, **kw)
+    )
     records = read_manifest(dataset)["trajectories"]
     store = TrajectoryStore(dataset, records, capacity=2)
     for index in (0, 1, 0, 2, 0, 1):

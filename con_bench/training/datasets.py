@@ -581,7 +581,9 @@ def _frames_header(member) -> tuple[int, ...]:
     read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
     shape, fortran_order, dtype = read_header(member)
     if dtype != np.uint8 or fortran_order or len(shape) != 4 or shape[-1] != 3:
-        raise ValueError(f"images.npy holds {dtype} {shape}{' (Fortran order)' if fortran_order else ''}, not (T, H, W, 3) uint8")
+        raise ValueError(
+            f"images.npy holds {dtype} {shape}{' (Fortran order)' if fortran_order else ''}, not (T, H, W, 3) uint8"
+        )
     return tuple(int(n) for n in shape)
 
 
