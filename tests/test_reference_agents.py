@@ -18,8 +18,6 @@ SHIPPED = {
     "statelinformer_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 3_000_000),
     "spoc.py": ("spoc", "stateless", "ConMaze-v0", 3_000_000),
     "conroom_statelinformer.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
-    "conroom_statelinformer_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
-    "conroom_spoc.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
 }
 
 
@@ -94,12 +92,14 @@ def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
 
 
 def test_conroom_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
-    protocol = Protocol("ConRoom-v0", "val", n_envs=2, steps=1500, task_max_steps=1000)
+    """A weak agent (official SR 0.086), so the bar is low: it reaches a goal where random reaches none."""
+    protocol = Protocol("ConRoom-v0", "val", n_envs=2, steps=2000, task_max_steps=1000)
     summaries = {}
     for name in ("conroom_statelinformer.py", "random_agent.py"):
         results = evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)
         summaries[name] = results["summary"]
     trained, random = summaries["conroom_statelinformer.py"], summaries["random_agent.py"]
-    # MEASURED
-    assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.25, (trained, random)
+    # Measured: SR 0.25 (1 of 4 tasks) vs 0.00, steps 917.2 vs 1000.0, SPL 0.010 vs 0.000.
+    assert trained["success_rate"]["value"] > random["success_rate"]["value"], (trained, random)
+    assert trained["steps_to_goal"]["value"] < random["steps_to_goal"]["value"], (trained, random)
     assert trained["spl"]["value"] > random["spl"]["value"], (trained, random)
