@@ -77,13 +77,18 @@ def test_shipped_agent_refuses_a_changed_checkpoint(tmp_path):
         load_agent(tmp_path / "statelinformer.py", agent_spec("ConMaze-v0", official_protocol("ConMaze-v0")))
 
 
+def trained_and_random(agent: str, protocol: Protocol, tmp_path: Path) -> tuple[dict, dict]:
+    """The summaries of ``agent`` and of the random walker on the same short evaluation."""
+    summaries = [
+        evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)["summary"]
+        for name in (agent, "random_agent.py")
+    ]
+    return summaries[0], summaries[1]
+
+
 def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
     protocol = Protocol("ConMaze-v0", "test", n_envs=2, steps=1000, task_max_steps=500)
-    summaries = {}
-    for name in ("statelinformer.py", "random_agent.py"):
-        results = evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)
-        summaries[name] = results["summary"]
-    trained, random = summaries["statelinformer.py"], summaries["random_agent.py"]
+    trained, random = trained_and_random("statelinformer.py", protocol, tmp_path)
     # Measured: SR 1.000 vs 0.667, steps 153.1 vs 315.0, SPL 0.280 vs 0.041. The stated margins: SR at
     # least 0.25 above random's, steps to goal under 0.75x random's, SPL at least 3x random's.
     assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.25, (trained, random)
@@ -94,11 +99,7 @@ def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
 def test_conroom_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
     """A weak agent (official SR 0.086), so the bar is low: it reaches a goal where random reaches none."""
     protocol = Protocol("ConRoom-v0", "val", n_envs=2, steps=2000, task_max_steps=1000)
-    summaries = {}
-    for name in ("conroom_statelinformer.py", "random_agent.py"):
-        results = evaluate(EvalSettings(AGENTS / name, protocol, tmp_path / name), show_progress=False)
-        summaries[name] = results["summary"]
-    trained, random = summaries["conroom_statelinformer.py"], summaries["random_agent.py"]
+    trained, random = trained_and_random("conroom_statelinformer.py", protocol, tmp_path)
     # Measured: SR 0.25 (1 of 4 tasks) vs 0.00, steps 917.2 vs 1000.0, SPL 0.010 vs 0.000.
     assert trained["success_rate"]["value"] > random["success_rate"]["value"], (trained, random)
     assert trained["steps_to_goal"]["value"] < random["steps_to_goal"]["value"], (trained, random)

@@ -515,7 +515,7 @@ def load_trajectory(
 
 FRAMES_PER_CHUNK = 64
 
-try:  # ISA-L inflates deflate streams ~3x faster than zlib (the same bytes out): the trainer's loads are mostly that
+try:  # ISA-L inflated a ConRoom shard's frames ~3x faster than zlib here (the same bytes out)
     from isal import isal_zlib
 except ImportError:  # a plain install reads the shards with zlib
     isal_zlib = None
