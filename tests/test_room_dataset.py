@@ -178,3 +178,23 @@ def test_the_area_downscale_is_adaptive_average_pooling():
     assert np.all(flat == np.float32(200) / np.float32(255))
     with pytest.raises(ValueError, match="too large a downscale"):
         area_downscale(np.zeros((1, 400, 400, 3), dtype=np.uint8), (20, 20))
+
+
+def test_the_raw_inflater_reads_small_pieces_and_names_a_cut_stream():
+    """ISA-L's inflater, read a few bytes at a time (a tiny stream is consumed whole by the first call
+    and the rest of its output is still held inside), gives zlib's bytes; a stream cut short is an error."""
+    import zlib
+
+    import con_bench.training.datasets as datasets
+
+    if datasets.isal_zlib is None:
+        pytest.skip("isal is not installed")
+    payload = np.arange(5000, dtype=np.uint16).tobytes()
+    packer = zlib.compressobj(1, zlib.DEFLATED, -15)
+    compressed = packer.compress(payload) + packer.flush()
+    reader = datasets._RawInflater(memoryview(compressed))
+    pieces = [reader.read(7) for _ in range(-(-len(payload) // 7))]
+    assert b"".join(pieces) == payload and reader.read(7) == b""
+    cut = datasets._RawInflater(memoryview(compressed[: len(compressed) // 2]))
+    with pytest.raises(EOFError, match="ends .* bytes early"):
+        datasets._read_exactly(cut, memoryview(bytearray(len(payload))))

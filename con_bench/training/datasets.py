@@ -543,9 +543,12 @@ class _RawInflater:
     def readinto(self, view) -> int:
         view = memoryview(view).cast("B")
         filled = 0
-        while filled < len(view) and not self.inflater.eof and (self.pending or self.inflater.unconsumed_tail):
+        while filled < len(view) and not self.inflater.eof:
+            # Called even with no input left: the inflater may hold output it had no room for.
             out = self.inflater.decompress(self.pending, len(view) - filled)
             self.pending = self.inflater.unconsumed_tail
+            if not out:
+                break  # the stream is cut short: the caller names it
             view[filled : filled + len(out)] = out
             filled += len(out)
         return filled
