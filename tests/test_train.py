@@ -495,3 +495,14 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
         assert (training[2][first_of_task] == no_action).all()
     else:  # memory spans the stream: later tasks start with the real previous action
         assert (training[2][first_of_task][1:] != no_action).all()
+
+
+def test_training_curves_are_running_means_over_log_rows(tmp_path):
+    from con_bench.training.imitation import plot_training_curves, running_mean
+
+    assert running_mean([1.0, 2.0, 3.0, 4.0], 2) == [1.0, 1.5, 2.5, 3.5]
+    assert running_mean([4.0, 2.0], 10) == [4.0, 3.0]
+    metrics = tmp_path / "metrics.csv"
+    metrics.write_text("step,frames,loss,accuracy\n10,100,1.5,0.4\n20,200,1.0,0.6\n")
+    plot_training_curves({"a": metrics, "b": metrics}, tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").stat().st_size > 1000

@@ -825,21 +825,40 @@ def _check_in_sync(model: torch.nn.Module, out: Path, rank: int, world: int) -> 
 
 
 def plot_training_curve(metrics_csv: Path, png: Path, title: str) -> None:
+    plot_training_curves({title: metrics_csv}, png)
+
+
+def running_mean(values: list[float], window: int) -> list[float]:
+    """The mean of each value and the ``window - 1`` before it (fewer at the start)."""
+    sums = np.cumsum([0.0, *values])
+    return [float(sums[i + 1] - sums[max(0, i + 1 - window)]) / min(i + 1, window) for i in range(len(values))]
+
+
+def plot_training_curves(runs: dict[str, Path], png: Path, smooth_rows: int = 10) -> None:
+    """Loss and label accuracy against training frames, one line per run (label -> its metrics.csv),
+    each a running mean over ``smooth_rows`` rows: a batch's rows all start their trajectories together,
+    so the raw figures swing with the position in the trajectory (the first steps of a stream are the
+    hardest to predict) and hide the trend."""
     from con_bench.evaluation.plots import pyplot, save_figure
 
-    with open(metrics_csv) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
+    curves = {}
+    for label, metrics_csv in runs.items():
+        with open(metrics_csv) as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            curves[label] = rows
+    if not curves:
         return
-    frames = [int(r["frames"]) for r in rows]
-    fig, ax = pyplot().subplots(figsize=(6.4, 4.0), dpi=120)
-    ax.plot(frames, [float(r["loss"]) for r in rows], label="loss")
-    ax2 = ax.twinx()
-    ax2.plot(frames, [float(r["accuracy"]) for r in rows], color="tab:orange", label="label accuracy")
-    ax.set_xlabel("training frames")
-    ax.set_ylabel("cross-entropy")
-    ax2.set_ylabel("accuracy")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
+    fig, (loss, accuracy) = pyplot().subplots(1, 2, figsize=(10, 3.6), dpi=110)
+    for label, rows in curves.items():
+        frames = [int(r["frames"]) for r in rows]
+        loss.plot(frames, running_mean([float(r["loss"]) for r in rows], smooth_rows), label=label)
+        accuracy.plot(frames, running_mean([float(r["accuracy"]) for r in rows], smooth_rows), label=label)
+    frames_axis = f"training frames (running mean of {smooth_rows} log rows)"
+    loss.set(xlabel=frames_axis, ylabel="cross-entropy", title="training loss")
+    accuracy.set(xlabel=frames_axis, ylabel="label accuracy", title="label accuracy on the training batches")
+    for ax in (loss, accuracy):
+        ax.grid(alpha=0.3)
+        ax.legend()
     fig.tight_layout()
     save_figure(fig, png)
