@@ -18,6 +18,7 @@ SHIPPED = {
     "statelinformer_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 3_000_000),
     "spoc.py": ("spoc", "stateless", "ConMaze-v0", 3_000_000),
     "conroom_statelinformer.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
+    "conroom_statelinformer_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
 }
 
 
