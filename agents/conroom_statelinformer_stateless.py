@@ -2,7 +2,8 @@
 2.32M parameters), data, budget and schedule as conroom_statelinformer.py, trained with the memory zeroed at
 every 64-step training segment (when acting it still carries its memory through the stream).
 
-Checkpoint: checkpoints/conroom_statelinformer_stateless.pt; how it was made (dataset hash, training config, commands, wall time):
+Checkpoint: checkpoints/conroom_statelinformer_stateless.pt; how it was made (dataset hash, training
+config, commands, wall time):
 checkpoints/conroom_statelinformer_stateless.json. Evaluate with
 
     con-bench evaluate agents/conroom_statelinformer_stateless.py --env ConRoom-v0
