@@ -97,11 +97,27 @@ def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
     assert trained["spl"]["value"] >= 3 * random["spl"]["value"], (trained, random)
 
 
-def test_conroom_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
-    """A weak agent (official SR 0.086), so the bar is low: it reaches a goal where random reaches none."""
-    protocol = Protocol("ConRoom-v0", "val", n_envs=2, steps=2000, task_max_steps=1000)
-    trained, random = trained_and_random("conroom_statelinformer.py", protocol, tmp_path)
-    # Measured: SR 0.25 (1 of 4 tasks) vs 0.00, steps 917.2 vs 1000.0, SPL 0.010 vs 0.000.
+SHORT_CONROOM = Protocol("ConRoom-v0", "val", n_envs=2, steps=2000, task_max_steps=1000)
+
+
+@pytest.fixture(scope="module")
+def conroom_random_summary(tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("random")
+    return evaluate(EvalSettings(AGENTS / "random_agent.py", SHORT_CONROOM, out), show_progress=False)["summary"]
+
+
+# Measured on this evaluation (random: SR 0.00, steps 1000.0, SPL 0.000):
+CONROOM_TRAINED = {
+    "conroom_statelinformer.py": "SR 0.25 (1 of 4 tasks), steps 917.2, SPL 0.010",
+    "conroom_statelinformer_stateless.py": "SR 0.25 (1 of 4 tasks), steps 854.2, SPL 0.028",
+}
+
+
+@pytest.mark.parametrize("filename", sorted(CONROOM_TRAINED))
+def test_conroom_trained_agent_beats_random_on_a_short_fixed_evaluation(filename, conroom_random_summary, tmp_path):
+    """Weak agents (official SR about 0.1), so the bar is low: each reaches a goal where random reaches none."""
+    trained = evaluate(EvalSettings(AGENTS / filename, SHORT_CONROOM, tmp_path), show_progress=False)["summary"]
+    random = conroom_random_summary
     assert trained["success_rate"]["value"] > random["success_rate"]["value"], (trained, random)
     assert trained["steps_to_goal"]["value"] < random["steps_to_goal"]["value"], (trained, random)
     assert trained["spl"]["value"] > random["spl"]["value"], (trained, random)
