@@ -1,0 +1,71 @@
+"""docs/leaderboard.md's prefilled table is a contract: each row is an entry of leaderboard/leaderboard.json
+with the figures the board holds, its agent file is the one the entry was run with, and the rows of an
+env are in the order of their public SR as the page says."""
+
+import hashlib
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGE = ROOT / "docs" / "leaderboard.md"
+BOARD = ROOT / "leaderboard" / "leaderboard.json"
+
+
+def prefilled_rows() -> list[dict]:
+    lines = PAGE.read_text().split("## Prefilled entries", 1)[1].splitlines()
+    table = [line for line in lines if line.startswith("| Con")]
+    rows = []
+    for line in table:
+        env, entry, agent_file, sr, steps, spl, hidden = (cell.strip() for cell in line.strip("|").split("|"))
+        privileged = entry.endswith(", privileged")
+        rows.append(
+            {
+                "env": env,
+                "name": entry.removesuffix(", privileged"),
+                "privileged": privileged,
+                "agent_file": agent_file.strip("`"),
+                "sr": sr,
+                "steps": steps,
+                "spl": spl,
+                "hidden": hidden,
+            }
+        )
+    return rows
+
+
+def with_ci(metric: dict, digits: int) -> str:
+    value, (low, high) = metric["value"], metric["ci"]
+    text = f"{value:.{digits}f}"
+    if f"{low:.{digits}f}" == f"{high:.{digits}f}" == text:  # a CI of one point is left out
+        return text
+    return f"{text} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def test_every_board_entry_has_one_row_and_every_row_an_entry():
+    entries = {(e["env_id"], e["name"]) for e in json.loads(BOARD.read_text())["entries"]}
+    rows = [(row["env"], row["name"]) for row in prefilled_rows()]
+    assert len(rows) == len(set(rows)), "a row appears twice"
+    assert set(rows) == entries
+
+
+def test_each_row_shows_its_entrys_figures_and_agent_file():
+    entries = {(e["env_id"], e["name"]): e for e in json.loads(BOARD.read_text())["entries"]}
+    for row in prefilled_rows():
+        entry = entries[(row["env"], row["name"])]
+        summary, verification = entry["summary"], entry["verification"]
+        where = f"{row['env']} {row['name']}"
+        assert row["privileged"] == entry["privileged"], where
+        assert row["sr"] == with_ci(summary["success_rate"], 3), where
+        assert row["steps"] == with_ci(summary["steps_to_goal"], 1), where
+        assert row["spl"] == f"{summary['spl']['value']:.3f}", where
+        assert verification and verification["verdict"] == "verified", f"{where}: not verified"
+        assert row["hidden"] == f"{verification['hidden']['success_rate']['value']:.3f} verified", where
+        agent_bytes = (ROOT / row["agent_file"]).read_bytes()
+        assert hashlib.sha256(agent_bytes).hexdigest() == entry["agent_sha256"], where
+
+
+def test_unprivileged_rows_of_an_env_are_in_public_sr_order():
+    rows = prefilled_rows()
+    for env in {row["env"] for row in rows}:
+        rates = [float(row["sr"].split()[0]) for row in rows if row["env"] == env and not row["privileged"]]
+        assert rates == sorted(rates, reverse=True), env
