@@ -6,6 +6,8 @@ import hashlib
 import json
 from pathlib import Path
 
+from con_bench.evaluation.report import figure
+
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "leaderboard.md"
 BOARD = ROOT / "leaderboard" / "leaderboard.json"
@@ -33,12 +35,10 @@ def prefilled_rows() -> list[dict]:
     return rows
 
 
-def with_ci(metric: dict, digits: int) -> str:
-    value, (low, high) = metric["value"], metric["ci"]
-    text = f"{value:.{digits}f}"
-    if f"{low:.{digits}f}" == f"{high:.{digits}f}" == text:  # a CI of one point is left out
-        return text
-    return f"{text} [{low:.{digits}f}, {high:.{digits}f}]"
+def as_on_the_page(metric: dict, digits: int) -> str:
+    """The scorer's figure, less a CI that is one point at this precision (the page leaves those out)."""
+    one_point = len({f"{bound:.{digits}f}" for bound in (metric["value"], *metric["ci"])}) == 1
+    return figure(metric, digits, ci=not one_point)
 
 
 def test_every_board_entry_has_one_row_and_every_row_an_entry():
@@ -55,8 +55,8 @@ def test_each_row_shows_its_entrys_figures_and_agent_file():
         summary, verification = entry["summary"], entry["verification"]
         where = f"{row['env']} {row['name']}"
         assert row["privileged"] == entry["privileged"], where
-        assert row["sr"] == with_ci(summary["success_rate"], 3), where
-        assert row["steps"] == with_ci(summary["steps_to_goal"], 1), where
+        assert row["sr"] == as_on_the_page(summary["success_rate"], 3), where
+        assert row["steps"] == as_on_the_page(summary["steps_to_goal"], 1), where
         assert row["spl"] == f"{summary['spl']['value']:.3f}", where
         assert verification and verification["verdict"] == "verified", f"{where}: not verified"
         assert row["hidden"] == f"{verification['hidden']['success_rate']['value']:.3f} verified", where
