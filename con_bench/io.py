@@ -12,17 +12,34 @@ file, and the output-folder claim every long command makes before it writes.
   ``train`` and ``train-rl`` check before they write into ``--out``: the path is a folder (or absent),
   and the run it already holds, if any, is this one (same settings, apart from the fields a resumed run
   may change). A folder holding another run is refused, never overwritten.
+- **Locks.** ``hold_lock`` is an OS file lock (``flock``) with the holder's PID written in its lock
+  file: a leaderboard's writers queue on one (``Leaderboard``), and each long command holds one on its
+  output folder for the whole run (``holding_output_folder``), so a second run into a folder in use is
+  refused at once, naming the holder. The OS drops a lock when its process ends, killed or not, so a
+  stale lock file is simply taken over.
+- **A full disk.** Writes through this module name the file in the ``OSError`` a full disk raises
+  (``no_space``), so the command line can say in one line what could not be written.
 """
 
 from __future__ import annotations
 
+import errno
+import functools
 import hashlib
 import json
 import os
+import sys
 import tempfile
-from collections.abc import Callable, Iterable, Mapping
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+if sys.platform == "win32":
+    import msvcrt
+else:
+    import fcntl
 
 
 class FileFormatError(ValueError):
@@ -31,6 +48,30 @@ class FileFormatError(ValueError):
 
 class OutputFolderTaken(FileFormatError):
     """``--out`` holds another run (other settings) or is not a folder."""
+
+
+class LockHeld(FileFormatError):
+    """Another process holds the lock on a leaderboard or an output folder; the message names it."""
+
+
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+def no_space(error: BaseException) -> bool:
+    """Whether ``error`` is the device (or the user's quota) being full."""
+    return isinstance(error, OSError) and error.errno in NO_SPACE
+
+
+@contextmanager
+def naming(path: str | Path) -> Iterator[None]:
+    """Re-raise a full disk's ``OSError`` with ``path`` as its file name: ``write`` and ``fsync``
+    raise it without one, and a temporary file's name would mean nothing to the user."""
+    try:
+        yield
+    except OSError as error:
+        if not no_space(error) or error.filename == str(path):
+            raise
+        raise OSError(error.errno, error.strerror, str(path)) from error
 
 
 def _read_umask() -> int:
@@ -54,12 +95,13 @@ def save_atomic(path: str | Path, write: Callable[[Path], Any], suffix: str = ".
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs are meant to be shared
-        write(tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        _fsync_folder(path.parent)  # the rename itself survives a crash only once its folder is on disk
+        with naming(path):
+            os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs are meant to be shared
+            write(tmp)
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            _fsync_folder(path.parent)  # the rename itself survives a crash only once its folder is on disk
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -142,3 +184,121 @@ def claim_output_folder(
     for key, value in wanted.items():
         if key not in skip and held.get(key) != value:
             raise error(f"{record} holds {what} with another {key} ({held.get(key)!r}; this run: {value!r}); {advice}")
+
+
+LOCK_POLL_SECONDS = 0.05
+
+
+def _try_lock(fd: int) -> bool:
+    try:
+        if sys.platform == "win32":
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)  # byte 0; the holder's line starts at byte 1
+        else:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as error:
+        if error.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK, errno.EDEADLK):
+            return False
+        raise
+    return True
+
+
+def lock_holder(lock_path: str | Path) -> str:
+    """Who holds (or last held) the lock: "process PID (its command line)" as its lock file says."""
+    try:
+        with open(lock_path, "rb") as f:
+            f.seek(1)
+            line = f.read(4096).decode("utf-8", "replace").strip()
+    except OSError:
+        line = ""
+    pid, _, command = line.partition(" ")
+    if not pid.isdigit():
+        return "another process (it has not written its PID yet)"
+    return f"process {pid}" + (f" ({command})" if command else "")
+
+
+def _still_there(fd: int, lock_path: Path) -> bool:
+    """Whether the file locked through ``fd`` is still the one at ``lock_path``: its last holder removes
+    it on release, so a process that locked the old file just then must lock the new one instead."""
+    try:
+        there = os.stat(lock_path)
+    except FileNotFoundError:
+        return False
+    mine = os.fstat(fd)
+    return (mine.st_dev, mine.st_ino) == (there.st_dev, there.st_ino)
+
+
+@contextmanager
+def hold_lock(lock_path: str | Path, what: str, timeout: float = 0.0, advice: str = "") -> Iterator[None]:
+    """Hold an exclusive OS lock on ``lock_path`` for the ``with`` block, waiting up to ``timeout``
+    seconds for another holder to finish; then ``LockHeld`` names ``what`` and the holder. The lock
+    file is created, and removed on release (a killed holder's file stays, and is simply taken over).
+    Not re-entrant: a process that takes the same lock twice waits for itself."""
+    lock_path = Path(lock_path)
+    deadline = time.monotonic() + timeout
+    while True:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+        try:
+            if _try_lock(fd) and _still_there(fd, lock_path):
+                break
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)
+        if time.monotonic() >= deadline:
+            waited = f", still after {timeout:g} s" if timeout > 0 else ""
+            raise LockHeld(
+                f"{what} is in use by {lock_holder(lock_path)} (it holds the lock {lock_path}{waited})"
+                + (f"; {advice}" if advice else "")
+            )
+        time.sleep(LOCK_POLL_SECONDS)
+    try:
+        command = " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "python"
+        line = f"{os.getpid()} {command}"[:4000].encode("utf-8", "replace") + b"\n"
+        os.ftruncate(fd, 0)
+        os.write(fd, b" " + line)  # byte 0 is the one Windows locks; readers skip it
+        yield
+    finally:
+        try:
+            os.unlink(lock_path)  # while still held, so that a waiter sees the file it locked is gone
+        except OSError:  # Windows keeps an open file
+            pass
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+OUTPUT_LOCK = ".con-bench.lock"
+
+
+@contextmanager
+def output_folder_lock(out: str | Path) -> Iterator[None]:
+    """Hold ``out``'s lock for a run: refused at once, naming the holder, while another run holds it.
+    The folder is made if absent; one this run made and left empty is removed again."""
+    out = check_output_folder(out)
+    made = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with hold_lock(out / OUTPUT_LOCK, f"--out {out}", advice="wait for that run to end, or use another --out"):
+            yield
+    finally:
+        if made:
+            try:
+                out.rmdir()  # only if empty: a run refused before it wrote anything leaves no folder
+            except OSError:
+                pass
+
+
+def holding_output_folder(folder_of: Callable[..., str | Path | None]):
+    """Decorate a long command's function to hold the lock of its output folder (``folder_of`` its
+    arguments; None: take no lock, for the helper processes of a multi-process run) while it runs."""
+
+    def decorate(run: Callable) -> Callable:
+        @functools.wraps(run)
+        def held(*args, **kwargs):
+            folder = folder_of(*args, **kwargs)
+            if folder is None:
+                return run(*args, **kwargs)
+            with output_folder_lock(folder):
+                return run(*args, **kwargs)
+
+        return held
+
+    return decorate

@@ -6,6 +6,8 @@ import argparse
 
 import con_bench
 from con_bench.cli import evaluate, export_minari, generate, leaderboard, memory, play, rollout, train
+from con_bench.cli.common import out_of_space
+from con_bench.io import no_space
 
 # In the order `con-bench --help` lists their commands.
 COMMAND_MODULES = (evaluate, leaderboard, play, generate, train, export_minari, memory, rollout)
@@ -22,4 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except OSError as error:  # every command's writes: a full disk is one line, not a traceback
+        if not no_space(error):
+            raise
+        return out_of_space(args.command, error)

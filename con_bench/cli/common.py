@@ -15,6 +15,29 @@ def fail(command: str | None, error: object, code: int = 2) -> int:
     return code
 
 
+# What each command keeps when the disk fills up, and how to go on: the end of its one-line error.
+AFTER_A_FULL_DISK = {
+    "evaluate": "the finished streams are kept: free some space and run the same command again to resume",
+    "play": "the streams played so far are kept: free some space and play again with the same --out",
+    "generate": "the finished trajectories are kept: free some space and run the same command again to resume",
+    "train": "the checkpoints written so far are kept: free some space and run the same command with --resume",
+    "train-rl": "the checkpoints written so far are kept: free some space and run the same command with --resume",
+    "verify": "verify keeps only a record it finished writing (--out): free some space and run the same command "
+    "again (verify starts over), or store that record with con-bench leaderboard --attach RECORD",
+    "export-minari": "the partial export was removed: free some space and run the same command again",
+    "submit": "the leaderboard is unchanged: free some space and submit again",
+    "leaderboard": "the leaderboard file is unchanged: free some space and run the same command again",
+}
+AFTER_A_FULL_DISK_OTHERWISE = "free some space and run the same command again"
+
+
+def out_of_space(command: str, error: OSError) -> int:
+    """A write failed for lack of space: one line naming the file, what is kept and how to go on."""
+    what = error.filename or "a file"
+    after = AFTER_A_FULL_DISK.get(command, AFTER_A_FULL_DISK_OTHERWISE)
+    return fail(command, f"no space left on the device: could not write {what}; {after}", 1)
+
+
 def stopped(command: str, stop: Stopped, kept: str, again: str = "to resume") -> int:
     """SIGTERM or Ctrl-C ended a run: say what was kept and how to go on; the shell's exit status."""
     print(f"con-bench {command}: {stop}; {kept}: run the same command again {again}", file=sys.stderr)

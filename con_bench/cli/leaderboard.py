@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from con_bench.cli.common import fail, parallel_arguments, stopped, workers
@@ -103,6 +104,15 @@ def _leaderboard(args: argparse.Namespace) -> int:
         )
         for note in board.notes:
             print(f"note: {note}")
+        for orphan in board.orphans:
+            print(
+                f"con-bench leaderboard: {orphan} is a results file that no entry names (a submit that did not "
+                f"finish?): add it with con-bench submit {orphan} --name NAME --leaderboard {board.directory}, "
+                "or delete it",
+                file=sys.stderr,
+            )
+        if board.orphans:
+            return 1
     if args.serve:
         _serve(board.directory, args.port)
     return 0

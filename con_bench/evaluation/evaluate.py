@@ -37,7 +37,7 @@ from con_bench.evaluation.results import (
 )
 from con_bench.evaluation.runner import run_streams
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.io import claim_output_folder, write_json_atomic
+from con_bench.io import claim_output_folder, holding_output_folder, write_json_atomic
 from con_bench.parallel.local import BACKENDS, BackendError, fault_point, location, make_backend
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
@@ -359,6 +359,7 @@ def _header(
     return header
 
 
+@holding_output_folder(lambda settings, *args, **kwargs: settings.out_dir)
 def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     """Run (or resume) an evaluation; write journal.jsonl, results.json and plots under out_dir and
     return the results. Raises EvaluationError, after writing partial results, if the agent fails."""

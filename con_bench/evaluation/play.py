@@ -29,7 +29,7 @@ from con_bench.envs.splits import OFFICIAL, Protocol, split_seeds
 from con_bench.evaluation.evaluate import build_results
 from con_bench.evaluation.results import Journal, ResultsError
 from con_bench.evaluation.runner import TaskRecorder
-from con_bench.io import claim_output_folder, write_json_atomic
+from con_bench.io import claim_output_folder, holding_output_folder, write_json_atomic
 
 DEFAULT_HUMAN_STEPS = 1000  # a person plays far fewer steps than an agent's 5000
 VIEW_PIXELS = 448  # height of the view on screen
@@ -245,6 +245,7 @@ def _save(settings: PlaySettings, journal: Journal, header: dict | None, wanted:
     return results
 
 
+@holding_output_folder(lambda settings, *args, **kwargs: settings.out_dir)
 def play(
     settings: PlaySettings,
     next_events: Callable[[], list] | None = None,

@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 
 from con_bench.evaluation.runner import TASK_FIELDS
-from con_bench.io import FileFormatError, check_output_folder, read_json
+from con_bench.io import FileFormatError, check_output_folder, naming, read_json
 
 RESULTS_FORMAT = "con-bench-results"
 RESULTS_FORMAT_VERSION = 1
@@ -75,7 +75,7 @@ class Journal:
         self._append({"kind": "stream", "env_seed": env_seed, "tasks": tasks})
 
     def _append(self, entry: dict) -> None:
-        with open(self.path, "a") as f:
+        with naming(self.path), open(self.path, "a") as f:
             f.write(json.dumps(entry, allow_nan=False) + "\n")
             f.flush()
             os.fsync(f.fileno())

@@ -6,6 +6,11 @@ full results file is stored as ``leaderboard/results/<sha256>.json`` beside the 
 re-score an entry (``con-bench leaderboard --check``). Both files are replaced atomically, results
 file first, so the JSON never names a file that is not there.
 
+Writes are serialised: every change (submit, attach, rotate_key, migrate) holds the board's OS lock
+(``.leaderboard.lock`` beside ``leaderboard.json``) from the read to the atomic replace, so writers
+started together queue and each change lands on the board the one before it left. A results file no
+entry names (an orphan: a submit that died between its two writes) is reported by ``check``.
+
 Ranking (``rank``, ``standing``): only entries verified with the key the board names
 (``ranking_key_id``) are ranked, and by their **hidden-split** figures (success rate, then SPL, then
 fewer steps to goal; an exact tie keeps the earlier submission first), because those are the figures
@@ -23,6 +28,8 @@ rewrites them).
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -32,11 +39,13 @@ from con_bench.envs.splits import OFFICIAL, Protocol, official_protocol
 from con_bench.evaluation.report import aligned, figure
 from con_bench.evaluation.results import load_results
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.io import bytes_sha256, file_sha256, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.io import bytes_sha256, file_sha256, hold_lock, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.leaderboard.integrity import judge, key_id, signature_valid
 
 SCHEMA_VERSION = 3
 DEFAULT_DIR = Path("leaderboard")
+LOCK_FILE = ".leaderboard.lock"
+LOCK_TIMEOUT_SECONDS = 120.0  # a change holds the lock for well under a second; a queue of them clears in this
 
 
 class LeaderboardError(ValueError):
@@ -269,10 +278,28 @@ def rank(entries: list[dict]) -> list[dict]:
 
 
 class Leaderboard:
-    def __init__(self, directory: str | Path = DEFAULT_DIR):
+    def __init__(self, directory: str | Path = DEFAULT_DIR, lock_timeout: float = LOCK_TIMEOUT_SECONDS):
         self.directory = Path(directory)
         self.path = self.directory / "leaderboard.json"
         self.schema_path = self.directory / "schema.json"
+        self.lock_timeout = lock_timeout
+        self.orphans: list[Path] = []
+
+    @contextmanager
+    def _locked(self) -> Iterator[None]:
+        """Hold the board's lock: what is read inside is what the write inside replaces."""
+        self._check_folder()
+        with hold_lock(
+            self.directory / LOCK_FILE,
+            f"leaderboard {self.path}",
+            self.lock_timeout,
+            advice="run the command again once it has finished",
+        ):
+            yield
+
+    def _check_folder(self) -> None:
+        if not self.directory.is_dir():
+            raise LeaderboardError(f"leaderboard folder {self.directory} does not exist (pass --leaderboard DIR)")
 
     def _validator(self) -> jsonschema.Draft202012Validator:
         schema = read_json(self.schema_path, "leaderboard schema", LeaderboardError)
@@ -282,8 +309,7 @@ class Leaderboard:
         """The entries, each checked against the schema; a clear error names the entry and field. A
         folder without ``leaderboard.json`` is a board with no entries yet; a missing folder is an error
         (a typo or a command run outside a checkout must not look like an empty board)."""
-        if not self.directory.is_dir():
-            raise LeaderboardError(f"leaderboard folder {self.directory} does not exist (pass --leaderboard DIR)")
+        self._check_folder()
         self.ranking_key_id, self.migrated, self.notes = None, False, []
         if not self.path.exists():
             return []
@@ -299,7 +325,8 @@ class Leaderboard:
     def check(self, key: bytes | None = None) -> list[dict]:
         """Load, then verify every entry's stored results file: present, same SHA-256, and scoring to
         the entry's figures; and its verification record (signatures too, given the key). Records made
-        with another key than ``key`` are listed in ``self.notes``, not refused."""
+        with another key than ``key`` are listed in ``self.notes``, not refused; results files that no
+        entry names in ``self.orphans`` (read under the lock, so a submit in progress is not one)."""
         entries = self.load()
         if key is not None and self.ranking_key_id not in (None, key_id(key)):
             raise LeaderboardError(
@@ -332,6 +359,13 @@ class Leaderboard:
             note = check_verification(entry, where, key)
             if note:
                 notes.append(note)
+        with self._locked():
+            named = {entry["results_file"] for entry in self.load()}
+            self.orphans = sorted(
+                path
+                for path in (self.directory / "results").glob("*.json")
+                if path.relative_to(self.directory).as_posix() not in named
+            )
         self.notes = notes
         return entries
 
@@ -344,23 +378,29 @@ class Leaderboard:
 
     def migrate(self) -> bool:
         """Rewrite the file in the current schema version; whether it needed it."""
-        entries = self.load()
-        if self.migrated:
-            self._write(entries, self.ranking_key_id)
-        return self.migrated
+        with self._locked():
+            entries = self.load()
+            if self.migrated:
+                self._write(entries, self.ranking_key_id)
+            return self.migrated
 
     def rotate_key(self, key: bytes) -> list[dict]:
         """Rank the board by ``key`` from now on: entries verified with the old key wait for
         re-verification with this one (``con-bench verify ... --leaderboard``). The entries whose
         record is made with another key."""
-        entries = self.load()
-        self._write(entries, key_id(key))
+        with self._locked():
+            entries = self.load()
+            self._write(entries, key_id(key))
         self.ranking_key_id = key_id(key)
         return [e for e in entries if e["verification"] is not None and e["verification"]["key_id"] != key_id(key)]
 
     def attach(self, record: dict, key: bytes) -> dict:
         """Store a verification record (made with ``key``) in the entry of its results file. The first
         record names the board's ranking key; a record of another key is refused (rotate first)."""
+        with self._locked():
+            return self._attach(record, key)
+
+    def _attach(self, record: dict, key: bytes) -> dict:
         entries = self.load()
         ranking = self.ranking_key_id or key_id(key)
         if key_id(key) != ranking:
@@ -389,22 +429,33 @@ class Leaderboard:
             raise LeaderboardError(f"cannot read results file {results_path}: {error}") from None
         results = load_results(results_path)
         check_results(results, str(results_path))
-        entries = self.load()
         sha = bytes_sha256(raw)
         entry = make_entry(results, sha, name, authors, url, date)
-        for other in entries:
-            if other["results_sha256"] == sha:
-                raise LeaderboardError(f"{results_path} is already on the leaderboard as {other['name']!r}")
-            if other["name"] == name and other["env_id"] == entry["env_id"]:
-                raise LeaderboardError(f"an entry named {name!r} for {entry['env_id']} already exists")
-        new = {"schema_version": SCHEMA_VERSION, "ranking_key_id": self.ranking_key_id, "entries": entries + [entry]}
-        errors = list(self._validator().iter_errors(new))
-        if errors:
-            raise LeaderboardError(_describe_schema_error(self.path, new, errors[0]))
-        stored = self.directory / entry["results_file"]
-        stored.parent.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(stored, raw)
-        self._write(new["entries"], self.ranking_key_id)
+        with self._locked():
+            entries = self.load()
+            for other in entries:
+                if other["results_sha256"] == sha:
+                    raise LeaderboardError(f"{results_path} is already on the leaderboard as {other['name']!r}")
+                if other["name"] == name and other["env_id"] == entry["env_id"]:
+                    raise LeaderboardError(f"an entry named {name!r} for {entry['env_id']} already exists")
+            new = {
+                "schema_version": SCHEMA_VERSION,
+                "ranking_key_id": self.ranking_key_id,
+                "entries": [*entries, entry],
+            }
+            errors = list(self._validator().iter_errors(new))
+            if errors:
+                raise LeaderboardError(_describe_schema_error(self.path, new, errors[0]))
+            stored = self.directory / entry["results_file"]
+            stored.parent.mkdir(parents=True, exist_ok=True)
+            orphan_before = stored.exists()
+            write_bytes_atomic(stored, raw)
+            try:
+                self._write(new["entries"], self.ranking_key_id)
+            except BaseException:  # a full disk, say: leave no orphan results file behind
+                if not orphan_before:
+                    stored.unlink(missing_ok=True)
+                raise
         return entry
 
 

@@ -60,6 +60,7 @@ from con_bench.io import (
     check_output_folder,
     claim_output_folder,
     file_sha256,
+    holding_output_folder,
     read_json,
     write_bytes_atomic,
     write_json_atomic,
@@ -393,6 +394,7 @@ def manifest_sha256(directory: str | Path) -> str:
     return file_sha256(Path(directory) / "manifest.json")
 
 
+@holding_output_folder(lambda settings, *args, **kwargs: settings.out_dir)
 def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     """Write (or complete) a dataset; returns the manifest."""
     from con_bench.progress import progress_bar

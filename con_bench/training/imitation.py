@@ -41,7 +41,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from con_bench.io import claim_output_folder, file_sha256, save_atomic, write_bytes_atomic, write_json_atomic
+from con_bench.io import (
+    claim_output_folder,
+    file_sha256,
+    holding_output_folder,
+    naming,
+    save_atomic,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from con_bench.models.encoders import EncoderConfig, encoder_for, prepare_images
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
@@ -687,7 +695,7 @@ class RunLog:
                 round(run.elapsed, 3),
             ]
             if run.rank == 0:
-                with open(self.path, "a", newline="") as f:
+                with naming(self.path), open(self.path, "a", newline="") as f:
                     csv.writer(f).writerow(row)
                 if self.writer is not None:
                     for name, value in zip(self.COLUMNS[3:7], row[3:7]):
@@ -754,6 +762,12 @@ def _every_rank(memory, epoch: int, position: int, world: int, device) -> list[d
     return [{"memory": m, "epoch": int(p[0]), "position": int(p[1])} for m, p in zip(memories, positions)]
 
 
+def _lock_folder(config: TrainConfig, *args, **kwargs) -> str | None:
+    """The folder whose lock the run holds: rank 0's; the other processes of a run share its folder."""
+    return config.out or None if os.environ.get("RANK", "0") == "0" else None
+
+
+@holding_output_folder(_lock_folder)
 def train(config: TrainConfig, resume: bool = False, show_progress: bool = True) -> dict:
     """Train; returns a summary. Writes metrics.csv, training_curve.png, latest.pt (resumable
     training state) and model.pt (the policy checkpoint agents load) under ``config.out``."""

@@ -31,6 +31,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from con_bench.io import no_space
 from con_bench.training.datasets import DatasetError, load_trajectory, manifest_sha256, read_manifest
 
 MINARI_ID_HELP = "namespace/name-vN, e.g. con-bench/maze-explorer-v0"
@@ -157,6 +158,10 @@ def export_minari(
         raise
     except ValueError as error:  # minari's own checks of the id and the data
         raise ExportError(f"cannot export {data_dir} as {dataset_id!r}: {error}") from None
+    except OSError as error:
+        if no_space(error):  # name the dataset, not the temporary files HDF5 was writing (or no file)
+            raise OSError(error.errno, error.strerror, str(final)) from error
+        raise
     finally:
         if previous is None:
             os.environ.pop("MINARI_DATASETS_PATH", None)

@@ -38,6 +38,7 @@ from con_bench.io import (
     check_output_folder,
     claim_output_folder,
     file_sha256,
+    holding_output_folder,
     read_json,
     save_atomic,
     write_bytes_atomic,
@@ -242,6 +243,7 @@ def final_timesteps(settings: RLSettings, done: int) -> int:
     return done + max(0, -(-(settings.timesteps - done) // rollout)) * rollout
 
 
+@holding_output_folder(lambda settings, *args, **kwargs: settings.out_dir)
 def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = True) -> dict:
     """Train (or continue) an RL baseline; returns a summary. Raises ValueError on bad settings."""
     settings.check()
