@@ -4,7 +4,9 @@
 
 Two figures per vector env, both medians over --repeats runs in this one process: env steps/s of
 random actions through the VecEnv interface (step_async/step_wait, auto-resets included), and PPO
-(``MultiInputPolicy``, CPU) learning timesteps/s. Ratios are native / DummyVecEnv.
+(``MultiInputPolicy``, CPU) learning timesteps/s. Ratios are native / DummyVecEnv. Both vector
+envs are in SB3's ``VecMonitor`` (episode statistics), as ``make_vec_env`` gives them, and the
+repeats alternate between the two, so a load that comes and goes touches both alike.
 """
 
 from __future__ import annotations
@@ -16,15 +18,15 @@ import time
 import gymnasium as gym
 import numpy as np
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from con_bench.training.vec_env import make_vec_env
 
 
-def dummy(n_envs: int, seed: int) -> DummyVecEnv:
+def dummy(n_envs: int, seed: int) -> VecMonitor:
     vec = DummyVecEnv([lambda: gym.make("ConMaze-v0") for _ in range(n_envs)])
     vec.seed(seed)
-    return vec
+    return VecMonitor(vec)
 
 
 def env_rate(vec, steps: int) -> float:
@@ -55,11 +57,13 @@ def main() -> None:
         "con_bench.training.vec_env (native)": lambda: make_vec_env("ConMaze-v0", args.n_envs, seed=0),
         "DummyVecEnv(gym.make)": lambda: dummy(args.n_envs, 0),
     }
-    rows = {}
-    for name, make in makers.items():
-        env_rates = [env_rate(make(), args.steps) for _ in range(args.repeats)]
-        ppo_rates = [ppo_rate(make(), args.ppo_timesteps) for _ in range(args.repeats)]
-        rows[name] = (statistics.median(env_rates), statistics.median(ppo_rates))
+    env_rates: dict[str, list[float]] = {name: [] for name in makers}
+    ppo_rates: dict[str, list[float]] = {name: [] for name in makers}
+    for _ in range(args.repeats):
+        for name, make in makers.items():
+            env_rates[name].append(env_rate(make(), args.steps))
+            ppo_rates[name].append(ppo_rate(make(), args.ppo_timesteps))
+    rows = {name: (statistics.median(env_rates[name]), statistics.median(ppo_rates[name])) for name in makers}
     base = rows["DummyVecEnv(gym.make)"]
     print(f"ConMaze-v0, {args.n_envs} envs, median of {args.repeats}")
     print(f"{'vec env':<24} {'env steps/s':>12} {'ratio':>6} {'PPO timesteps/s':>16} {'ratio':>6}")

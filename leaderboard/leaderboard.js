@@ -12,6 +12,16 @@ function el(tag, text, className) {
   return node;
 }
 
+// ``text`` into ``node`` with each word in a span that never breaks (a name may wrap between its
+// words, never inside one, "stable-baselines3" included); text nodes only, as everywhere.
+function appendWords(node, text) {
+  for (const part of String(text).split(/(\s+)/)) {
+    if (!part) continue;
+    node.appendChild(/^\s+$/.test(part) ? document.createTextNode(part) : el("span", part, "word"));
+  }
+  return node;
+}
+
 // The figures an entry is ordered by: its hidden-scene ones once verified, else its public ones.
 function rankingFigures(entry) {
   const record = entry.verification;
@@ -130,15 +140,15 @@ function buildRow(entry, position, ranked, onToggle, checked, rankingKeyId) {
   tr.appendChild(rankCell);
   const name = el("td", null, "name");
   if (/^https?:\/\//.test(entry.url)) {
-    const a = el("a", entry.name);
+    const a = appendWords(el("a"), entry.name);
     a.href = entry.url;
     a.rel = "noopener noreferrer";
     name.appendChild(a);
   } else {
-    name.textContent = entry.name;
+    appendWords(name, entry.name);
   }
   tr.appendChild(name);
-  tr.appendChild(el("td", entry.authors.join(", "), "name"));
+  tr.appendChild(appendWords(el("td", null, "name authors"), entry.authors.join(", ")));
   tr.appendChild(hiddenCell(entry, "success_rate", 3));
   tr.appendChild(hiddenCell(entry, "spl", 3));
   tr.appendChild(hiddenCell(entry, "steps_to_goal", 1));
@@ -275,7 +285,10 @@ function renderEnv(envId, entries, rankingKeyId) {
     if (group !== "ranked" && !members.length) continue;
     const className = group === "ranked" ? "ranked" : group === "privileged" ? "bounds" : group === "human" ? "humans"
       : group === "failed" ? "failed" : "awaiting";
-    section.appendChild(buildTable(members, caption, className, onToggle, selected, rankingKeyId));
+    // In a window narrower than the table, the table scrolls in its own box, not the page.
+    const box = el("div", null, "table-box");
+    box.appendChild(buildTable(members, caption, className, onToggle, selected, rankingKeyId));
+    section.appendChild(box);
   }
   section.appendChild(el("h3", "Success rate vs context length (public test scenes)"));
   section.appendChild(svg);

@@ -272,3 +272,47 @@ def test_leaderboard_serve_serves_the_page():
     finally:
         process.terminate()
         process.wait(timeout=10)
+
+
+@pytest.fixture
+def served_committed():
+    """The committed board as it is: its real (long) entry names."""
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(REPO_BOARD))
+    handler.log_message = lambda *args: None
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    yield _url(server)
+    server.shutdown()
+    server.server_close()
+
+
+# Per table box: how far its table overflows it; per name or authors cell: its text and how many
+# line boxes each of its words takes (a word broken inside itself takes two or more).
+LAYOUT = """
+return {
+  page: document.documentElement.scrollWidth - document.documentElement.clientWidth,
+  boxes: Array.from(document.querySelectorAll('.table-box')).map(b => b.scrollWidth - b.clientWidth),
+  cells: Array.from(document.querySelectorAll('td.name')).map(td => ({
+    text: td.textContent,
+    lines: Array.from(td.querySelectorAll('span.word')).map(w => w.getClientRects().length),
+  })),
+};
+"""
+
+
+@pytest.mark.slow
+@needs_browser
+def test_names_read_whole_and_the_tables_fit_a_1280_px_window(served_committed, browser):
+    entries = json.loads((REPO_BOARD / "leaderboard.json").read_text())["entries"]
+    names = {e["name"] for e in entries}
+    for width, tables_fit in ((1280, True), (900, False)):
+        browser.set_window_size(width, 1600)
+        _load(browser, served_committed)
+        layout = browser.execute_script(LAYOUT)
+        assert layout["page"] <= 0, f"{width} px: the page scrolls sideways"
+        assert all(overflow <= 0 for overflow in layout["boxes"]) == tables_fit, (width, layout["boxes"])
+        shown = {cell["text"] for cell in layout["cells"]}
+        assert names <= shown  # every name whole, as text
+        broken = [cell["text"] for cell in layout["cells"] if any(n != 1 for n in cell["lines"])]
+        assert broken == [], f"{width} px: names broken inside a word: {broken}"
+        assert any(len(cell["lines"]) > 1 for cell in layout["cells"])  # several words were checked

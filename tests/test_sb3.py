@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_checker import check_env
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from con_bench.training.vec_env import NativeVecEnv, make_vec_env
 
@@ -21,7 +21,7 @@ def dummy(n: int, seed: int) -> DummyVecEnv:
 def test_native_vec_env_equals_dummy_vec_env_step_for_step():
     n, seed = 3, 2000
     native, reference = make_vec_env("ConMaze-v0", n, seed=seed, max_steps=STREAM, task_max_steps=15), dummy(n, seed)
-    assert isinstance(native, NativeVecEnv)
+    assert isinstance(native, VecMonitor) and isinstance(native.venv, NativeVecEnv)
     a, b = native.reset(), reference.reset()
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     rng = np.random.default_rng(0)
@@ -56,7 +56,7 @@ def test_sb3_checks_the_env_and_ppo_learns_through_the_native_vec_env(tmp_path):
 
 def test_envs_without_a_native_batched_form_get_dummy_vec_env():
     vec = make_vec_env("ConRoom-v0", 1, seed=0, max_steps=5)
-    assert isinstance(vec, DummyVecEnv)
+    assert isinstance(vec, VecMonitor) and isinstance(vec.venv, DummyVecEnv)
     vec.close()
     with pytest.raises(ValueError, match="n_envs"):
         make_vec_env("ConMaze-v0", 0)

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers.vector import DictInfoToList
 
 
 @dataclass(frozen=True)
@@ -76,16 +78,10 @@ class TaskRecorder:
             self.records.append(TaskRecord(**self._task, steps=steps, success=False, timeout=False, cut_off=True))
 
 
-def per_env_infos(infos: dict, num_envs: int) -> list[dict]:
-    """A vector env's info (a dict of arrays) as one plain info dict per env."""
-    return [
-        {
-            k: (infos[k][i].item() if hasattr(infos[k][i], "item") else infos[k][i])
-            for k in infos
-            if not k.startswith("_")
-        }
-        for i in range(num_envs)
-    ]
+def plain_infos(infos: list[dict]) -> list[dict]:
+    """Per-env infos (Gymnasium's ``DictInfoToList``) with numpy scalars as Python ones, as the single
+    env returns them: agents and task records get the same values either way."""
+    return [{k: v.item() if isinstance(v, np.generic) else v for k, v in info.items()} for info in infos]
 
 
 def _one_stream(observations: dict, i: int) -> dict:
@@ -117,8 +113,9 @@ def run_streams(
     if not vector and len(seeds) != 1:
         raise ValueError(f"a single env runs one stream; got {len(seeds)} seeds")
     if vector:
+        env = DictInfoToList(env)
         observations, infos = env.reset(seed=seeds)
-        infos = per_env_infos(infos, len(seeds))
+        infos = plain_infos(infos)
         recorders = [TaskRecorder(s, _one_stream(observations, i), infos[i]) for i, s in enumerate(seeds)]
     else:
         observations, infos = env.reset(seed=seeds[0])
@@ -130,7 +127,7 @@ def run_streams(
         step += 1
         if vector:
             over = bool(terminated.any() or truncated.any())
-            infos = per_env_infos(infos, len(seeds))
+            infos = plain_infos(infos)
             ended = over or step == steps  # the last step asked for ends the records like a truncation
             for i, recorder in enumerate(recorders):
                 recorder.update(_one_stream(observations, i), infos[i], ended)

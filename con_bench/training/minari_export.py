@@ -141,7 +141,7 @@ def export_minari(
                     dataset = minari.create_dataset_from_buffers(
                         dataset_id,
                         [buffer],
-                        env=None,
+                        env=env.spec,  # what recover_environment() makes: the env and its kwargs
                         observation_space=env.observation_space,
                         action_space=env.action_space,
                         algorithm_name=f"con-bench exploring expert (labels: {manifest['label_policy']})",

@@ -27,7 +27,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from con_bench.envs.splits import SPLITS
@@ -39,12 +38,13 @@ from con_bench.io import (
     claim_output_folder,
     file_sha256,
     holding_output_folder,
+    naming,
     read_json,
     save_atomic,
     write_bytes_atomic,
     write_json_atomic,
 )
-from con_bench.training.vec_env import make_vec_env
+from con_bench.training.vec_env import TaskStatisticsCallback, make_vec_env
 
 ALGORITHMS = ("ppo", "recurrent-ppo")
 POLICY_FILE = "policy.pt"
@@ -129,14 +129,13 @@ def _algorithm(algo: str):
     return RecurrentPPO, "MultiInputLstmPolicy"
 
 
-class _Progress(BaseCallback):
-    """Progress bar, per-rollout task metrics (metrics.csv) and atomic periodic checkpoints."""
+class _Progress(TaskStatisticsCallback):
+    """Progress bar, per-rollout task metrics (metrics.csv, and SB3's logger) and atomic periodic checkpoints."""
 
     def __init__(self, out: Path, total: int, checkpoint_every: int, show: bool, settings: RLSettings):
         super().__init__()
         self.out, self.total, self.checkpoint_every, self.show = out, total, checkpoint_every, show
         self.settings = settings
-        self.tasks = self.successes = self.task_steps = 0
         self.last_checkpoint = 0
         self.started = time.perf_counter()
         rows = read_metrics(out)  # wall time counts on from the run being resumed
@@ -145,24 +144,14 @@ class _Progress(BaseCallback):
     def _on_training_start(self) -> None:
         from con_bench.progress import progress_bar
 
+        super()._on_training_start()
         self.bar = progress_bar(
             total=self.total, initial=self.model.num_timesteps, unit="step", desc="train-rl", disable=not self.show
         )
         self.last_checkpoint = self.model.num_timesteps
-        # On the step a task ends the info already describes the next task (task_step 0), so each
-        # env's task length is counted here. After a resume the first task of each env counts short.
-        self.since_task_start = np.zeros(self.model.n_envs, dtype=np.int64)
 
     def _on_step(self) -> bool:
-        self.since_task_start += 1
-        for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
-            if info.get("task_success") or info.get("task_timeout"):
-                self.tasks += 1
-                self.successes += bool(info["task_success"])
-                self.task_steps += int(self.since_task_start[i])
-                self.since_task_start[i] = 0
-            elif done:  # the stream ended mid-task: that task is cut off, not counted
-                self.since_task_start[i] = 0
+        super()._on_step()
         self.bar.update(min(self.model.num_timesteps, self.total) - self.bar.n)
         if self.model.num_timesteps - self.last_checkpoint >= self.checkpoint_every:
             save_checkpoint(self.model, self.out, self.settings)
@@ -170,22 +159,24 @@ class _Progress(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
+        tasks = self.rollout_tasks
+        successes, steps = sum(t["success"] for t in tasks), sum(t["l"] for t in tasks)
         row = {
             "timesteps": self.model.num_timesteps,
-            "tasks": self.tasks,
-            "success_rate": round(self.successes / self.tasks, 6) if self.tasks else "",
-            "mean_task_steps": round(self.task_steps / self.tasks, 3) if self.tasks else "",
+            "tasks": len(tasks),
+            "success_rate": round(successes / len(tasks), 6) if tasks else "",
+            "mean_task_steps": round(steps / len(tasks), 3) if tasks else "",
             "wall_seconds": round(self.wall_before + time.perf_counter() - self.started, 3),
         }
         path = self.out / "metrics.csv"
         new = not path.exists()
-        with open(path, "a", newline="") as f:
+        with naming(path), open(path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=METRICS_FIELDS)
             if new:
                 writer.writeheader()
             writer.writerow(row)
-        self.bar.set_postfix(sr=row["success_rate"], tasks=self.tasks)
-        self.tasks = self.successes = self.task_steps = 0
+        self.bar.set_postfix(sr=row["success_rate"], tasks=len(tasks))
+        super()._on_rollout_end()
 
     def _on_training_end(self) -> None:
         self.bar.close()

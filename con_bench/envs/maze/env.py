@@ -13,17 +13,17 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector.utils import batch_space
 
-from con_bench.envs.contract import check_render_mode, image_shape, invalid_action_error
+from con_bench.envs.contract import PrivilegedInfo, check_render_mode, image_shape, invalid_action_error
 from con_bench.envs.maze.core import ACTION_NAMES, GOAL_TEXT, ConMazeCore
 from con_bench.envs.maze.layout import NUM_LANDMARKS
 from con_bench.envs.task_stream import PUBLIC_INFO_KEYS  # noqa: F401  (re-exported)
 
 
 def _observation_space(height: int, width: int) -> spaces.Dict:
-    return spaces.Dict(
+    return spaces.Dict(  # Dict sorts its keys: observations are built in the same order
         {
-            "image": spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8),
             "goal": spaces.Discrete(NUM_LANDMARKS),
+            "image": spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8),
         }
     )
 
@@ -84,6 +84,11 @@ class ConMazeEnv(gym.Env):
     def core(self) -> ConMazeCore:
         return self._core
 
+    @property
+    def max_steps(self) -> int | None:
+        """Steps of a stream (None: unbounded); the env truncates there itself (no TimeLimit)."""
+        return self._core.streams.max_steps
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._core.load(self._all, [self.np_random])
@@ -119,12 +124,12 @@ class ConMazeEnv(gym.Env):
         return map_point(int(self._core.pose[0]), cell_pixels)
 
     def _observation(self) -> dict:
-        return {"image": self._core.images(self._all)[0], "goal": int(self._core.streams.goal[0])}
+        return {"goal": int(self._core.streams.goal[0]), "image": self._core.images(self._all)[0]}
 
     def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict:
         info = self._core.streams.info(GOAL_TEXT, success, timeout, b=0)
         if self.privileged:
-            info["privileged"] = self._core.privileged(0)
+            info["privileged"] = PrivilegedInfo(self._core.privileged(0))
         return info
 
 
@@ -158,6 +163,11 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
     @property
     def core(self) -> ConMazeCore:
         return self._core
+
+    @property
+    def max_steps(self) -> int | None:
+        """Steps of a stream (None: unbounded); the env truncates there itself (no TimeLimit)."""
+        return self._core.streams.max_steps
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         if seed is None:
@@ -218,9 +228,10 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         none = np.zeros(self.num_envs, dtype=bool)
         return self._observation(), self._info(none, none)
 
-    def render(self):
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each stream's view, a tuple of frames as Gymnasium 1.x vector envs return them."""
         if self.render_mode == "rgb_array":
-            return self._core.images(self._all)
+            return tuple(self._core.images(self._all))
         return None
 
     def render_top_down(self, b: int = 0, cell_pixels: int = 16) -> np.ndarray:
@@ -236,14 +247,14 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         return map_point(int(self._core.pose[b]), cell_pixels)
 
     def _observation(self) -> dict:
-        return {"image": self._core.images(self._all), "goal": self._core.streams.goal.copy()}
+        return {"goal": self._core.streams.goal.copy(), "image": self._core.images(self._all)}
 
     def _info(self, success: np.ndarray, timeout: np.ndarray) -> dict:
         info = self._core.streams.info(GOAL_TEXT, success, timeout)
         if self.privileged:
             info["privileged"] = np.empty(self.num_envs, dtype=object)
             for b in range(self.num_envs):
-                info["privileged"][b] = self._core.privileged(b)
+                info["privileged"][b] = PrivilegedInfo(self._core.privileged(b))
         present = np.ones(self.num_envs, dtype=bool)
         for key in list(info):
             info[f"_{key}"] = present

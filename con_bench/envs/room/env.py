@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from con_bench.envs.contract import check_render_mode, image_shape, invalid_action_error
+from con_bench.envs.contract import PrivilegedInfo, check_render_mode, image_shape, invalid_action_error
 from con_bench.envs.room.catalog import CATEGORIES, NUM_CATEGORIES
 from con_bench.envs.room.house import FAR, RENDERERS, House
 from con_bench.envs.room.layout import NUM_HEADINGS, ROOM_COUNTS, HouseLayout, generate_house
@@ -248,10 +248,15 @@ class ConRoomEnv(gym.Env):
         return self.house.lattice.state_of(self.x, self.y, self.heading)
 
     def _observation(self) -> dict:
-        obs = {"image": self._rgb.copy(), "goal": int(self.streams.goal[0])}
+        obs = {"goal": int(self.streams.goal[0]), "image": self._rgb.copy()}  # the space's (sorted) key order
         if self.depth_observation:
-            obs["depth"] = np.minimum(self.depth_image, FAR)
+            obs = {"depth": np.minimum(self.depth_image, FAR), **obs}
         return obs
+
+    @property
+    def max_steps(self) -> int | None:
+        """Steps of a stream (None: unbounded); the env truncates there itself (no TimeLimit)."""
+        return self.streams.max_steps
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -281,13 +286,15 @@ class ConRoomEnv(gym.Env):
         if self.privileged:
             lat = self.house.lattice
             cell = lat.cell_of(self.x, self.y)
-            info["privileged"] = {
-                "pose": self.state,
-                "cell": (cell // lat.columns, cell % lat.columns),
-                "heading": self.heading,
-                "position": (self.x, self.y),
-                "exact_pose": (self.x, self.y, self.heading),
-                "visible_cells": self.visible_cells(),
-                "scene": self._privileged_scene,
-            }
+            info["privileged"] = PrivilegedInfo(
+                {
+                    "pose": self.state,
+                    "cell": (cell // lat.columns, cell % lat.columns),
+                    "heading": self.heading,
+                    "position": (self.x, self.y),
+                    "exact_pose": (self.x, self.y, self.heading),
+                    "visible_cells": self.visible_cells(),
+                    "scene": self._privileged_scene,
+                }
+            )
         return info
