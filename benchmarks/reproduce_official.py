@@ -5,7 +5,9 @@ results file reproducible task for task on the platform that made it. This scrip
 agent file in ``agents/`` by its SHA-256, re-runs the entry's protocol with ``con-bench evaluate``'s
 code, and prints, per entry, how many task records are identical. Exit status 1 if any differs.
 
-    python benchmarks/reproduce_official.py [--workers 2] [--env ConMaze-v0] [--out runs/reproduce]
+    python benchmarks/reproduce_official.py [--workers 2] [--env ConMaze-v0] [--out runs/reproduce] [--isolate]
+
+With ``--isolate`` each agent file runs in its own confined process, as ``con-bench verify`` runs it.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from con_bench.envs.splits import Protocol
 from con_bench.evaluation.evaluate import DEFAULT_BATCH_SIZE, EvalSettings, evaluate
+from con_bench.evaluation.isolation import Isolation
 from con_bench.io import file_sha256
 
 REPO = Path(__file__).resolve().parent.parent
@@ -28,6 +31,7 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--env", help="only this env's entries")
     parser.add_argument("--out", default="runs/reproduce", help="run folders (resumable)")
+    parser.add_argument("--isolate", action="store_true", help="run each agent in its own confined process")
     args = parser.parse_args()
 
     board = json.loads((REPO / "leaderboard" / "leaderboard.json").read_text())
@@ -51,6 +55,7 @@ def main() -> int:
                 out_dir=Path(args.out) / entry["results_sha256"][:16],
                 workers=args.workers,
                 batch_size=stored["agent"].get("batch_size") or DEFAULT_BATCH_SIZE,
+                isolation=Isolation() if args.isolate else None,
             ),
             show_progress=False,
         )

@@ -72,6 +72,19 @@ def image_size_arg(text: str) -> int | tuple[int, int]:
     return parts[0] if len(parts) == 1 else (parts[0], parts[1])
 
 
+def isolation_arguments(command: argparse.ArgumentParser) -> None:
+    """The agent process's memory limit (evaluate --isolate, verify)."""
+    from con_bench.evaluation.isolation import DEFAULT_MEMORY_LIMIT_GIB
+
+    command.add_argument(
+        "--agent-memory-limit",
+        type=float,
+        default=DEFAULT_MEMORY_LIMIT_GIB,
+        metavar="GIB",
+        help=f"address space of an isolated agent's process, GiB (default {DEFAULT_MEMORY_LIMIT_GIB:g})",
+    )
+
+
 WORKERS_HELP = "{what} at once: local processes (default {local}); with --backend ray, the most tasks (default: no cap)"
 
 

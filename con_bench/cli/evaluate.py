@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
-from con_bench.cli.common import count, default, fail, parallel_arguments, stopped, workers
+from con_bench.cli.common import count, default, fail, isolation_arguments, parallel_arguments, stopped, workers
 from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol
 from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.forgetting import ForgetSchedule
@@ -58,6 +59,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument(
         "--forget-at-task-start", action="store_true", help="analysis: wipe the agent's memory at every task start"
     )
+    isolation_arguments(evaluate)
+    evaluate.add_argument(
+        "--isolate",
+        action="store_true",
+        help="run the agent file in a confined process of its own, as verify does (docs/leaderboard.md#threat-model)",
+    )
     evaluate.set_defaults(run=_evaluate)
 
     compare = commands.add_parser("compare", help="tabulate and plot several results.json files together")
@@ -68,6 +75,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+    from con_bench.evaluation.isolation import Isolation
 
     official = OFFICIAL.get(args.env)
     if official is None:
@@ -97,8 +105,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         backend=args.backend,
         ray_address=args.ray_address,
         forget=forget if forget.active else None,
+        isolation=None,
     )
     try:
+        if args.isolate:
+            settings = dataclasses.replace(settings, isolation=Isolation(args.agent_memory_limit))
         protocol.seeds()
         with stop_on_signals():
             results = evaluate(settings)

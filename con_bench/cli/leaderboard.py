@@ -6,13 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from con_bench.cli.common import fail, parallel_arguments, stopped, workers
+from con_bench.cli.common import fail, isolation_arguments, parallel_arguments, stopped, workers
 from con_bench.evaluation.agent_api import AgentError
 from con_bench.io import FileFormatError, read_json, write_json_atomic
 from con_bench.parallel.local import BackendError, Stopped, stop_on_signals
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
+    from con_bench.evaluation.evaluate import DEFAULT_STEP_TIME_LIMIT
     from con_bench.leaderboard.integrity import KEY_ENV_VAR
     from con_bench.leaderboard.verify import DEFAULT_RERUN_STREAMS, VerifySettings
 
@@ -51,6 +52,13 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     ver.add_argument("--public-only", action="store_true", help="no key: only the agent file and public re-run")
     ver.add_argument("--streams", type=int, default=DEFAULT_RERUN_STREAMS, help="public streams to re-run")
     parallel_arguments(ver, "streams", VerifySettings)
+    ver.add_argument(
+        "--step-time-limit",
+        type=float,
+        default=DEFAULT_STEP_TIME_LIMIT,
+        help=f"seconds per agent call before the agent fails (default {DEFAULT_STEP_TIME_LIMIT:g}; 0: none)",
+    )
+    isolation_arguments(ver)
     ver.add_argument("--out", help="verification record (default runs/verify/<results sha256>.json)")
     ver.add_argument("--leaderboard", help="also store the record in this leaderboard's entry of the results file")
     ver.set_defaults(run=_verify)
@@ -133,6 +141,7 @@ def _serve(directory: Path, port: int) -> None:
 
 def _verify(args: argparse.Namespace) -> int:
     from con_bench.evaluation.evaluate import EvaluationError
+    from con_bench.evaluation.isolation import Isolation
     from con_bench.leaderboard.board import Leaderboard, LeaderboardError
     from con_bench.leaderboard.integrity import IntegrityError, load_key
     from con_bench.leaderboard.verify import VerifySettings, verification_table, verify
@@ -151,6 +160,8 @@ def _verify(args: argparse.Namespace) -> int:
             workers(args, VerifySettings),
             args.backend,
             args.ray_address,
+            args.step_time_limit or None,
+            Isolation(args.agent_memory_limit),
         )
         with stop_on_signals():
             record = verify(settings, show_progress=True)
@@ -161,7 +172,15 @@ def _verify(args: argparse.Namespace) -> int:
             print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
     except Stopped as stop:
         return stopped("verify", stop, "nothing was written before a verdict", "to verify from the start")
-    except (IntegrityError, FileFormatError, LeaderboardError, AgentError, EvaluationError, BackendError) as error:
+    except (
+        IntegrityError,
+        FileFormatError,
+        LeaderboardError,
+        AgentError,
+        EvaluationError,
+        BackendError,
+        ValueError,
+    ) as error:
         return fail("verify", error)
     print(verification_table(record))
     print(f"verification record: {out}")

@@ -25,6 +25,7 @@ from __future__ import annotations
 import importlib.util
 import inspect
 import sys
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,12 +75,26 @@ class LoadedAgent:
     def reset(self, env_seeds: list[int]) -> None:
         """Start the streams on scenes ``env_seeds`` (one, or a batched agent's group); the agent
         gets the derived seeds, not the scenes'."""
+        self.reset_agent([agent_seed(s) for s in env_seeds])
+
+    def reset_agent(self, seeds: list[int]) -> None:
+        """Call the agent's ``reset`` with the derived ``seeds`` as its signature takes them."""
         if "seeds" in self.reset_parameters:
-            self.agent.reset(seeds=[agent_seed(s) for s in env_seeds])
+            self.agent.reset(seeds=seeds)
         elif "seed" in self.reset_parameters:
-            self.agent.reset(seed=agent_seed(env_seeds[0]))
+            self.agent.reset(seed=seeds[0])
         else:
             self.agent.reset()
+
+
+def describe_failure(error: BaseException, agent_file: Path | None) -> str:
+    """What an agent's exception says in an evaluation error: its type, message and the last line of
+    the agent file it passed through."""
+    frames = []
+    if agent_file is not None:
+        frames = [f for f in traceback.extract_tb(error.__traceback__) if Path(f.filename).resolve() == agent_file]
+    where = f" ({agent_file.name}:{frames[-1].lineno} in {frames[-1].name})" if frames else ""
+    return f"{type(error).__name__}: {error}{where}"
 
 
 def check_checkpoint_sha256(path: str | Path, sha256: str) -> None:

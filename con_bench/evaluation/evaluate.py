@@ -13,7 +13,6 @@ import signal
 import sys
 import threading
 import time
-import traceback
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -27,8 +26,16 @@ import numpy as np
 import con_bench
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import public_info
-from con_bench.evaluation.agent_api import AgentError, AgentSpec, LoadedAgent, load_agent, wrap_agent
+from con_bench.evaluation.agent_api import (
+    AgentError,
+    AgentSpec,
+    LoadedAgent,
+    describe_failure,
+    load_agent,
+    wrap_agent,
+)
 from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
+from con_bench.evaluation.isolation import AgentRaised, Isolation, load_isolated_agent
 from con_bench.evaluation.results import (
     RESULTS_FORMAT,
     RESULTS_FORMAT_VERSION,
@@ -72,6 +79,9 @@ class EvalSettings:
     ray_address: str | None = None
     # Forced forgetting (con_bench.evaluation.forgetting): an analysis of the agent's memory horizon, not an entry.
     forget: ForgetSchedule | None = None
+    # Run the agent file in a confined process of its own (con_bench.evaluation.isolation); None: in
+    # the evaluator's process. verify always isolates.
+    isolation: Isolation | None = None
 
 
 class AgentFailure(Exception):
@@ -133,9 +143,9 @@ def _failure(loaded: LoadedAgent, seeds: int | list[int], step: int, what: str) 
 def _describe(error: BaseException, loaded: LoadedAgent) -> str:
     if isinstance(error, _AgentTimeout):
         return "exceeded the per-step time limit"
-    frames = [f for f in traceback.extract_tb(error.__traceback__) if Path(f.filename).resolve() == loaded.path]
-    where = f" ({loaded.path.name}:{frames[-1].lineno} in {frames[-1].name})" if frames else ""
-    return f"{type(error).__name__}: {error}{where}"
+    if isinstance(error, AgentRaised):  # described by the agent's process, in the same words
+        return str(error)
+    return describe_failure(error, loaded.path)
 
 
 def _call_agent(loaded: LoadedAgent, seed: int | list[int], step: int, limit: float | None, call: Callable):
@@ -220,9 +230,14 @@ class AgentRunner:
         videos: dict[int, Path] | None = None,
         agent_object: Any = None,
         forget: ForgetSchedule | None = None,
+        isolation: Isolation | None = None,
     ):
         self.spec = agent_spec(env_id, protocol)
-        if agent_object is None:
+        self.isolated = isolation is not None and agent_object is None
+        if self.isolated:
+            self.loaded = load_isolated_agent(agent_path, self.spec, limit, isolation)
+            limit = None  # the agent's process keeps the time limit: it is killed when it is exceeded
+        elif agent_object is None:
             self.loaded = load_agent(agent_path, self.spec)
         else:
             kind = type(agent_object).__name__
@@ -259,6 +274,14 @@ class AgentRunner:
         if self.loaded.batched:
             env.close()
         return done
+
+    def close(self) -> None:
+        """End the agent's process, if it has one; the env of single streams."""
+        if self.isolated:
+            self.loaded.agent.close()
+        if self._env is not None:
+            self._env.close()
+            self._env = None
 
     def _videos(self, env, group: list[int]) -> dict:
         """A recorder for each stream of ``group`` that is to be filmed, by its index in the group."""
@@ -298,13 +321,13 @@ _worker: dict = {}
 
 
 def _init_worker(
-    agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter, forget=None
+    agent_path: Path, env_id: str, protocol: Protocol, limit: float | None, videos, counter, forget=None, isolation=None
 ) -> None:
     # Signals, thread counts and the parent watch are con_bench.parallel.local's (the pool's initializer).
     _worker.clear()  # a Ray worker process serves one run after another
     _worker["counter"] = counter
     try:
-        _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos, forget=forget)
+        _worker["runner"] = AgentRunner(agent_path, env_id, protocol, limit, videos, forget=forget, isolation=isolation)
     except AgentError as error:
         _worker["error"] = f"{error}{location()}"
 
@@ -363,9 +386,6 @@ def _header(
 def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     """Run (or resume) an evaluation; write journal.jsonl, results.json and plots under out_dir and
     return the results. Raises EvaluationError, after writing partial results, if the agent fails."""
-    from con_bench.evaluation.plots import plot_runs
-    from con_bench.progress import progress_bar
-
     protocol, out_dir = settings.protocol, Path(settings.out_dir)
     env_id = protocol.env_id
     if settings.backend not in BACKENDS:
@@ -396,7 +416,20 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         videos,
         settings.agent_object,
         settings.forget,
+        settings.isolation,
     )
+    try:
+        return _evaluate_with(settings, local, seeds, videos, show_progress)
+    finally:
+        local.close()
+
+
+def _evaluate_with(settings: EvalSettings, local: AgentRunner, seeds: list[int], videos: dict, show_progress: bool):
+    from con_bench.evaluation.plots import plot_runs
+    from con_bench.progress import progress_bar
+
+    protocol, out_dir = settings.protocol, Path(settings.out_dir)
+    env_id, on_ray = protocol.env_id, settings.backend == "ray"
     loaded, forget = local.loaded, local.forget
 
     journal = Journal(out_dir / "journal.jsonl")
@@ -459,6 +492,7 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
         "wall_seconds": round(time.perf_counter() - started, 3),
         "workers": settings.workers,
         "platform": platform_description(),
+        "isolation": local.loaded.agent.level if local.isolated else "in-process",
     }
     if on_ray:
         results["run"]["backend"] = "ray"
@@ -477,7 +511,10 @@ def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
     backend = make_backend(settings.backend, settings.workers, settings.ray_address, files=agent_path.parent)
     counter = backend.progress_counter()
     error = None
-    initargs = (agent_path, protocol.env_id, protocol, settings.step_time_limit, videos, counter, settings.forget)
+    initargs = (
+        *(agent_path, protocol.env_id, protocol, settings.step_time_limit, videos, counter),
+        *(settings.forget, settings.isolation),
+    )
     try:
         with backend.dispatch(_run_in_worker, jobs, _init_worker, initargs) as running:
             reported = bar.n

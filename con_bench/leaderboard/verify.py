@@ -26,12 +26,14 @@ import con_bench
 from con_bench.envs.splits import Protocol
 from con_bench.evaluation.evaluate import (
     DEFAULT_BATCH_SIZE,
+    DEFAULT_STEP_TIME_LIMIT,
     EvalSettings,
     EvaluationError,
     batch_groups,
     evaluate,
     platform_description,
 )
+from con_bench.evaluation.isolation import ISOLATION_TEXT, Isolation
 from con_bench.evaluation.results import ResultsError, load_results
 from con_bench.io import file_sha256
 from con_bench.leaderboard.integrity import (
@@ -46,7 +48,8 @@ from con_bench.leaderboard.integrity import (
 )
 
 VERIFICATION_FORMAT = "con-bench-verification"
-VERIFICATION_VERSION = 2  # 2: public_rerun.judged says whether the re-run could be judged
+# 2: public_rerun.judged says whether the re-run could be judged; 3: isolation says how the agent ran
+VERIFICATION_VERSION = 3
 DEFAULT_RERUN_STREAMS = 2
 
 
@@ -59,6 +62,10 @@ class VerifySettings:
     workers: int = 1
     backend: str = "local"  # or "ray": the re-runs as Ray tasks (con_bench.evaluation.evaluate.EvalSettings.backend)
     ray_address: str | None = None
+    # The agent always runs in a confined process of its own (con_bench.evaluation.isolation); these
+    # are its limits. A call over the time limit, or an agent over the memory limit, fails the run.
+    step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
+    isolation: Isolation = Isolation()
 
 
 def rerun_choice(results_sha256: str, seeds: list[int], k: int) -> list[int]:
@@ -88,6 +95,8 @@ def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_
                 scene_seeds=tuple(scenes),
                 backend=settings.backend,
                 ray_address=settings.ray_address,
+                step_time_limit=settings.step_time_limit,
+                isolation=settings.isolation,
             ),
             show_progress=show,
         )
@@ -137,8 +146,9 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
         "judged": same_platform,
     }
     public_rerun["pass"] = public_rerun["identical_streams"] == len(scenes) or not same_platform
+    isolation = rerun["run"]["isolation"]
     if settings.key is None:
-        return build_record(results, results_sha, public_rerun, None, None)
+        return build_record(results, results_sha, public_rerun, None, None, isolation)
     scenes = hidden_seeds(settings.key, len(seeds))
     try:
         hidden = _run(settings, protocol, scenes, batch_size, show_progress)
@@ -147,14 +157,20 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
         for i, seed in enumerate(scenes):
             message = message.replace(str(seed), f"<hidden scene {i}>")
         raise IntegrityError(f"the agent failed on the hidden scenes, so it cannot be verified: {message}") from None
-    return build_record(results, results_sha, public_rerun, hidden["summary"], settings.key)
+    return build_record(results, results_sha, public_rerun, hidden["summary"], settings.key, isolation)
 
 
 def build_record(
-    results: dict, results_sha: str, public_rerun: dict, hidden_summary: dict | None, key: bytes | None
+    results: dict,
+    results_sha: str,
+    public_rerun: dict,
+    hidden_summary: dict | None,
+    key: bytes | None,
+    isolation: str | None = None,
 ) -> dict:
     """The verification record of a results file, from its public re-run and (with the key) the
-    scorer's summary of the hidden scenes; signed with the key."""
+    scorer's summary of the hidden scenes; signed with the key. ``isolation``: how the agent ran
+    (``Isolation`` levels; None for a record made before verify isolated agents)."""
     metrics = ("success_rate", "steps_to_goal", "spl")
     record = {
         "format": VERIFICATION_FORMAT,
@@ -173,6 +189,8 @@ def build_record(
         "verdict": "unverified",
         "signature": None,
     }
+    if isolation is not None:
+        record["isolation"] = isolation
     if hidden_summary is None or key is None:
         return record
     record["hidden"] = {
@@ -217,5 +235,8 @@ def verification_table(record: dict) -> str:
                 else f"{label}: no figure: FAIL"
             )
         lines.append(f"rule: {record['rule']['text']}")
+    isolation = record.get("isolation")
+    if isolation is not None:
+        lines.append(f"agent isolation: {isolation} ({ISOLATION_TEXT.get(isolation.split('+')[0], '')})")
     lines.append(f"verdict: {record['verdict']}")
     return "\n".join(lines)

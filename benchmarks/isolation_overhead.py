@@ -1,0 +1,67 @@
+"""The cost of running the agent in its own confined process: wall time of the same evaluation with
+the agent in the evaluator's process and isolated (``con-bench evaluate --isolate``, as verify runs it).
+
+    python benchmarks/isolation_overhead.py [--env ConMaze-v0] [--agent agents/statelinformer.py]
+        [--n-envs 16] [--steps 5000] [--workers 2] [--repeats 3]
+
+The defaults are the official ConMaze protocol of the bundled StateLinFormer. The two modes alternate,
+repeat after repeat, in this one process; the figures are medians, and the ratio is isolated / in-process.
+Task records must be identical in both modes (exit status 1 otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from con_bench.envs.splits import official_protocol
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.isolation import Isolation, available_level
+
+
+def run(agent: Path, protocol, workers: int, isolation: Isolation | None) -> tuple[float, list]:
+    with tempfile.TemporaryDirectory() as out:
+        started = time.perf_counter()
+        results = evaluate(
+            EvalSettings(agent_path=agent, protocol=protocol, out_dir=Path(out), workers=workers, isolation=isolation),
+            show_progress=False,
+        )
+        return time.perf_counter() - started, results["tasks"]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="ConMaze-v0")
+    parser.add_argument("--agent", default="agents/statelinformer.py")
+    parser.add_argument("--n-envs", type=int, help="streams (default: the official protocol's)")
+    parser.add_argument("--steps", type=int, help="steps per stream (default: the official protocol's)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    official = official_protocol(args.env)
+    protocol = type(official)(
+        args.env, "test", args.n_envs or official.n_envs, args.steps or official.steps, official.task_max_steps, 0
+    )
+    seconds: dict[str, list[float]] = {"in-process": [], "isolated": []}
+    records = {}
+    for _ in range(args.repeats):
+        for mode, isolation in (("in-process", None), ("isolated", Isolation())):
+            wall, records[mode] = run(Path(args.agent), protocol, args.workers, isolation)
+            seconds[mode].append(wall)
+    base, isolated = statistics.median(seconds["in-process"]), statistics.median(seconds["isolated"])
+    print(f"{args.env} {args.agent}: {protocol.n_envs} streams x {protocol.steps} steps, {args.workers} workers")
+    print(f"isolation here: {available_level()}")
+    print(f"{'mode':<12} {'median s':>9}  runs")
+    for mode, walls in seconds.items():
+        print(f"{mode:<12} {statistics.median(walls):>9.1f}  {', '.join(f'{w:.1f}' for w in walls)}")
+    same = records["in-process"] == records["isolated"]
+    print(f"isolated / in-process: {isolated / base:.2f}x; task records identical: {same}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
