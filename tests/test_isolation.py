@@ -229,12 +229,14 @@ def test_an_agent_that_allocates_without_bound_is_stopped_with_a_clear_message(t
     assert "MemoryError" in err or "the agent process died" in err
 
 
-@pytest.mark.parametrize("agent", ["random_agent.py", "oracle.py"])
+@pytest.mark.parametrize("agent", ["random_agent.py", "oracle.py", "statelinformer.py"])
 def test_isolated_task_records_equal_in_process_ones(tmp_path, agent):
     path = ROOT / "agents" / agent
     in_process = evaluate_quietly(path, PROTOCOL, tmp_path / "in")
     isolated = evaluate_quietly(path, PROTOCOL, tmp_path / "iso", isolation=ISOLATED)
     assert isolated["tasks"] == in_process["tasks"] and isolated["agent"] == in_process["agent"]
+    if agent == "statelinformer.py":  # torch is loaded by the agent's process: the platform names it
+        assert "torch" in isolated["run"]["platform"] and isolated["run"]["platform"] == in_process["run"]["platform"]
 
 
 def test_bad_isolation_settings_get_a_clear_error(tmp_path, capsys):

@@ -103,6 +103,8 @@ def serve(requests: Connection, answers: Connection) -> None:
                     "privileged": loaded.privileged,
                     "batched": loaded.batched,
                     "forget": callable(getattr(agent, "forget", None)),
+                    # For the run's platform (a re-run must match it): the agent loads torch, if it does.
+                    "torch": getattr(sys.modules.get("torch"), "__version__", None),
                 }
             elif op == "scenes":
                 scenes.update(args[0])

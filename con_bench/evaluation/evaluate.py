@@ -491,7 +491,7 @@ def _evaluate_with(settings: EvalSettings, local: AgentRunner, seeds: list[int],
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "wall_seconds": round(time.perf_counter() - started, 3),
         "workers": settings.workers,
-        "platform": platform_description(),
+        "platform": platform_description(local.loaded.agent.torch_version if local.isolated else IN_THIS_PROCESS),
         "isolation": local.loaded.agent.level if local.isolated else "in-process",
     }
     if on_ray:
@@ -531,12 +531,19 @@ def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
     return error
 
 
-def platform_description() -> str:
-    """What a task-for-task re-run must match: the machine and the numeric libraries."""
+IN_THIS_PROCESS = "in this process"
+
+
+def platform_description(agent_torch: str | None = IN_THIS_PROCESS) -> str:
+    """What a task-for-task re-run must match: the machine and the numeric libraries. ``agent_torch``:
+    the torch version the agent's own process loaded (None: none), for an isolated agent; by default
+    torch counts if this process loaded it (an agent run here)."""
     libraries = [f"python {platform.python_version()}", f"numpy {np.__version__}"]
-    torch = sys.modules.get("torch")  # only when the agent loaded it
-    if torch is not None:
-        libraries.append(f"torch {torch.__version__}")
+    if agent_torch == IN_THIS_PROCESS:
+        torch = sys.modules.get("torch")
+        agent_torch = None if torch is None else torch.__version__
+    if agent_torch is not None:
+        libraries.append(f"torch {agent_torch}")
     return f"{platform.system()}-{platform.machine()}; " + ", ".join(libraries)
 
 

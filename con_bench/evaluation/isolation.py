@@ -309,6 +309,7 @@ class IsolatedAgent:
         interface = process.interface
         self.name, self.privileged = interface["name"], interface["privileged"]
         self.level = process.level
+        self.torch_version = interface["torch"]
         if interface["batched"]:
             self.act_batch = self._act_batch
         if interface["forget"]:

@@ -31,7 +31,6 @@ from con_bench.evaluation.evaluate import (
     EvaluationError,
     batch_groups,
     evaluate,
-    platform_description,
 )
 from con_bench.evaluation.isolation import ISOLATION_TEXT, Isolation
 from con_bench.evaluation.results import ResultsError, load_results
@@ -133,14 +132,14 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
     submitted = {s: [t for t in results["tasks"] if t["env_seed"] == s] for s in scenes}
     again = {s: [t for t in rerun["tasks"] if t["env_seed"] == s] for s in scenes}
     identical_tasks = sum(a == b for s in scenes for a, b in zip(submitted[s], again[s]))
-    same_platform = results.get("run", {}).get("platform") == platform_description()
+    same_platform = results.get("run", {}).get("platform") == rerun["run"]["platform"]
     public_rerun = {
         "chosen_streams": chosen,
         "streams": len(scenes),
         "identical_streams": sum(submitted[s] == again[s] for s in scenes),
         "tasks": sum(len(submitted[s]) for s in scenes),
         "identical_tasks": identical_tasks,
-        "platform": platform_description(),
+        "platform": rerun["run"]["platform"],
         "submitted_platform": results.get("run", {}).get("platform"),
         # Floating-point libraries differ across platforms, so only a same-platform re-run is judged.
         "judged": same_platform,
