@@ -14,6 +14,7 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import SPLITS, Protocol
+from con_bench.evaluation.isolation import Isolation
 from con_bench.evaluation.seeding import agent_seed
 from con_bench.leaderboard.board import Leaderboard, LeaderboardError, standing
 from con_bench.leaderboard.integrity import (
@@ -71,6 +72,7 @@ class Cheat:
 SEED_TWIN = (
     CHEAT_COMMON
     + """
+from con_bench.evaluation.isolation import Isolation
 from con_bench.evaluation.seeding import agent_seed
 
 class SeedTwin(Cheat):
@@ -424,7 +426,10 @@ def test_an_agent_failing_on_hidden_scenes_is_not_verified_and_their_seeds_stay_
 
 
 def test_a_re_run_on_another_platform_is_counted_not_judged(tmp_path):
-    results_path = run(AGENTS / "random_agent.py", tmp_path / "run")
+    # Made isolated, as verify re-runs it: in this test process torch is loaded by other tests, and an
+    # in-process run names every numeric library its process holds in its platform.
+    evaluate_quietly(AGENTS / "random_agent.py", PROTOCOL, tmp_path / "run", isolation=Isolation())
+    results_path = tmp_path / "run" / "results.json"
     results = json.loads(results_path.read_text())
     results["run"]["platform"] = "another OS; other libraries"
     results["tasks"][0]["steps"] += 1  # as if the other platform's floating point had changed a step
