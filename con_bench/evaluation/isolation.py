@@ -70,10 +70,9 @@ class AgentRaised(Exception):
 
 @dataclass(frozen=True)
 class Isolation:
-    """How an agent process is confined: ``level`` as the verification record states it."""
+    """The limits of an agent's process; how it is confined is what the platform offers (``available_level``)."""
 
     memory_limit_gib: float = DEFAULT_MEMORY_LIMIT_GIB
-    use_bubblewrap: bool = True  # when bwrap is on PATH and works
 
     def __post_init__(self):
         if not self.memory_limit_gib > 0:
@@ -102,10 +101,10 @@ def _runs(command: list[str], **popen) -> bool:
 _NOBODY = {"user": NOBODY, "group": NOBODY, "extra_groups": []}
 
 
-def _plan(agent_folder: Path, use_bubblewrap: bool) -> tuple[list[str], dict, str]:
+def _plan(agent_folder: Path) -> tuple[list[str], dict, str]:
     """The command prefix that confines the child, the Popen user arguments, and the level reached."""
     python = [sys.executable, "-I", "-m", "con_bench.evaluation.agent_host"]
-    bwrap = shutil.which("bwrap") if use_bubblewrap else None
+    bwrap = shutil.which("bwrap")  # used wherever it works: no setting turns it off
     if bwrap is not None:
         sandbox = [bwrap, "--unshare-all", "--die-with-parent", "--new-session", "--proc", "/proc", "--dev", "/dev"]
         sandbox += ["--tmpfs", "/tmp"]
@@ -121,9 +120,9 @@ def _plan(agent_folder: Path, use_bubblewrap: bool) -> tuple[list[str], dict, st
     return python, {}, "process"
 
 
-def available_level(use_bubblewrap: bool = True, agent_folder: Path | None = None) -> str:
+def available_level(agent_folder: Path | None = None) -> str:
     """The isolation an agent in ``agent_folder`` would get here (see the module's text)."""
-    return _plan(agent_folder or Path.cwd(), use_bubblewrap)[2]
+    return _plan(agent_folder or Path.cwd())[2]
 
 
 def _read_only_paths(agent_folder: Path) -> list[str]:
@@ -205,7 +204,7 @@ class AgentProcess:
         # A writable home and numba cache (the sandbox's /tmp is its own): a privileged agent's scenes
         # import the env modules, whose kernels numba caches.
         environment |= {"HOME": "/tmp", "NUMBA_CACHE_DIR": "/tmp/con-bench-agent-numba"}
-        command, user, self.level = _plan(path.parent, isolation.use_bubblewrap)
+        command, user, self.level = _plan(path.parent)
         self.frames = SharedFrames()
         try:
             self.process = subprocess.Popen(
