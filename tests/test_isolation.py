@@ -211,22 +211,20 @@ def make_agent(spec):
 """
 
 
-def test_an_agent_that_hangs_is_stopped_at_the_time_limit_with_a_clear_message(tmp_path, capsys):
-    agent = write_agent(tmp_path, "hanger", HANGER)
-    args = evaluate_args(agent, tmp_path / "out", "--isolate", "--step-time-limit", "1")
-    assert main(args) == 1
+@pytest.mark.parametrize(
+    "source, limit, failed_at, because",
+    [
+        (HANGER, ("--step-time-limit", "1"), "stream step 5", ("exceeded the per-step time limit of 1 s",)),
+        (HOARDER, ("--agent-memory-limit", "2"), "stream step", ("MemoryError", "the agent process died")),
+    ],
+    ids=["hangs", "allocates without bound"],
+)
+def test_an_agent_over_its_limits_is_stopped_with_a_clear_message(tmp_path, capsys, source, limit, failed_at, because):
+    agent = write_agent(tmp_path, "greedy", source)
+    assert main(evaluate_args(agent, tmp_path / "out", "--isolate", *limit)) == 1
     err = capsys.readouterr().err
-    assert f"agent {agent} failed on env seed 2000000 at stream step 5" in err
-    assert "exceeded the per-step time limit of 1 s" in err
-
-
-def test_an_agent_that_allocates_without_bound_is_stopped_with_a_clear_message(tmp_path, capsys):
-    agent = write_agent(tmp_path, "hoarder", HOARDER)
-    args = evaluate_args(agent, tmp_path / "out", "--isolate", "--agent-memory-limit", "2")
-    assert main(args) == 1
-    err = capsys.readouterr().err
-    assert f"agent {agent} failed on env seed 2000000 at stream step" in err
-    assert "MemoryError" in err or "the agent process died" in err
+    assert f"agent {agent} failed on env seed 2000000 at {failed_at}" in err
+    assert any(reason in err for reason in because), err
 
 
 @pytest.mark.parametrize("agent", ["random_agent.py", "oracle.py", "statelinformer.py"])

@@ -136,13 +136,18 @@ def check_checkpoint_fits(
         )
 
 
-def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
+def agent_file(path: str | Path) -> tuple[Path, str]:
+    """An agent file's resolved path and SHA-256; a missing or non-Python file is refused."""
     path = Path(path).resolve()
     if not path.is_file():
         raise AgentError(f"agent file {path} does not exist")
     if path.suffix != ".py":
         raise AgentError(f"agent file {path} is not a Python file (.py)")
-    digest = file_sha256(path)
+    return path, file_sha256(path)
+
+
+def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
+    path, digest = agent_file(path)
     module_name = f"con_bench_agent_{digest[:16]}"
     try:
         module_spec = importlib.util.spec_from_file_location(module_name, path)

@@ -69,12 +69,12 @@ class SharedFrames:
             if not (isinstance(value, tuple) and len(value) == 4 and value[0] == SHARED_ARRAY):
                 continue
             _, offset, shape, dtype = value
-            size = os.fstat(self.fd).st_size
-            if size != self.size:  # the evaluator grew the file
+            count = int(np.prod(shape))
+            if offset + count * np.dtype(dtype).itemsize > self.size:  # the evaluator grew the file
                 if self.view is not None:
                     self.view.close()
-                self.view, self.size = mmap.mmap(self.fd, size, prot=mmap.PROT_READ), size
-            count = int(np.prod(shape))
+                self.size = os.fstat(self.fd).st_size
+                self.view = mmap.mmap(self.fd, self.size, prot=mmap.PROT_READ)
             out[key] = np.frombuffer(self.view, dtype=np.dtype(dtype), count=count, offset=offset).reshape(shape).copy()
         return out
 

@@ -8,7 +8,7 @@ this process's memory) that receives the spec, then per call the public observat
 answers with actions. Nothing else crosses: requests go down a pipe as pickles, answers come back as
 JSON (an answer is never unpickled here, since unpickling could run the agent's code).
 
-What the child is denied depends on the platform, and ``Isolation.level`` says which held:
+What the child is denied depends on the platform, and ``available_level`` says which holds:
 
 - ``process`` (always): this process's memory; the key (never in the child's arguments, environment
   or working directory); an address-space limit (``RLIMIT_AS``); a wall-time limit per call (the
@@ -22,6 +22,7 @@ What the child is denied depends on the platform, and ``Isolation.level`` says w
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import pickle
 import shutil
@@ -35,8 +36,7 @@ from pathlib import Path
 import numpy as np
 
 import con_bench
-from con_bench.evaluation.agent_api import AgentError, AgentSpec, LoadedAgent, wrap_agent
-from con_bench.io import file_sha256
+from con_bench.evaluation.agent_api import AgentError, AgentSpec, LoadedAgent, agent_file, wrap_agent
 
 DEFAULT_MEMORY_LIMIT_GIB = 16.0  # address space; torch alone maps a few GiB it never touches
 LOAD_TIME_LIMIT = 300.0  # seconds for the agent file to import and make_agent to return
@@ -138,17 +138,14 @@ def _read_only_paths(agent_folder: Path) -> list[str]:
 
 class SharedFrames:
     """The observations' large arrays (the frames) go through a shared memory file rather than the
-    pipe: measured on a 2-core machine, a round trip of four ConRoom frames (1 MB) took 3.6 ms through
-    the pipe (pickled) and a fraction of that through shared memory. The agent's process copies them
+    pipe: a round trip of four ConRoom frames (1 MB) takes about 7 ms pickled through the pipe and
+    0.5 ms this way (``benchmarks/isolation_overhead.py``). The agent's process copies them
     out before the agent sees them, so an agent that keeps a frame keeps its own copy. Linux only
     (``memfd_create``); elsewhere the frames go down the pipe."""
 
     MIN_BYTES = 4096  # smaller arrays (the goal ids) ride in the request itself
 
     def __init__(self):
-        import mmap
-
-        self._mmap_module = mmap
         self.fd = os.memfd_create("con-bench-frames") if hasattr(os, "memfd_create") else None
         self.size, self.view = 0, None
 
@@ -163,7 +160,7 @@ class SharedFrames:
                 self.view.close()
             self.size = max(needed, 2 * self.size)
             os.ftruncate(self.fd, self.size)
-            self.view = self._mmap_module.mmap(self.fd, self.size)
+            self.view = mmap.mmap(self.fd, self.size)
         packed, offset = dict(observations), 0
         for key, array in large.items():
             array = np.ascontiguousarray(array)
@@ -197,7 +194,7 @@ class AgentProcess:
     """One agent file loaded in its own process, and the requests this process makes of it."""
 
     def __init__(self, path: Path, spec: AgentSpec, time_limit: float | None, isolation: Isolation):
-        self.path, self.time_limit, self.isolation = path, time_limit, isolation
+        self.time_limit = time_limit
         requests_read, requests_write = os.pipe()
         answers_read, answers_write = os.pipe()
         environment = {k: os.environ[k] for k in PASSED_ENVIRONMENT if k in os.environ}
@@ -361,11 +358,6 @@ def load_isolated_agent(
     path: str | Path, spec: AgentSpec, time_limit: float | None, isolation: Isolation
 ) -> LoadedAgent:
     """``load_agent``'s result, with the agent file loaded and run in its own process."""
-    path = Path(path).resolve()
-    if not path.is_file():
-        raise AgentError(f"agent file {path} does not exist")
-    if path.suffix != ".py":
-        raise AgentError(f"agent file {path} is not a Python file (.py)")
-    digest = file_sha256(path)  # read here, before the agent's process could touch the file
+    path, digest = agent_file(path)  # hashed here, before the agent's process could touch the file
     agent = IsolatedAgent(AgentProcess(path, spec, time_limit, isolation))
     return wrap_agent(agent, path, digest, f"agent file {path}: the object make_agent returned", path.stem)
