@@ -65,6 +65,7 @@ function standing(entry, rankingKeyId) {
 
 function figureCell(m, digits) {
   const td = el("td", !m || m.value === null ? "—" : m.value.toFixed(digits), "num");
+  // the figure is the cell's first child (a text node), its CI a div after it
   td.dataset.sort = !m || m.value === null ? "" : String(m.value);
   if (m && m.ci) td.appendChild(el("div", `[${m.ci[0].toFixed(digits)}, ${m.ci[1].toFixed(digits)}]`, "ci"));
   return td;
@@ -80,6 +81,35 @@ function hiddenCell(entry, metric, digits) {
   const record = entry.verification;
   const td = figureCell(record && record.hidden ? record.hidden[metric] : null, digits);
   td.classList.add("hidden");
+  return td;
+}
+
+// The memory dividend (con-bench verify): steps to goal with the agent's memory wiped at every task
+// start over steps with it kept, on the same hidden scenes, with a paired 95% CI.
+function memoryCell(entry) {
+  const record = entry.verification;
+  if (!record || !record.hidden) {
+    const td = el("td", "", "num");
+    td.dataset.sort = "";
+    return td;
+  }
+  const memory = record.memory;
+  if (!memory || !memory.measured) {
+    const td = el("td", "—", "num unverified");
+    td.dataset.sort = "";
+    td.appendChild(el("div", memory ? "not measured" : "old record", "ci note"));
+    td.title = memory ? memory.reason : "verified before con-bench measured the memory dividend";
+    return td;
+  }
+  const ratio = memory.paired.steps_to_goal.ratio;
+  const td = figureCell(ratio, 2);
+  td.firstChild.textContent = ratio.value === null ? "—" : `×${ratio.value.toFixed(2)}`;
+  td.classList.add("hidden");
+  const p = memory.paired;
+  const signed = (m, digits) => (m.value === null ? "—" : `${m.value >= 0 ? "+" : ""}${m.value.toFixed(digits)}`);
+  td.title = `memory wiped at every task start (by ${memory.wipe}()), paired over ${p.environments} hidden scenes: ` +
+    `steps ${p.steps_to_goal.reference} → ${p.steps_to_goal.other}; SR ${signed(p.success_rate.difference, 3)}, ` +
+    `SPL ${signed(p.spl.difference, 3)}, goals per 1000 steps ${signed(p.goals_per_1000_steps.difference, 2)} when wiped`;
   return td;
 }
 
@@ -116,13 +146,13 @@ const COLUMNS = [
   { title: "Hidden SR", key: "hidden_success_rate", numeric: true },
   { title: "Hidden SPL", key: "hidden_spl", numeric: true },
   { title: "Hidden steps", key: "hidden_steps_to_goal", numeric: true },
+  { title: "Hidden goals / 1000 steps", key: "hidden_goals_per_1000_steps", numeric: true },
+  { title: "Memory: steps × when wiped", key: "memory", numeric: true },
   { title: "Public SR", key: "success_rate", numeric: true },
   { title: "Public steps", key: "steps_to_goal", numeric: true },
   { title: "Public SPL", key: "spl", numeric: true },
   { title: "Verification", key: "verification" },
-  { title: "Tasks", key: "tasks", numeric: true },
   { title: "Date", key: "date" },
-  { title: "con-bench", key: "version" },
 ];
 
 function buildRow(entry, position, ranked, onToggle, checked, rankingKeyId) {
@@ -152,15 +182,19 @@ function buildRow(entry, position, ranked, onToggle, checked, rankingKeyId) {
   tr.appendChild(hiddenCell(entry, "success_rate", 3));
   tr.appendChild(hiddenCell(entry, "spl", 3));
   tr.appendChild(hiddenCell(entry, "steps_to_goal", 1));
-  tr.appendChild(publicCell(entry, "success_rate", 3));
+  tr.appendChild(hiddenCell(entry, "goals_per_1000_steps", 2));
+  tr.appendChild(memoryCell(entry));
+  const publicSR = publicCell(entry, "success_rate", 3);
+  publicSR.title = `${entry.summary.tasks} tasks finished on the public test scenes (${entry.summary.cut_off_tasks} cut off)`;
+  tr.appendChild(publicSR);
   tr.appendChild(publicCell(entry, "steps_to_goal", 1));
   tr.appendChild(publicCell(entry, "spl", 3));
   tr.appendChild(verificationCell(entry, rankingKeyId));
-  const tasks = el("td", entry.summary.tasks, "num");
-  tasks.dataset.sort = String(entry.summary.tasks);
-  tr.appendChild(tasks);
-  tr.appendChild(el("td", entry.date));
-  tr.appendChild(el("td", entry.con_bench_version));
+  const date = el("td", entry.date);
+  date.appendChild(el("div", `v${entry.con_bench_version}`, "ci"));
+  date.title = `made with con-bench ${entry.con_bench_version}`;
+  date.dataset.sort = entry.date;
+  tr.appendChild(date);
   return tr;
 }
 

@@ -65,7 +65,7 @@ def test_a_batched_agent_is_told_to_forget_every_n_steps_before_it_acts():
     results = con_bench.evaluate_agent(spy, "ConMaze-v0", n_envs=2, steps=130, forget_every=50)
     # Both streams are due at once; the steps are those of the observation the agent acts on next.
     assert spy.forgotten == [([0, 1], [50, 50]), ([0, 1], [100, 100])]
-    assert results["agent"]["forget"] == {"every": 50, "at_task_start": False}
+    assert results["agent"]["forget"] == {"every": 50, "at_task_start": False, "wiped_by": "forget"}
     assert results["official_protocol"] is False
 
 

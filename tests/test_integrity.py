@@ -308,7 +308,7 @@ def test_a_version_1_leaderboard_is_read_and_migrated(board, capsys):
     entries = board.load()
     assert board.migrated and entries[0]["verification"] is None
     assert main(["leaderboard", "--migrate", "--check", "--leaderboard", str(board.directory)]) == 0
-    assert json.loads(board.path.read_text())["schema_version"] == 3
+    assert json.loads(board.path.read_text())["schema_version"] == 4
     assert json.loads(board.path.read_text())["ranking_key_id"] is None
     out = capsys.readouterr().out
     assert "awaiting verification (not ranked)" in out and "unverified" in out
@@ -397,9 +397,9 @@ def test_a_public_only_record_cannot_be_attached(board):
         board.attach(build_record(results, entry["results_sha256"], rerun, None, None), KEY)
 
 
-def test_the_committed_leaderboard_is_schema_3():
+def test_the_committed_leaderboard_is_schema_4():
     data = json.loads((REPO_BOARD / "leaderboard.json").read_text())
-    assert data["schema_version"] == 3
+    assert data["schema_version"] == 4
     assert all("verification" in e for e in data["entries"])
 
 

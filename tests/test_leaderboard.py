@@ -55,7 +55,7 @@ def test_the_committed_leaderboard_checks_out(capsys):
 
 def test_every_committed_entry_is_verified_with_the_ranking_key():
     data = json.loads((REPO_BOARD / "leaderboard.json").read_text())
-    assert data["schema_version"] == 3 and data["ranking_key_id"]
+    assert data["schema_version"] == 4 and data["ranking_key_id"]
     for entry in data["entries"]:
         record = entry["verification"]
         assert record is not None and record["verdict"] == "verified", entry["name"]

@@ -48,8 +48,26 @@ def _entries() -> list[dict]:
 KEY, OTHER_KEY = b"k" * 16, b"o" * 16
 
 
-def _verify(entry: dict, hidden_sr: float, key: bytes = KEY, platform: str = "p") -> None:
-    """Attach a signed record with hidden SR ``hidden_sr`` (other hidden figures as the public ones)."""
+def _memory(hidden: dict, steps_ratio: float) -> dict:
+    """A measured memory dividend whose wiped run takes ``steps_ratio`` times the hidden steps."""
+    wiped = {m: copy.deepcopy(hidden[m]) for m in ("success_rate", "steps_to_goal", "spl", "goals_per_1000_steps")}
+    wiped["steps_to_goal"]["value"] = round(hidden["steps_to_goal"]["value"] * steps_ratio, 6)
+    paired = {"environments": hidden["environments"]}
+    for m, figure in wiped.items():
+        ratio = round(figure["value"] / hidden[m]["value"], 6) if hidden[m]["value"] else None
+        paired[m] = {
+            "reference": hidden[m]["value"],
+            "other": figure["value"],
+            "difference": {"value": round(figure["value"] - hidden[m]["value"], 6), "ci": [-1.0, 1.0]},
+            "ratio": {"value": ratio, "ci": None if ratio is None else [ratio - 0.2, ratio + 0.2]},
+        }
+    wiped.update(environments=hidden["environments"], tasks=hidden["tasks"])
+    return {"measured": True, "wipe": "forget", "wiped": wiped, "paired": paired}
+
+
+def _verify(entry: dict, hidden_sr: float, key: bytes = KEY, platform: str = "p", memory=None) -> None:
+    """Attach a signed record with hidden SR ``hidden_sr`` (other hidden figures as the public ones);
+    ``memory``: a steps ratio for a measured memory dividend, a reason for one not measured."""
     from con_bench.leaderboard.verify import build_record
 
     rerun = {
@@ -66,7 +84,12 @@ def _verify(entry: dict, hidden_sr: float, key: bytes = KEY, platform: str = "p"
     hidden = copy.deepcopy(entry["summary"])
     hidden["success_rate"] = {"value": hidden_sr, "ci": [hidden_sr - 0.05, hidden_sr + 0.05]}
     results = {"agent": {"sha256": entry["agent_sha256"]}, "env": {"id": entry["env_id"]}, "summary": entry["summary"]}
-    entry["verification"] = build_record(results, entry["results_sha256"], rerun, hidden, key)
+    dividend = None
+    if isinstance(memory, float):
+        dividend = _memory(hidden, memory)
+    elif isinstance(memory, str):
+        dividend = {"measured": False, "reason": memory}
+    entry["verification"] = build_record(results, entry["results_sha256"], rerun, hidden, key, memory=dividend)
 
 
 def _ranked_entries() -> list[dict]:
@@ -88,13 +111,13 @@ def _mixed_entries() -> list[dict]:
     return entries
 
 
-def _serve_entries(tmp_path, entries, schema_version=3):
+def _serve_entries(tmp_path, entries, schema_version=4):
     from con_bench.leaderboard.integrity import key_id
 
     for name in ("index.html", "leaderboard.js", "schema.json"):
         shutil.copy(REPO_BOARD / name, tmp_path / name)
     data = {"schema_version": schema_version, "entries": entries}
-    if schema_version == 3:
+    if schema_version >= 3:
         data["ranking_key_id"] = key_id(KEY)
     (tmp_path / "leaderboard.json").write_text(json.dumps(data))
     assert len(Leaderboard(tmp_path).load()) == len(entries)  # the fixture itself follows the schema
@@ -109,7 +132,7 @@ def _url(server) -> str:
     return f"http://127.0.0.1:{server.server_address[1]}/index.html"
 
 
-def _serving(tmp_path, entries, schema_version=3):
+def _serving(tmp_path, entries, schema_version=4):
     server = _serve_entries(tmp_path, entries, schema_version)
     yield _url(server)
     server.shutdown()
@@ -124,6 +147,17 @@ def served(tmp_path):
 @pytest.fixture
 def served_mixed(tmp_path):
     yield from _serving(tmp_path, _mixed_entries())
+
+
+@pytest.fixture
+def served_memory(tmp_path):
+    """alpha's memory dividend measured (steps x1.3 when wiped), gamma's not measured, the XSS name's
+    record made before the dividend was measured."""
+    entries = _entries()
+    _verify(entries[0], 0.52, memory=1.3)
+    _verify(entries[1], 0.53)
+    _verify(entries[2], 0.55, memory="agent has act_batch but no forget(streams) method")
+    yield from _serving(tmp_path, entries)
 
 
 @pytest.fixture
@@ -232,6 +266,25 @@ def test_page_lists_unverified_other_key_and_failed_entries_apart(served_mixed, 
     assert _column(browser, "failed", "Verification") == [["✗ failed"]]
     assert _column(browser, "bounds", "Verification") == [["unverified"]]
     assert browser.find_element(By.CSS_SELECTOR, "table.failed tbody td.rank").text == "–"
+
+
+@pytest.mark.slow
+@needs_browser
+def test_page_shows_the_memory_dividend_and_the_goal_rate(served_memory, browser):
+    from selenium.webdriver.common.by import By
+
+    _load(browser, served_memory)
+    assert _names(browser, "ranked") == ["gamma", XSS_NAME, "alpha"]  # the dividend does not change the order
+    memory = _column(browser, "ranked", "Memory: steps × when wiped")
+    assert memory == [["—", "not measured"], ["—", "old record"], ["×1.30", "[1.10, 1.50]"]]
+    cells = browser.find_elements(By.CSS_SELECTOR, "table.ranked tbody tr td.num.hidden")
+    titles = [c.get_attribute("title") for c in cells if c.get_attribute("title")]
+    assert any(t.startswith("memory wiped at every task start (by forget())") for t in titles)
+    gammas = browser.find_elements(By.CSS_SELECTOR, "table.ranked tbody tr[data-name='gamma'] td")
+    assert any(c.get_attribute("title") == "agent has act_batch but no forget(streams) method" for c in gammas)
+    goals = _column(browser, "ranked", "Hidden goals / 1000 steps")
+    expected = json.loads((REPO_BOARD / "leaderboard.json").read_text())["entries"][0]["summary"]
+    assert goals[0][0] == f"{expected['goals_per_1000_steps']['value']:.2f}"
 
 
 @pytest.mark.slow

@@ -130,7 +130,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _compare(args: argparse.Namespace) -> int:
     from con_bench.evaluation.plots import plot_runs
-    from con_bench.evaluation.report import check_comparable
+    from con_bench.evaluation.report import check_comparable, paired_table
 
     try:
         runs = [load_results(path) for path in args.results]
@@ -138,6 +138,8 @@ def _compare(args: argparse.Namespace) -> int:
     except (FileFormatError, ValueError) as error:
         return fail("compare", error)
     print(results_table(runs, args.results))
+    if len(runs) > 1:
+        print(paired_table(runs, args.results))
     written = plot_runs(runs, args.out, args.results)
     print("plots: " + ", ".join(str(p) for p in written))
     return 0

@@ -179,8 +179,9 @@ class ExploringExpert:
         self.steps = 0
         self.forget()
 
-    def forget(self) -> None:
-        """Wipe the map memory and any plan made from it (the scene and the random draws stay)."""
+    def forget(self, streams: list[int] | None = None) -> None:
+        """Wipe the map memory and any plan made from it (the scene and the random draws stay).
+        ``streams`` is the agent contract's argument (``[0]``: this expert's one stream)."""
         self.memory: np.ndarray | None = None  # (n_cells + 1,) UNKNOWN / FREE / WALL; last = off-grid
         self.memory_object: np.ndarray | None = None  # (n_cells,) bit g set: goal g remembered in the cell
         self._plan_key = None

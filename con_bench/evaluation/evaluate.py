@@ -244,7 +244,12 @@ class AgentRunner:
             self.loaded = wrap_agent(agent_object, Path(agent_path), None, f"agent object {kind}", kind)
         self.forget = forget if forget is not None and forget.active else None
         if self.forget is not None:
-            check_forgettable(self.loaded)
+            try:
+                check_forgettable(self.loaded)
+            except NotForgettable:
+                if self.isolated:
+                    self.loaded.agent.close()
+                raise
         self.env_id, self.protocol, self.limit = env_id, protocol, limit
         self.videos = videos or {}  # env seed -> video file, for the streams to film
         self._env = None
@@ -307,10 +312,14 @@ class AgentRunner:
         return on_step
 
 
+class NotForgettable(AgentError):
+    """A batched agent without forget(streams): its memory cannot be wiped stream by stream."""
+
+
 def check_forgettable(loaded: LoadedAgent) -> None:
     """A batched agent can only be wiped stream by stream, through its own forget(streams)."""
     if loaded.batched and not callable(getattr(loaded.agent, "forget", None)):
-        raise AgentError(
+        raise NotForgettable(
             f"agent {loaded.label} has act_batch but no forget(streams) method, so its memory cannot be wiped "
             "stream by stream (see con_bench.evaluation.forgetting); define forget, "
             "or drop --forget-every/--forget-at-task-start"
@@ -485,7 +494,9 @@ def _evaluate_with(settings: EvalSettings, local: AgentRunner, seeds: list[int],
 
     agent = agent_record(loaded, settings.batch_size)
     if forget is not None:
-        agent["forget"] = forget.to_dict()
+        # how the memory was wiped: the agent's forget(streams), else (single-stream agents) reset()
+        wiped_by = "forget" if callable(getattr(local.loaded.agent, "forget", None)) else "reset"
+        agent["forget"] = {**forget.to_dict(), "wiped_by": wiped_by}
     results = build_results(agent, env_id, protocol, seeds, finished, error, settings.context_bin)
     results["run"] = {
         "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -590,4 +601,4 @@ def build_results(
     }
 
 
-__all__ = ["EvalSettings", "EvaluationError", "build_results", "evaluate"]
+__all__ = ["EvalSettings", "EvaluationError", "NotForgettable", "build_results", "evaluate"]

@@ -255,8 +255,8 @@ class WindowedExplorer(ExploringExpert):
         super().__init__(keep_ratio=1.0)
         self.window, self.episodic = window, episodic
 
-    def forget(self) -> None:
-        super().forget()
+    def forget(self, streams: list[int] | None = None) -> None:
+        super().forget(streams)
         self.last_seen: np.ndarray | None = None
 
     def act(self, observation, info):

@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from con_bench.evaluation.forgetting import ForgetSchedule
+from con_bench.evaluation.results import with_current_scores
 from con_bench.evaluation.runner import TaskRecord
-from con_bench.evaluation.scoring import METRICS, task_spl
+from con_bench.evaluation.scoring import GOALS_RATE, METRICS, paired_comparison, task_spl
 
 METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 MIN_CI_ENVIRONMENTS = 5
@@ -31,6 +32,14 @@ def figure(entry: dict, digits: int, ci: bool = True) -> str:
         return f"{entry['value']:.{digits}f}"
     low, high = entry["ci"]
     return f"{entry['value']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def signed_figure(entry: dict, digits: int = 3) -> str:
+    """A difference ``{value, ci}`` with its signs, "+v [+low, +high]"; a dash when there is none."""
+    if entry["value"] is None:
+        return "—"
+    low, high = entry["ci"]
+    return f"{entry['value']:+.{digits}f} [{low:+.{digits}f}, {high:+.{digits}f}]"
 
 
 def aligned(rows: list[list[str]], indent: str = "", rule: bool = False) -> list[str]:
@@ -109,9 +118,12 @@ def check_comparable(runs: list[dict], sources: Sequence[str | Path] | None = No
 def results_table(runs: list[dict], sources: Sequence[str | Path] | None = None) -> str:
     """One row per run: the summary metrics with their 95% CIs (none for too few environments).
     ``sources``, the runs' results files, tell apart runs whose agent names and files agree."""
-    rows = [["agent", "env", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "tasks", "notes"]]
+    rows = [
+        ["agent", "env", "SR [95% CI]", "steps to goal [95% CI]", "SPL [95% CI]", "goals/1000 steps [95% CI]"]
+        + ["tasks", "notes"]
+    ]
     for r, label in zip(runs, run_labels(runs, sources)):
-        s = r["summary"]
+        s = with_current_scores(r)["summary"]
         ci = has_ci(r)
         notes = [] if ci else [_no_ci_note(r)]
         if r["agent"]["privileged"]:
@@ -119,7 +131,8 @@ def results_table(runs: list[dict], sources: Sequence[str | Path] | None = None)
         if not r["complete"]:
             notes.append(f"incomplete ({len(r['finished_seeds'])}/{len(r['seeds'])} envs)")
         if r["agent"].get("forget"):
-            notes.append(ForgetSchedule(**r["agent"]["forget"]).describe())
+            schedule = r["agent"]["forget"]
+            notes.append(ForgetSchedule(schedule["every"], schedule["at_task_start"]).describe())
         elif not r["official_protocol"]:
             notes.append("unofficial protocol")
         rows.append(
@@ -129,6 +142,7 @@ def results_table(runs: list[dict], sources: Sequence[str | Path] | None = None)
                 figure(s["success_rate"], 3, ci),
                 figure(s["steps_to_goal"], 1, ci),
                 figure(s["spl"], 3, ci),
+                figure(s[GOALS_RATE], 2, ci),
                 f"{s['tasks']} (+{s['cut_off_tasks']} cut off)",
                 ", ".join(notes),
             ]
@@ -136,8 +150,60 @@ def results_table(runs: list[dict], sources: Sequence[str | Path] | None = None)
     return "\n".join(aligned(rows, rule=True))
 
 
+def same_scenes(a: dict, b: dict) -> str | None:
+    """Why runs ``a`` and ``b`` cannot be paired scene by scene (None when they can: the same env,
+    the same finished scenes and the same stream length)."""
+    if a["env"]["id"] != b["env"]["id"]:
+        return "different envs"
+    if sorted(a.get("finished_seeds", a["seeds"])) != sorted(b.get("finished_seeds", b["seeds"])):
+        return "different scenes"
+    if a["protocol"]["steps"] != b["protocol"]["steps"]:
+        return f"streams of {a['protocol']['steps']} and {b['protocol']['steps']} steps"
+    return None
+
+
+def paired_table(runs: list[dict], sources: Sequence[str | Path] | None = None) -> str:
+    """Each run against the first, paired over their common scenes: the difference (and, for steps
+    to goal, the ratio) of each figure with a bootstrap CI that draws the same scenes for both runs,
+    so the spread between scenes, which both runs share, cancels. Runs not on the first one's scenes
+    are named, with why: only their own (unpaired) figures compare."""
+    labels = run_labels(runs, sources)
+    reference = runs[0]
+    rows = [
+        ["agent", "SR difference [95% CI]", "steps ratio [95% CI]", "steps difference [95% CI]"]
+        + ["SPL difference [95% CI]", "goals/1000 steps difference [95% CI]"]
+    ]
+    unpaired = []
+    for r, label in zip(runs[1:], labels[1:]):
+        why = same_scenes(reference, r)
+        if why is not None:
+            unpaired.append(f"{label}: {why}")
+            continue
+        seeds = reference.get("finished_seeds", reference["seeds"])
+        paired = paired_comparison(reference["tasks"], r["tasks"], seeds, reference["protocol"]["steps"])
+        rows.append(
+            [
+                label,
+                signed_figure(paired["success_rate"]["difference"], 3),
+                figure(paired["steps_to_goal"]["ratio"], 3),
+                signed_figure(paired["steps_to_goal"]["difference"], 1),
+                signed_figure(paired["spl"]["difference"], 3),
+                signed_figure(paired[GOALS_RATE]["difference"], 2),
+            ]
+        )
+    n = len(reference.get("finished_seeds", reference["seeds"]))
+    lines = [f"paired against {labels[0]} (each run minus it, over the same {n} scenes):"]
+    lines += aligned(rows, indent="  ", rule=True) if len(rows) > 1 else ["  no run is on the same scenes"]
+    if unpaired:
+        lines.append("not paired (not on the same scenes; compare their own CIs above): " + "; ".join(unpaired))
+    return "\n".join(lines)
+
+
 def _curve_cells(group: dict, ci: bool) -> str:
-    return "  ".join(f"{METRIC_LABELS[m]} {figure(group[m], 3 if m != 'steps_to_goal' else 1, ci)}" for m in METRICS)
+    cells = [f"{METRIC_LABELS[m]} {figure(group[m], 3 if m != 'steps_to_goal' else 1, ci)}" for m in METRICS]
+    if GOALS_RATE in group:
+        cells.append(f"goals/1000 steps {figure(group[GOALS_RATE], 2, ci)}")
+    return "  ".join(cells)
 
 
 def _curve_title(title: str, results: dict) -> str:
@@ -146,7 +212,7 @@ def _curve_title(title: str, results: dict) -> str:
 
 def context_table(results: dict) -> str:
     lines = [_curve_title(f"by context length ({results['curves']['context_bin']}-step bins of task start)", results)]
-    for b in results["curves"]["by_context"]:
+    for b in with_current_scores(results)["curves"]["by_context"]:
         cells = _curve_cells(b, has_ci(results))
         lines.append(f"  {b['start']:>5}-{b['end']:<5} {b['tasks']:>5} tasks  {cells}")
     return "\n".join(lines)

@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 
 from con_bench.evaluation.runner import TASK_FIELDS
+from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, LATER_FIGURES, score
 from con_bench.io import FileFormatError, check_output_folder, naming, read_json
 
 RESULTS_FORMAT = "con-bench-results"
@@ -106,3 +107,15 @@ def load_results(path: str | Path) -> dict:
         if missing:
             raise ResultsError(f"results file {path}: tasks[{i}] lacks {', '.join(missing)}")
     return data
+
+
+def with_current_scores(results: dict) -> dict:
+    """The results, with summary and curves rescored from the task records if the file predates a
+    figure of today's scorer (``scoring.LATER_FIGURES``); the same dict if it does not."""
+    if all(figure in results["summary"] for figure in LATER_FIGURES):
+        return results
+    context_bin = results["curves"].get("context_bin", DEFAULT_CONTEXT_BIN)
+    rescored = score(
+        results["tasks"], results.get("finished_seeds", results["seeds"]), results["protocol"]["steps"], context_bin
+    )
+    return {**results, "summary": rescored["summary"], "curves": rescored["curves"]}

@@ -21,8 +21,9 @@ apart as today.
 Schema version 3 names ``ranking_key_id``, the id of the maintainers' key whose hidden scenes rank
 the board (``null`` until the first record is attached). Every entry has a ``verification`` field:
 null until the maintainers run ``con-bench verify`` with that key, then the signed record
-(``con_bench.leaderboard.verify``). Older files are read as version 3 (``con-bench leaderboard --migrate``
-rewrites them).
+(``con_bench.leaderboard.verify``). Version 4 adds goals reached per 1000 steps to each entry's
+summary and curve, rescored from the stored results files. Older files are read as version 4
+(``con-bench leaderboard --migrate`` rewrites them).
 """
 
 from __future__ import annotations
@@ -37,12 +38,12 @@ import jsonschema
 
 from con_bench.envs.splits import OFFICIAL, Protocol, official_protocol
 from con_bench.evaluation.report import aligned, figure
-from con_bench.evaluation.results import load_results
-from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
+from con_bench.evaluation.results import load_results, with_current_scores
+from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, GOALS_RATE, LATER_FIGURES, PAIRED_FIGURES, score
 from con_bench.io import bytes_sha256, file_sha256, hold_lock, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.leaderboard.integrity import judge, key_id, signature_valid
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 DEFAULT_DIR = Path("leaderboard")
 LOCK_FILE = ".leaderboard.lock"
 LOCK_TIMEOUT_SECONDS = 120.0  # a change holds the lock for well under a second; a queue of them clears in this
@@ -98,9 +99,22 @@ def check_results(results: dict, origin: str) -> None:
     context_bin = results["curves"].get("context_bin", DEFAULT_CONTEXT_BIN)
     rescored = score(results["tasks"], results["seeds"], official.steps, context_bin)
     for part in ("summary", "curves"):
-        if rescored[part] != results[part]:
-            field = _first_difference(rescored[part], results[part], part)
+        expected = _as_written_then(rescored[part], results[part])
+        if expected != results[part]:
+            field = _first_difference(expected, results[part], part)
             raise LeaderboardError(f"{origin}: '{field}' does not match what its task records score to")
+
+
+def _as_written_then(rescored, stored):
+    """The rescored figures without those the scorer added after ``stored`` was written
+    (``scoring.LATER_FIGURES``): an older results file is checked on the figures it holds."""
+    if isinstance(rescored, dict) and isinstance(stored, dict):
+        return {
+            k: _as_written_then(v, stored.get(k)) for k, v in rescored.items() if k in stored or k not in LATER_FIGURES
+        }
+    if isinstance(rescored, list) and isinstance(stored, list) and len(rescored) == len(stored):
+        return [_as_written_then(a, b) for a, b in zip(rescored, stored)]
+    return rescored
 
 
 def _check_streams(results: dict, origin: str, steps: int, cap: int) -> None:
@@ -139,7 +153,8 @@ def _first_difference(a, b, path: str) -> str:
 
 
 def migrate(data: dict) -> dict:
-    """A leaderboard file of an older schema version as the current one (unchanged if current)."""
+    """A leaderboard file of schema version 1 or 2 as version 3 (unchanged if 3 or later); version 3
+    to 4 needs the results files (``Leaderboard.load``)."""
     if not (isinstance(data, dict) and isinstance(data.get("entries"), list)):
         return data
     if data.get("schema_version") == 1:
@@ -153,7 +168,7 @@ def migrate(data: dict) -> dict:
             if isinstance(e, dict) and isinstance(e.get("verification"), dict)
         }
         ranking = ids.pop() if len(ids) == 1 else None
-        data = {"schema_version": SCHEMA_VERSION, "ranking_key_id": ranking, "entries": data["entries"]}
+        data = {"schema_version": 3, "ranking_key_id": ranking, "entries": data["entries"]}
     return data
 
 
@@ -179,6 +194,7 @@ def check_verification(entry: dict, where: str, key: bytes | None = None) -> str
         raise LeaderboardError(f"{where}: verification.public_rerun.judged does not follow from its platforms")
     if rerun["pass"] != (rerun["identical_streams"] == rerun["streams"] or not judged):
         raise LeaderboardError(f"{where}: verification.public_rerun.pass does not follow from its counts")
+    _check_memory(record, where)
     passed = rerun["pass"] and all(c["pass"] for c in record["checks"].values())
     if record["verdict"] != ("verified" if passed else "failed"):
         raise LeaderboardError(f"{where}: verification.verdict {record['verdict']!r} does not follow from its checks")
@@ -189,6 +205,29 @@ def check_verification(entry: dict, where: str, key: bytes | None = None) -> str
     if not signature_valid(record, key):
         raise LeaderboardError(f"{where}: verification.signature is not valid: the record was changed or forged")
     return None
+
+
+def _check_memory(record: dict, where: str) -> None:
+    """The memory dividend's paired figures must be the hidden run's (kept) and the wiped run's."""
+    memory = record.get("memory")
+    if memory is None or not memory["measured"]:
+        return
+    paired = memory["paired"]
+    if (
+        paired["environments"] != record["hidden"]["environments"]
+        or memory["wiped"]["environments"] != paired["environments"]
+    ):
+        raise LeaderboardError(f"{where}: verification.memory is not on the hidden run's scenes")
+    for figure_name in PAIRED_FIGURES:
+        for side, source in (("reference", record["hidden"]), ("other", memory["wiped"])):
+            if figure_name not in source:
+                continue
+            stated, value = paired[figure_name][side], source[figure_name]["value"]
+            if (stated is None) != (value is None) or (stated is not None and abs(stated - value) > 1e-6):
+                raise LeaderboardError(
+                    f"{where}: verification.memory.paired.{figure_name}.{side} is not the "
+                    f"{'hidden' if side == 'reference' else 'wiped'} run's figure"
+                )
 
 
 def rerun_judged(record: dict) -> bool:
@@ -207,8 +246,9 @@ def make_entry(
     date: str | None = None,
     verification: dict | None = None,
 ) -> dict:
+    results = with_current_scores(results)
     curve = [
-        {k: b[k] for k in ("start", "end", "tasks", "success_rate", "steps_to_goal", "spl")}
+        {k: b[k] for k in ("start", "end", "tasks", "success_rate", "steps_to_goal", "spl", GOALS_RATE)}
         for b in results["curves"]["by_context"]
     ]
     return {
@@ -316,11 +356,31 @@ class Leaderboard:
         data = read_json(self.path, "leaderboard", LeaderboardError)
         self.migrated = isinstance(data, dict) and data.get("schema_version") != SCHEMA_VERSION
         data = migrate(data)
+        if isinstance(data, dict) and data.get("schema_version") == 3:
+            data = self._rescored(data)
         errors = sorted(self._validator().iter_errors(data), key=lambda e: list(e.absolute_path))
         if errors:
             raise LeaderboardError(_describe_schema_error(self.path, data, errors[0]))
         self.ranking_key_id = data["ranking_key_id"]
         return data["entries"]
+
+    def _rescored(self, data: dict) -> dict:
+        """A version-3 file as version 4: each entry's summary and curve as its results file scores
+        to today (they gain goals reached per 1000 steps; every other figure is unchanged)."""
+        entries = []
+        for i, entry in enumerate(data["entries"]):
+            scored_already = isinstance(entry, dict) and GOALS_RATE in (entry.get("summary") or {})
+            if isinstance(entry, dict) and isinstance(entry.get("results_file"), str) and not scored_already:
+                path = self.directory / entry["results_file"]
+                if not path.is_file():
+                    raise LeaderboardError(
+                        f"{self.path}: entry {i} ({entry.get('name')!r}): results file {path} is missing, so the "
+                        f"version-3 entry cannot be read as version {SCHEMA_VERSION}"
+                    )
+                scored = make_entry(load_results(path), "0" * 64, "x", [], "")
+                entry = {**entry, "summary": scored["summary"], "curve": scored["curve"]}
+            entries.append(entry)
+        return {**data, "schema_version": SCHEMA_VERSION, "entries": entries}
 
     def check(self, key: bytes | None = None) -> list[dict]:
         """Load, then verify every entry's stored results file: present, same SHA-256, and scoring to
@@ -482,6 +542,26 @@ def _hidden_cells(entry: dict) -> list[str]:
     return [figure(hidden["success_rate"], 3), figure(hidden["spl"], 3), figure(hidden["steps_to_goal"], 1)]
 
 
+def memory_cell(entry: dict) -> str:
+    """The memory dividend as the board shows it: steps to goal wiped / kept, with its paired CI."""
+    record = entry["verification"]
+    if record is None or record["hidden"] is None:
+        return ""
+    memory = record.get("memory")
+    if memory is None:
+        return "— (old record)"
+    if not memory["measured"]:
+        return "— (no forget)"
+    return "x" + figure(memory["paired"]["steps_to_goal"]["ratio"], 2)
+
+
+def _goals_cell(entry: dict) -> str:
+    record = entry["verification"]
+    if record is None or record["hidden"] is None or GOALS_RATE not in record["hidden"]:
+        return ""
+    return figure(record["hidden"][GOALS_RATE], 2)
+
+
 def _verification_note(entry: dict, ranking_key_id: str | None) -> str:
     record = entry["verification"]
     if record is None:
@@ -498,7 +578,11 @@ LEGEND = (
     "hidden: the agent re-run by the maintainers (con-bench verify) on as many hidden scenes as the protocol has "
     "test scenes, drawn with the key the board ranks by; these figures rank the board. public: the official test "
     "scenes of the submitted results file. Ties keep the earlier submission first; overlapping CIs do not change "
-    "the order (they say the gap may be chance)."
+    "the order (they say the gap may be chance). goals/1000 steps: goals reached per 1000 stream steps, "
+    "success and speed in one figure. memory (the memory dividend): the hidden scenes run again with the agent's "
+    "memory wiped at every task start; steps to goal wiped / kept, with a 95% CI paired over the same scenes. Above 1 "
+    "with the CI: wiping slows the agent by that factor, so what it remembers from earlier tasks earns its speed; 1 "
+    "within the CI: no gain from memory shows. It does not change the order."
 )
 
 
@@ -527,6 +611,8 @@ def leaderboard_table(entries: list[dict], env_id: str | None = None, ranking_ke
                     "hidden SR [95% CI]",
                     "hidden SPL [95% CI]",
                     "hidden steps [95% CI]",
+                    "hidden goals/1000 steps",
+                    "memory: steps x when wiped",
                     "public SR [95% CI]",
                     "public steps [95% CI]",
                     "verification",
@@ -540,6 +626,8 @@ def leaderboard_table(entries: list[dict], env_id: str | None = None, ranking_ke
                         str(i) if group == RANKED else "-",
                         e["name"],
                         *_hidden_cells(e),
+                        _goals_cell(e),
+                        memory_cell(e),
                         figure(s["success_rate"], 3),
                         figure(s["steps_to_goal"], 1),
                         _verification_note(e, ranking_key_id),

@@ -9,9 +9,17 @@
    (``integrity.hidden_seeds``) and the consistency rule (``integrity.judge``) compares the hidden
    success rate and steps to goal with the public ones.
 
+4. The memory dividend: the hidden scenes are run again with the agent's memory wiped at every task
+   start (its ``forget(streams)``, or ``reset()`` for a single-stream agent without it), and the
+   record holds the wiped run's figures and the paired comparison of the two runs (wiped against
+   kept, with bootstrap CIs that resample the same scenes in both). A batched agent without
+   ``forget`` cannot be wiped stream by stream: its record says "not measured" and why. The
+   dividend is shown on the board; it does not enter the verdict or the ranking.
+
 The verdict is ``verified`` when every check passes, ``failed`` otherwise; the record (with the
-public re-run counts, the hidden figures and CIs, the rule, the date and the con-bench version) is
-signed with the key. The hidden scenes' seeds and task records are never written anywhere.
+public re-run counts, the hidden figures and CIs, the memory dividend, the rule, the date and the
+con-bench version) is signed with the key. The hidden scenes' seeds and task records are never
+written anywhere.
 """
 
 from __future__ import annotations
@@ -29,11 +37,15 @@ from con_bench.evaluation.evaluate import (
     DEFAULT_STEP_TIME_LIMIT,
     EvalSettings,
     EvaluationError,
+    NotForgettable,
     batch_groups,
     evaluate,
 )
+from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.isolation import ISOLATION_TEXT, Isolation
+from con_bench.evaluation.report import figure, signed_figure
 from con_bench.evaluation.results import ResultsError, load_results
+from con_bench.evaluation.scoring import GOALS_RATE, paired_comparison
 from con_bench.io import file_sha256
 from con_bench.leaderboard.integrity import (
     RULE_TEXT,
@@ -47,8 +59,10 @@ from con_bench.leaderboard.integrity import (
 )
 
 VERIFICATION_FORMAT = "con-bench-verification"
-# 2: public_rerun.judged says whether the re-run could be judged; 3: isolation says how the agent ran
-VERIFICATION_VERSION = 3
+# 2: public_rerun.judged says whether the re-run could be judged; 3: isolation says how the agent ran;
+# 4: memory holds the memory dividend, hidden the goals reached per 1000 steps
+VERIFICATION_VERSION = 4
+WIPE_AT_TASK_START = ForgetSchedule(at_task_start=True)
 DEFAULT_RERUN_STREAMS = 2
 
 
@@ -82,7 +96,14 @@ def _whole_groups(chosen: list[int], seeds: list[int], batch_size: int | None) -
     return [s for g in batch_groups(seeds, batch_size) if any(c in g for c in chosen) for s in g]
 
 
-def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_size: int | None, show: bool) -> dict:
+def _run(
+    settings: VerifySettings,
+    protocol: Protocol,
+    scenes: list[int],
+    batch_size: int | None,
+    show: bool,
+    forget: ForgetSchedule | None = None,
+) -> dict:
     with tempfile.TemporaryDirectory(prefix="con-bench-verify-") as work:
         return evaluate(
             EvalSettings(
@@ -96,9 +117,42 @@ def _run(settings: VerifySettings, protocol: Protocol, scenes: list[int], batch_
                 ray_address=settings.ray_address,
                 step_time_limit=settings.step_time_limit,
                 isolation=settings.isolation,
+                forget=forget,
             ),
             show_progress=show,
         )
+
+
+def _hidden_run(settings, protocol, scenes, batch_size, show, forget=None, what="the hidden scenes") -> dict:
+    try:
+        return _run(settings, protocol, scenes, batch_size, show, forget)
+    except EvaluationError as error:  # say which hidden scene by its index: its seed stays secret
+        message = str(error).split("\n")[0]
+        for i, seed in enumerate(scenes):
+            message = message.replace(str(seed), f"<hidden scene {i}>")
+        raise IntegrityError(f"the agent failed on {what}, so it cannot be verified: {message}") from None
+
+
+def memory_dividend(kept: dict, wiped: dict, stream_steps: int) -> dict:
+    """The record's ``memory`` field from the two runs on the hidden scenes: the wiped run's figures
+    and the paired comparison, wiped against kept (difference = wiped - kept, ratio = wiped / kept)."""
+    seeds = kept["seeds"]
+    if wiped["seeds"] != seeds:
+        raise ValueError("the wiped run is not on the kept run's scenes")
+    summary = wiped["summary"]
+    return {
+        "measured": True,
+        "wipe": wiped["agent"]["forget"]["wiped_by"],
+        "wiped": {
+            "environments": summary["environments"],
+            "tasks": summary["tasks"],
+            **{m: summary[m] for m in (*MEMORY_METRICS, GOALS_RATE)},
+        },
+        "paired": paired_comparison(kept["tasks"], wiped["tasks"], seeds, stream_steps),
+    }
+
+
+MEMORY_METRICS = ("success_rate", "steps_to_goal", "spl")
 
 
 def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
@@ -149,14 +203,16 @@ def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
     if settings.key is None:
         return build_record(results, results_sha, public_rerun, None, None, isolation)
     scenes = hidden_seeds(settings.key, len(seeds))
+    hidden = _hidden_run(settings, protocol, scenes, batch_size, show_progress)
     try:
-        hidden = _run(settings, protocol, scenes, batch_size, show_progress)
-    except EvaluationError as error:  # say which hidden scene by its index: its seed stays secret
-        message = str(error).split("\n")[0]
-        for i, seed in enumerate(scenes):
-            message = message.replace(str(seed), f"<hidden scene {i}>")
-        raise IntegrityError(f"the agent failed on the hidden scenes, so it cannot be verified: {message}") from None
-    return build_record(results, results_sha, public_rerun, hidden["summary"], settings.key, isolation)
+        wiped = _hidden_run(
+            settings, protocol, scenes, batch_size, show_progress, WIPE_AT_TASK_START, "the hidden scenes wiped"
+        )
+    except NotForgettable as error:  # a batched agent without forget(streams): its memory cannot be wiped
+        memory = {"measured": False, "reason": str(error).split(" (see ")[0]}
+    else:
+        memory = memory_dividend(hidden, wiped, protocol.steps)
+    return build_record(results, results_sha, public_rerun, hidden["summary"], settings.key, isolation, memory)
 
 
 def build_record(
@@ -166,10 +222,12 @@ def build_record(
     hidden_summary: dict | None,
     key: bytes | None,
     isolation: str | None = None,
+    memory: dict | None = None,
 ) -> dict:
     """The verification record of a results file, from its public re-run and (with the key) the
     scorer's summary of the hidden scenes; signed with the key. ``isolation``: how the agent ran
-    (``Isolation`` levels; None for a record made before verify isolated agents)."""
+    (``Isolation`` levels; None for a record made before verify isolated agents); ``memory``: the
+    memory dividend (``memory_dividend``, or not measured and why)."""
     metrics = ("success_rate", "steps_to_goal", "spl")
     record = {
         "format": VERIFICATION_FORMAT,
@@ -195,14 +253,33 @@ def build_record(
     record["hidden"] = {
         "environments": hidden_summary["environments"],
         "tasks": hidden_summary["tasks"],
-        **{m: hidden_summary[m] for m in metrics},
+        **{m: hidden_summary[m] for m in (*metrics, GOALS_RATE) if m in hidden_summary},
     }
+    if memory is not None:
+        record["memory"] = memory
     record["checks"] = judge(results["summary"], hidden_summary)
     passed = public_rerun["pass"] and all(c["pass"] for c in record["checks"].values())
     record["verdict"] = "verified" if passed else "failed"
     record["key_id"] = key_id(key)
     record["signature"] = sign(record, key)
     return record
+
+
+def memory_line(memory: dict | None) -> str:
+    """The memory dividend in one line: how much worse the agent does with its memory wiped at every
+    task start, on the same hidden scenes."""
+    if memory is None:
+        return "memory dividend: not measured (a record made before con-bench measured it)"
+    if not memory["measured"]:
+        return f"memory dividend: not measured ({memory['reason']})"
+    paired = memory["paired"]
+    return (
+        f"memory dividend (wiped at every task start by {memory['wipe']}(), paired over "
+        f"{paired['environments']} hidden scenes): steps to goal x{figure(paired['steps_to_goal']['ratio'], 2)} "
+        f"wiped/kept, SR {signed_figure(paired['success_rate']['difference'])}, "
+        f"SPL {signed_figure(paired['spl']['difference'])}, "
+        f"goals per 1000 steps {signed_figure(paired[GOALS_RATE]['difference'], 2)} (wiped - kept)"
+    )
 
 
 def verification_table(record: dict) -> str:
@@ -234,6 +311,9 @@ def verification_table(record: dict) -> str:
                 else f"{label}: no figure: FAIL"
             )
         lines.append(f"rule: {record['rule']['text']}")
+        if GOALS_RATE in record["hidden"]:
+            lines.append(f"hidden goals per 1000 steps: {figure(record['hidden'][GOALS_RATE], 2)}")
+        lines.append(memory_line(record.get("memory")))
     isolation = record.get("isolation")
     if isolation is not None:
         lines.append(f"agent isolation: {isolation} ({ISOLATION_TEXT.get(isolation.split('+')[0], '')})")
