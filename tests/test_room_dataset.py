@@ -38,7 +38,8 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     env through the acting agent (its previous actions forced to the recorded ones) and through the
     trainer's batch builder; the step encoder's inputs, and the downscaled frames its CNN sees, are
     the same at every step."""
-    from con_bench.models.encoders import encoder_for, prepare_images
+    from con_bench.models.encoders import encoder_for
+    from con_bench.models.frames import prepare_images
     from con_bench.models.policy import PolicyAgent, build_model
     from con_bench.training.imitation import ADAPTERS, TrainConfig, TrajectoryStore, collate
 
@@ -106,7 +107,8 @@ def test_frames_prepared_while_loading_are_the_encoders_own_preparation(room_dat
     """Chunked decompression (64 frames at a time; 70 here, so the last chunk is short) with the
     downscale applied per chunk gives the frames the encoder would make of the whole raw trajectory,
     and the encoder gives the same features for raw frames and for prepared ones."""
-    from con_bench.models.encoders import ImageEncoder, encoder_for, prepare_images
+    from con_bench.models.encoders import ImageEncoder, encoder_for
+    from con_bench.models.frames import prepare_images
     from con_bench.training.datasets import frame_shape
 
     manifest = read_manifest(room_dataset)

@@ -20,6 +20,7 @@ AFTER_A_FULL_DISK = {
     "evaluate": "the finished streams are kept: free some space and run the same command again to resume",
     "play": "the streams played so far are kept: free some space and play again with the same --out",
     "generate": "the finished trajectories are kept: free some space and run the same command again to resume",
+    "encode": "the encoded trajectories are kept: free some space and run the same command again to resume",
     "train": "the checkpoints written so far are kept: free some space and run the same command with --resume",
     "train-rl": "the checkpoints written so far are kept: free some space and run the same command with --resume",
     "verify": "verify keeps only a record it finished writing (--out): free some space and run the same command "

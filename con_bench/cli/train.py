@@ -41,6 +41,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     tr.add_argument("--lr", type=float)
     tr.add_argument("--epochs", type=count)
     tr.add_argument("--max-frames", type=int, help="frames budget")
+    tr.add_argument(
+        "--features", help="a feature folder of --data (con-bench encode): train on its backbone's features"
+    )
     tr.add_argument("--seed", type=int)
     tr.add_argument("--checkpoint-every", type=int)
     tr.add_argument("--device", help="cpu, cuda or auto")

@@ -1,8 +1,16 @@
 """Observation encoders shared by StateLinFormer and the SPOC-style baseline.
 
-Images: a small strided CNN trained from scratch. The paper uses a frozen pretrained image encoder;
-no such weights can be fetched offline, so frames are encoded by this CNN instead (for large frames
-such as ConRoom's 394x224, after downscaling to ``input_size``). It opens with a non-overlapping
+Images, one of two ways (``EncoderConfig.backbone``):
+
+- ``None``: a small strided CNN trained from zero with the model (for large frames such as ConRoom's
+  394x224, after downscaling to ``input_size``);
+- a frozen pretrained backbone (``con_bench.models.backbone``: EfficientNet-Lite0's ImageNet
+  weights, as the paper, SPOC and EmbCLIP start from a frozen pretrained encoder), whose feature map
+  a small trained head (``BackboneHead``: a 1x1 convolution, then a linear layer) reads. The head
+  takes either frames, which it encodes with the backbone (acting), or the backbone's cached feature
+  vectors (training: ``con_bench.training.features``).
+
+The CNN It opens with a non-overlapping
 ``patch`` x ``patch`` convolution, then stride-2 3x3 convolutions with ReLU, in channels-last layout:
 on CPU this is 2.8x faster to train than 5x5/3x3 stride-2 GELU layers in NCHW (the CNN was ~60% of
 a training step; see docs/models.md). Goals and previous actions are
@@ -13,10 +21,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from con_bench.models.backbone import CHANNELS, FrozenBackbone, check_backbone, feature_dim, feature_grid
+from con_bench.models.frames import prepare_images
 
 
 @dataclass(frozen=True)
@@ -28,6 +38,8 @@ class EncoderConfig:
     input_size: tuple[int, int] | None = None  # resize frames to (H, W) first; None keeps them
     goal_dim: int = 32
     action_dim: int = 32
+    backbone: str | None = None  # a frozen pretrained image encoder (backbone.BACKBONES); None: the CNN
+    head_channels: int = 64  # the backbone head's 1x1 convolution
 
 
 def encoder_from_dict(data: dict) -> EncoderConfig:
@@ -93,52 +105,51 @@ class ImageEncoder(nn.Module):
         return self.proj(self.conv(x).flatten(1)).reshape(*lead, -1)
 
 
-def prepare_images(images: torch.Tensor, input_size: tuple[int, int] | None) -> torch.Tensor:
-    """uint8 (..., H, W, 3) -> float32 (..., h, w, 3) in [0, 1]: what the CNN sees. One function for
-    acting and training, so both give the CNN the same numbers; per frame, so a frame comes out the same
-    in any batch.
+class BackboneHead(nn.Module):
+    """The trained part of a pretrained-backbone encoder: 1x1 convolution and ReLU over the frozen
+    feature map, flattened, then a linear layer to ``out_dim``. The backbone itself is loaded only
+    when frames come in (a model trained on cached features never needs it) and is not a submodule,
+    so it is in no checkpoint."""
 
-    Downscaling to ``input_size`` averages the bins of adaptive average pooling (``F.interpolate``'s
-    "area" mode: rows floor(i*H/h) to ceil((i+1)*H/h), likewise columns), summed exactly in integers
-    and divided once, which makes it exact and ~2x faster on CPU than pooling floats (it differs from
-    ``F.interpolate`` by float rounding, <= 3e-7)."""
-    if input_size is None or tuple(images.shape[-3:-1]) == tuple(input_size):
-        return images.to(torch.float32) / 255.0
-    lead = images.shape[:-3]
-    frames = images.reshape(-1, *images.shape[-3:])
-    small = torch.from_numpy(area_downscale(frames.cpu().numpy(), tuple(input_size)))
-    return small.to(images.device).reshape(*lead, *small.shape[1:])
+    def __init__(self, config: EncoderConfig, out_dim: int):
+        super().__init__()
+        check_backbone(config.backbone)
+        if config.input_size is None:
+            raise ValueError("a backbone encoder needs input_size: the frame size the backbone sees")
+        self.config = config
+        self.grid = feature_grid(config.input_size)
+        self.feature_dim = feature_dim(config.input_size)
+        self.reduce = nn.Conv2d(CHANNELS, config.head_channels, 1)
+        self.proj = nn.Linear(config.head_channels * self.grid[0] * self.grid[1], out_dim)
+        self._backbone: FrozenBackbone | None = None
+
+    def features(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 (N, H, W, 3) -> float16 (N, feature_dim): what a feature cache holds for them."""
+        device = self.proj.weight.device
+        if self._backbone is None:
+            self._backbone = FrozenBackbone(self.config.backbone, self.config.input_size, device)
+        elif self._backbone.device != device:
+            self._backbone.to(device)
+        return self._backbone(frames)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """(..., H, W, 3) uint8 frames or (..., feature_dim) cached features -> (..., out_dim)."""
+        if images.dtype == torch.uint8:
+            lead = images.shape[:-3]
+            features = self.features(images.reshape(-1, *images.shape[-3:])).reshape(*lead, -1)
+        else:
+            features = images
+        if features.shape[-1] != self.feature_dim:
+            raise ValueError(
+                f"features have {features.shape[-1]} values; this encoder's backbone gives {self.feature_dim}"
+            )
+        lead = features.shape[:-1]
+        x = features.reshape(-1, CHANNELS, *self.grid).to(self.proj.weight.dtype)
+        return self.proj(F.relu(self.reduce(x)).flatten(1)).reshape(*lead, -1)
 
 
-def area_downscale(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """uint8 (N, H, W, C) -> float32 (N, h, w, C): each output pixel the mean of its adaptive-pooling bin."""
-    row_bins, column_bins = _bins(frames.shape[1], size[0]), _bins(frames.shape[2], size[1])
-    row_widths, column_widths = row_bins[1] - row_bins[0], column_bins[1] - column_bins[0]
-    if int(row_widths.max()) * int(column_widths.max()) * 255 >= 1 << 16:  # sums are uint16
-        raise ValueError(f"area_downscale: {frames.shape[1:3]} -> {tuple(size)} is too large a downscale")
-    sums = _bin_sums(_bin_sums(frames, 1, *row_bins), 2, *column_bins)
-    counts = (row_widths[:, None] * column_widths[None, :] * 255).astype(np.float32)
-    return sums.astype(np.float32) / counts[None, :, :, None]
-
-
-def _bins(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
-    index = np.arange(n_out)
-    return index * n_in // n_out, -(-(index + 1) * n_in // n_out)  # floor(i*n/m), ceil((i+1)*n/m)
-
-
-def _bin_sums(x: np.ndarray, axis: int, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """uint16 sums of x over the bins [start, end) along ``axis``."""
-    width, last = end - start, x.shape[axis] - 1
-    total = np.take(x, start, axis=axis).astype(np.uint16)
-    shape = [1] * x.ndim
-    shape[axis] = len(start)
-    for offset in range(1, int(width.max())):
-        part = np.take(x, np.minimum(start + offset, last), axis=axis).astype(np.uint16, copy=False)
-        inside = offset < width
-        if not inside.all():
-            part = part * inside.reshape(shape).astype(np.uint16)
-        total += part
-    return total
+def image_encoder(config: EncoderConfig, out_dim: int) -> nn.Module:
+    return ImageEncoder(config, out_dim) if config.backbone is None else BackboneHead(config, out_dim)
 
 
 class StepEncoder(nn.Module):
@@ -147,7 +158,7 @@ class StepEncoder(nn.Module):
     def __init__(self, config: EncoderConfig, d_model: int):
         super().__init__()
         self.config = config
-        self.image = ImageEncoder(config, d_model)
+        self.image = image_encoder(config, d_model)
         self.goal = nn.Embedding(config.num_goals, config.goal_dim)
         self.action = nn.Embedding(config.num_actions + 1, config.action_dim)  # last id: no previous action
         self.fuse_observation = nn.Linear(d_model + config.goal_dim, d_model)

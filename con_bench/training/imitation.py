@@ -34,7 +34,7 @@ import os
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -50,11 +50,13 @@ from con_bench.io import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from con_bench.models.encoders import EncoderConfig, encoder_for, prepare_images
+from con_bench.models.encoders import EncoderConfig, encoder_for
+from con_bench.models.frames import prepare_images
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
-from con_bench.training.datasets import frame_shape, load_trajectory, manifest_sha256, read_manifest
+from con_bench.training.datasets import ARRAYS, frame_shape, load_trajectory, manifest_sha256, read_manifest
+from con_bench.training.features import load_features, read_features_manifest
 
 RecurrentState = RWKV7State | GruState  # what a recurrent model carries between segments
 
@@ -74,6 +76,9 @@ class TrainConfig:
     weight_decay: float = 0.01
     epochs: int = 10
     max_frames: int | None = None  # stop after this many labelled frames (all processes together)
+    # A feature folder of ``data`` (con-bench encode): train on its frozen backbone's features instead
+    # of pixels; the model's image encoder is then that backbone with a trained head. "": pixels.
+    features: str = ""
     grad_clip: float = 1.0
     seed: int = 0
     checkpoint_every: int = 200  # optimizer steps
@@ -310,12 +315,22 @@ class TrajectoryStore:
     read goes first, so a cache of one trajectory per row (plus a spare) never drops one still being
     read. Where the model downscales its frames, they are kept as ``encoder.prepare_images`` makes
     them (ConRoom's 394x224 become 128x73 float32: 224 MB per 2000-step trajectory instead of 530 MB,
-    each frame prepared once rather than once per batch it is in)."""
+    each frame prepared once rather than once per batch it is in). With a feature folder
+    (``TrainConfig.features``), a trajectory's "images" are its frames' backbone features, (T, dim)
+    float16: 15 MB per ConRoom trajectory."""
 
-    def __init__(self, directory: Path, records: list[dict], capacity: int, input_size: tuple[int, int] | None = None):
+    def __init__(
+        self,
+        directory: Path,
+        records: list[dict],
+        capacity: int,
+        input_size: tuple[int, int] | None = None,
+        features: tuple[Path, dict[int, dict]] | None = None,
+    ):
         self.directory, self.records, self.capacity = directory, records, capacity
+        self.features = features  # (feature folder, its shard records by trajectory index): images are features
         self.prepare = None
-        if input_size is not None:
+        if input_size is not None and features is None:
             threads = max(1, torch.get_num_threads())  # the downscale's numpy work releases the GIL
             pool = ThreadPoolExecutor(threads, thread_name_prefix="prepare-frames") if threads > 1 else None
 
@@ -336,7 +351,13 @@ class TrajectoryStore:
         else:
             if len(self._cache) >= self.capacity:
                 self._cache.pop(next(iter(self._cache)))
-            data = load_trajectory(self.directory, self.records[index], prepare_images=self.prepare)
+            record = self.records[index]
+            if self.features is None:
+                data = load_trajectory(self.directory, record, prepare_images=self.prepare)
+            else:
+                folder, shards = self.features
+                data = load_trajectory(self.directory, record, tuple(a for a in ARRAYS if a != "images"))
+                data["images"] = load_features(folder, shards[record["index"]])
             previous = np.empty(len(data["behaviour_actions"]), dtype=np.int64)
             previous[1:] = data["behaviour_actions"][:-1]
             previous[0] = -1  # replaced by the model's "no previous action" id
@@ -431,7 +452,15 @@ def setup(config: TrainConfig) -> Run:
         raise ValueError(f"dataset {data_dir} holds no trajectories")
     data_hash = manifest_sha256(data_dir)
     encoder = _encoder(manifest, frame_shape(data_dir, records[0]))
-    store = TrajectoryStore(data_dir, records, capacity=config.batch_size + 2, input_size=encoder.input_size)
+    features = None
+    if config.features:
+        feature_manifest = read_features_manifest(config.features, data_dir)
+        described = feature_manifest["encoder"]
+        encoder = replace(encoder, backbone=described["backbone"], input_size=tuple(described["input_size"]))
+        features = (Path(config.features), {r["index"]: r for r in feature_manifest["shards"]})
+    store = TrajectoryStore(
+        data_dir, records, capacity=config.batch_size + 2, input_size=encoder.input_size, features=features
+    )
     adapter = ADAPTERS[config.model](
         config,
         [r["length"] for r in records],
