@@ -16,11 +16,11 @@ from pathlib import Path
 
 import con_bench.training.datasets as datasets
 from con_bench.training.datasets import read_manifest
-from con_bench.training.imitation import TrajectoryStore
+from con_bench.training.imitation import TrajectoryStore, dataset_sources
 
 
 def time_loads(directory: Path, records: list[dict], indices: list[int]) -> float:
-    store = TrajectoryStore(directory, records, capacity=1, input_size=(73, 128))
+    store = TrajectoryStore(dataset_sources(directory, records), capacity=1, input_size=(73, 128))
     store.get(indices[0])  # the process's first large allocations cost more: not counted
     seconds = []
     for index in indices[1:]:

@@ -26,7 +26,9 @@ COMMANDS = {
     "verify",
     "play",
     "generate",
+    "encode",
     "train",
+    "dagger",
     "train-rl",
     "export-minari",
     "analyze-memory",
@@ -184,11 +186,13 @@ CASES = [
     ("generate-manifest-cut-short", ["generate", "--n-envs", "1", "--out", "{root}/manifest_cut_short"], "manifest"),
     ("generate-manifest-empty", ["generate", "--n-envs", "1", "--out", "{root}/manifest_empty"], "manifest"),
     ("generate-manifest-v9", ["generate", "--n-envs", "1", "--out", "{root}/manifest_v9"], "manifest"),
-    # train and export-minari: a dataset
+    # train, encode, dagger and export-minari: a dataset
     *[
         (f"{command}-{kind}", [*pre, f"{{root}}/{folder}", *post], named)
         for command, pre, post in (
             ("train", ["train", "--data"], ["--out", "{root}/new", "--max-frames", "64"]),
+            ("encode", ["encode", "--data"], ["--out", "{root}/new"]),
+            ("dagger", ["dagger", "--data"], ["--out", "{root}/new", "--max-frames", "64"]),
             ("export-minari", ["export-minari"], ["--dataset-id", "con-bench/sweep-v0", "--minari-dir", "{root}/new"]),
         )
         for kind, folder, named in (

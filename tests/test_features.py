@@ -22,7 +22,7 @@ from con_bench.training.features import (
     load_features,
     read_features_manifest,
 )
-from con_bench.training.imitation import TrainConfig, TrajectoryStore, collate, train
+from con_bench.training.imitation import TrainConfig, TrajectoryStore, collate, dataset_sources, train
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +86,7 @@ def test_acting_feeds_the_head_what_training_fed_it(dataset, features):
         observation, _, _, _, info = env.step(int(recorded["behaviour_actions"][t]))
     acting = torch.cat(seen)
     seen.clear()
-    shards = {r["index"]: r for r in read_features_manifest(features, dataset)["shards"]}
-    store = TrajectoryStore(dataset, manifest["trajectories"], capacity=2, features=(features, shards))
+    store = TrajectoryStore(dataset_sources(dataset, manifest["trajectories"], features), capacity=2)
     from con_bench.training.imitation import Segment
 
     with torch.no_grad():

@@ -41,7 +41,7 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     from con_bench.models.encoders import encoder_for
     from con_bench.models.frames import prepare_images
     from con_bench.models.policy import PolicyAgent, build_model
-    from con_bench.training.imitation import ADAPTERS, TrainConfig, TrajectoryStore, collate
+    from con_bench.training.imitation import ADAPTERS, TrainConfig, TrajectoryStore, collate, dataset_sources
 
     manifest = read_manifest(room_dataset)
     record = manifest["trajectories"][0]
@@ -80,7 +80,9 @@ def test_a_recorded_room_stream_feeds_the_encoder_what_the_training_batch_feeds_
     )
     adapter = ADAPTERS[kind](config, [record["length"]], lambda: [recorded["task_index"]])
     adapter.start(model, "cpu")
-    store = TrajectoryStore(room_dataset, manifest["trajectories"], capacity=1, input_size=encoder.input_size)
+    store = TrajectoryStore(
+        dataset_sources(room_dataset, manifest["trajectories"]), capacity=1, input_size=encoder.input_size
+    )
     segments = sorted((s for row in adapter.plan(0, 0, 1) for s in row), key=lambda s: s.start)
     assert [(a.end, b.start) for a, b in zip(segments, segments[1:]) if a.end != b.start] == []
     masks = []
@@ -168,7 +170,7 @@ def test_the_area_downscale_is_adaptive_average_pooling():
     frame sizes whose bins are 3 to 5 pixels wide, and a flat image stays flat."""
     import torch.nn.functional as F
 
-    from con_bench.models.encoders import area_downscale
+    from con_bench.models.frames import area_downscale
 
     rng = np.random.default_rng(0)
     for height, width, size in [(224, 394, (73, 128)), (100, 37, (30, 20)), (17, 9, (5, 4))]:

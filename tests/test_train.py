@@ -113,7 +113,7 @@ def test_stateful_carries_each_rows_state_and_resets_only_new_trajectories():
 def test_the_trajectory_store_drops_the_least_recently_read_trajectory(dataset, monkeypatch):
     import con_bench.training.imitation as train_module
     from con_bench.training.datasets import read_manifest
-    from con_bench.training.imitation import TrajectoryStore
+    from con_bench.training.imitation import TrajectoryStore, dataset_sources
 
     loads = []
     original = train_module.load_trajectory
@@ -121,7 +121,7 @@ def test_the_trajectory_store_drops_the_least_recently_read_trajectory(dataset, 
         train_module, "load_trajectory", lambda d, r, **kw: loads.append(r["index"]) or original(d, r, **kw)
     )
     records = read_manifest(dataset)["trajectories"]
-    store = TrajectoryStore(dataset, records, capacity=2)
+    store = TrajectoryStore(dataset_sources(dataset, records), capacity=2)
     for index in (0, 1, 0, 2, 0, 1):
         assert len(store.get(index)["behaviour_actions"]) == records[index]["length"]
     # 0 was read again before 2 came, so 1 went; then 1 comes back in place of 2, never 0.
@@ -421,7 +421,7 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     from con_bench.models.encoders import encoder_for
     from con_bench.models.policy import PolicyAgent, build_model
     from con_bench.training.datasets import load_trajectory, read_manifest
-    from con_bench.training.imitation import ADAPTERS, TrajectoryStore, collate
+    from con_bench.training.imitation import ADAPTERS, TrajectoryStore, collate, dataset_sources
 
     dataset = short_task_dataset
     manifest = read_manifest(dataset)
@@ -472,7 +472,7 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
         config, lengths, lambda: [recorded["task_index"]] + [np.zeros(n, int) for n in lengths[1:]]
     )
     adapter.start(model, "cpu")
-    store = TrajectoryStore(dataset, manifest["trajectories"], capacity=2)
+    store = TrajectoryStore(dataset_sources(dataset, manifest["trajectories"]), capacity=2)
     segments = sorted((s for row in adapter.plan(0, 0, 1) for s in row if s.trajectory == 0), key=lambda s: s.start)
     assert [(a.end, b.start) for a, b in zip(segments, segments[1:]) if a.end != b.start] == []
     masks = []
@@ -506,3 +506,16 @@ def test_training_curves_are_running_means_over_log_rows(tmp_path):
     metrics.write_text("step,frames,loss,accuracy\n10,100,1.5,0.4\n20,200,1.0,0.6\n")
     plot_training_curves({"a": metrics, "b": metrics}, tmp_path / "curves.png")
     assert (tmp_path / "curves.png").stat().st_size > 1000
+
+
+def test_the_loss_weighs_each_tasks_first_steps_as_configured():
+    from con_bench.training.imitation import loss_weights
+
+    task_steps = torch.tensor([[0, 1, 2, 3, 0, 1]])
+    mask = torch.tensor([[True, True, True, True, True, False]])
+    plain = loss_weights(TrainConfig(), task_steps, mask)
+    assert plain.tolist() == [[1, 1, 1, 1, 1, 0]]
+    weighted = loss_weights(TrainConfig(task_start_weight=4.0, task_start_steps=2), task_steps, mask)
+    assert weighted.tolist() == [[4, 4, 1, 1, 4, 0]]  # padding stays out
+    with pytest.raises(ValueError, match="task_start_weight must be > 0"):
+        TrainConfig(task_start_weight=0.0).check()

@@ -37,6 +37,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="deflate level of the shards, 0 (stored) to 9 (smallest); lossless at any level "
         f"(default: {LEGACY_COMPRESS_LEVEL} for {', '.join(LEGACY_LEVEL_ENVS)}, {FAST_COMPRESS_LEVEL} for other envs)",
     )
+    gen.add_argument(
+        "--behaviour-agent",
+        help="DAgger: an agent file (a trained model's agent.py) drives the env instead of the exploring expert; "
+        "the label policy labels the states it visits",
+    )
     gen.set_defaults(run=_generate)
 
     enc = commands.add_parser(
@@ -69,6 +74,7 @@ def _generate(args: argparse.Namespace) -> int:
         backend=args.backend,
         ray_address=args.ray_address,
         compress_level=args.compress_level,
+        behaviour_agent=Path(args.behaviour_agent) if args.behaviour_agent else None,
     )
     try:
         with stop_on_signals():

@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from con_bench.cli.common import count, fail
+from con_bench.cli.common import count, fail, stopped
 from con_bench.io import FileFormatError, read_json
 from con_bench.models import MODEL_KINDS
 
@@ -25,30 +25,19 @@ RL_DEFAULTS = {
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     tr = commands.add_parser("train", help="train StateLinFormer (stateful/stateless) or SPOC on a dataset")
-    tr.add_argument("--config", help="JSON file of TrainConfig fields; flags override it")
-    tr.add_argument("--data")
-    tr.add_argument("--out")
-    tr.add_argument("--model", choices=MODEL_KINDS)
-    tr.add_argument(
-        "--memory-mode",
-        choices=("stateful", "stateless"),
-        help="stateful: a segment starts from the previous segment's memory; stateless: from zero",
-    )
-    tr.add_argument("--protocol", dest="old_protocol", choices=("stateful", "stateless"), help=argparse.SUPPRESS)
-    tr.add_argument("--preset", choices=("small", "paper"))
-    tr.add_argument("--segment-len", type=count, help="steps per training segment (SPOC: window length, at most 100)")
-    tr.add_argument("--batch-size", type=count)
-    tr.add_argument("--lr", type=float)
-    tr.add_argument("--epochs", type=count)
-    tr.add_argument("--max-frames", type=int, help="frames budget")
-    tr.add_argument(
-        "--features", help="a feature folder of --data (con-bench encode): train on its backbone's features"
-    )
-    tr.add_argument("--seed", type=int)
-    tr.add_argument("--checkpoint-every", type=int)
-    tr.add_argument("--device", help="cpu, cuda or auto")
+    _recipe_arguments(tr)
     tr.add_argument("--resume", action="store_true", help="continue from OUT/latest.pt")
     tr.set_defaults(run=_train)
+
+    dg = commands.add_parser(
+        "dagger", help="on-policy rounds: roll out the model on new train scenes, label its visits, retrain on all"
+    )
+    _recipe_arguments(dg)
+    dg.add_argument("--rounds", type=int, default=2, help="DAgger rounds after round 0 (default 2)")
+    dg.add_argument("--n-envs", type=count, default=100, help="trajectories each round records (default 100)")
+    dg.add_argument("--traj-len", type=count, default=2000, help="their length (default 2000)")
+    dg.add_argument("--workers", type=count, default=1, help="generate's processes (default 1)")
+    dg.set_defaults(run=_dagger)
 
     # Flags left out are None, so RLSettings' own defaults apply.
     rl = commands.add_parser("train-rl", help="train an SB3 PPO or recurrent-PPO baseline on train-split scenes")
@@ -75,31 +64,74 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     rl.set_defaults(run=_train_rl)
 
 
-def _train(args: argparse.Namespace) -> int:
-    try:
-        from con_bench.training.imitation import TrainConfig, train
-    except ModuleNotFoundError as error:
-        print(f"con-bench train needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
-        return 2
+def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
+    """The TrainConfig flags train and dagger share; one left out is None: the config file's value or the default."""
+    tr.add_argument("--config", help="JSON file of TrainConfig fields; flags override it")
+    tr.add_argument("--data", nargs="+", help="the dataset folder (train: several, e.g. DAgger rounds', in one run)")
+    tr.add_argument("--out")
+    tr.add_argument("--model", choices=MODEL_KINDS)
+    tr.add_argument(
+        "--memory-mode",
+        choices=("stateful", "stateless"),
+        help="stateful: a segment starts from the previous segment's memory; stateless: from zero",
+    )
+    tr.add_argument("--protocol", dest="old_protocol", choices=("stateful", "stateless"), help=argparse.SUPPRESS)
+    tr.add_argument("--preset", choices=("small", "paper"))
+    tr.add_argument("--segment-len", type=count, help="steps per training segment (SPOC: window length, at most 100)")
+    tr.add_argument("--batch-size", type=count)
+    tr.add_argument("--lr", type=float)
+    tr.add_argument("--epochs", type=count)
+    tr.add_argument("--max-frames", type=int, help="frames budget")
+    tr.add_argument(
+        "--features",
+        nargs="+",
+        help="the feature folder of each --data folder (con-bench encode): train on its backbone's features",
+    )
+    tr.add_argument(
+        "--task-start-weight", type=float, help="loss weight of each task's first --task-start-steps steps (1.0)"
+    )
+    tr.add_argument("--task-start-steps", type=int, help="how many first steps of a task --task-start-weight weighs")
+    tr.add_argument("--seed", type=int)
+    tr.add_argument("--checkpoint-every", type=int)
+    tr.add_argument("--device", help="cpu, cuda or auto")
+
+
+def _recipe(args: argparse.Namespace):
+    """The TrainConfig the flags and --config name."""
+    from con_bench.training.imitation import TrainConfig
 
     if args.old_protocol is not None:
-        print("con-bench train: --protocol is deprecated; use --memory-mode", file=sys.stderr)
+        print(f"con-bench {args.command}: --protocol is deprecated; use --memory-mode", file=sys.stderr)
         args.memory_mode = args.memory_mode or args.old_protocol
     # Every TrainConfig field that has a flag; flags left out (None) keep the config file's value or the default.
     given = vars(args)
     flags = {f.name: given[f.name] for f in dataclasses.fields(TrainConfig) if f.name in given}
+    for name in ("data", "features"):  # one folder is a string, as a config file and older runs hold it
+        if isinstance(flags.get(name), list) and len(flags[name]) == 1:
+            flags[name] = flags[name][0]
+    if args.config:
+        read_json(args.config, "config file")  # a missing, binary or cut-short file, named
+    config = (
+        TrainConfig.from_file(args.config, **flags)
+        if args.config
+        else TrainConfig(**{k: v for k, v in flags.items() if v is not None})
+    )
+    if config.model == "spoc" and args.memory_mode is None:
+        config.memory_mode = "stateless"
+    if not config.data or not config.out:
+        raise ValueError("--data and --out are required (flags or config file)")
+    return config
+
+
+def _train(args: argparse.Namespace) -> int:
     try:
-        if args.config:
-            read_json(args.config, "config file")  # a missing, binary or cut-short file, named
-        config = (
-            TrainConfig.from_file(args.config, **flags)
-            if args.config
-            else TrainConfig(**{k: v for k, v in flags.items() if v is not None})
-        )
-        if config.model == "spoc" and args.memory_mode is None:
-            config.memory_mode = "stateless"
-        if not config.data or not config.out:
-            raise ValueError("--data and --out are required (flags or config file)")
+        from con_bench.training.imitation import train
+    except ModuleNotFoundError as error:
+        print(f"con-bench train needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
+        return 2
+
+    try:
+        config = _recipe(args)
         summary = train(config, resume=args.resume)
     except (FileFormatError, ValueError, FileNotFoundError) as error:
         return fail("train", error)
@@ -111,6 +143,33 @@ def _train(args: argparse.Namespace) -> int:
         f"policy: {out / 'model.pt'}; agent: {out / 'agent.py'}"
     )
     print(f"metrics: {out / 'metrics.csv'}; curve: {out / 'training_curve.png'}")
+    return 0
+
+
+def _dagger(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.training.dagger import DaggerSettings, dagger
+    except ModuleNotFoundError as error:
+        print(f"con-bench dagger needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
+        return 2
+    from con_bench.parallel.local import Stopped, stop_on_signals
+
+    try:
+        recipe = _recipe(args)
+        out = Path(recipe.out)
+        settings = DaggerSettings(
+            out, dataclasses.replace(recipe, out=""), args.rounds, args.n_envs, args.traj_len, args.workers
+        )
+        with stop_on_signals():
+            log = dagger(settings)
+    except Stopped as stop:
+        return stopped("dagger", stop, f"every finished stage is kept in {out}")
+    except (FileFormatError, ValueError, FileNotFoundError) as error:
+        return fail("dagger", error)
+    for r in log["rounds"]:
+        agreement = f", the model's actions agreed with the labels on {r['label_agreement']:.3f}" if r["round"] else ""
+        print(f"round {r['round']}: trained on {r['frames']} frames{agreement}; agent: {r['model']}/agent.py")
+    print(f"rounds: {out / 'dagger.json'}")
     return 0
 
 

@@ -3,7 +3,7 @@ pretrained backbone instead of a CNN trained from zero.
 
 ``FrozenBackbone(name, input_size)`` maps uint8 frames (N, H, W, 3) to float16 feature vectors
 (N, dim): the frame downscaled to ``input_size`` exactly as the trained CNN's input is
-(``encoders.prepare_images``), through the frozen network, the last block's feature map (320 channels
+(``frames.prepare_images``), through the frozen network, the last block's feature map (320 channels
 on a grid of 1/32 of the input) flattened channel-major. The trainer reads these vectors from a cache
 made once per dataset (``con_bench.training.features``); an agent computes them from its frames. Both
 go through ``FrozenBackbone.__call__``, which runs the network on chunks of exactly ``CHUNK`` frames

@@ -52,7 +52,9 @@ import numpy as np
 
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.envs.experts import ExploringExpert, OracleExpert
-from con_bench.envs.splits import split_seeds
+from con_bench.envs.splits import Protocol, split_seeds
+from con_bench.envs.task_stream import public_info
+from con_bench.evaluation.agent_api import load_agent
 from con_bench.evaluation.runner import run_streams
 from con_bench.io import (
     FileFormatError,
@@ -103,6 +105,10 @@ class GenerateSettings:
     ray_address: str | None = None
     # Deflate level of the shards, 0 (stored) to 9 (smallest); None: default_compress_level(env_id).
     compress_level: int | None = None
+    # DAgger: an agent file (a trained model's agent.py) that drives the env instead of the exploring
+    # expert, acting on the public observation and info as in evaluation; the label policy still
+    # labels every state it visits. None: the expert behaviour policy of the paper's data protocol.
+    behaviour_agent: Path | None = None
 
 
 def default_compress_level(env_id: str) -> int:
@@ -141,7 +147,8 @@ def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tu
 
 
 def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, data: bytes) -> dict:
-    """The manifest record of trajectory ``index``: what it holds, how it was recorded, its hash."""
+    """The manifest record of trajectory ``index``: what it holds, how it was recorded, its hash.
+    ``behaviour``: the exploring expert that drove it, or an ``AgentBehaviour``."""
     return {
         "index": index,
         "file": f"traj_{index:06d}.npz",
@@ -149,7 +156,9 @@ def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, da
         "length": length,
         "tasks": int(arrays["task_index"][-1]) + 1,
         "successes": int(arrays["task_success"].sum()),
-        "behaviour": {
+        "behaviour": behaviour.describe()
+        if isinstance(behaviour, AgentBehaviour)
+        else {
             "keep_ratio": behaviour.keep_ratio,
             "noise_start": behaviour.noise_start,
             "noise_end": behaviour.noise_end,
@@ -167,8 +176,11 @@ def record_trajectory(
     label policy's action at every step: the trajectory's arrays, and the behaviour policy. With a
     ``writer``, the frames go to it as they are recorded instead, and the arrays hold no ``images``."""
     env = gym.make(settings.env_id, **_env_kwargs(settings))
-    rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
-    behaviour = ExploringExpert.behaviour(rng)
+    if settings.behaviour_agent is None:
+        rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
+        behaviour = ExploringExpert.behaviour(rng)
+    else:
+        behaviour = AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps)
     label = ExploringExpert(keep_ratio=1.0) if settings.label_policy == "explorer" else OracleExpert()
     behaviour.reset(seed=seed)
     label.reset(seed=seed)
@@ -204,6 +216,32 @@ def record_trajectory(
     run_streams(env, [seed], act, steps=t_len, on_step=after)
     env.close()
     return arrays, behaviour
+
+
+class AgentBehaviour:
+    """A DAgger round's behaviour policy: the agent file's agent, loaded in this process, seeded per
+    scene as the evaluator seeds it (``agent_seed``), shown the public observation and info only."""
+
+    def __init__(self, agent_path: Path, env_id: str, task_max_steps: int | None):
+        from con_bench.evaluation.evaluate import agent_spec
+
+        protocol = Protocol(env_id, "train", 1, None, task_max_steps, 0)  # None: the official task cap
+        self.loaded = load_agent(agent_path, agent_spec(env_id, protocol))
+        if self.loaded.privileged:
+            raise ValueError(f"agent file {agent_path} reads privileged info: a DAgger round rolls out a learned agent")
+
+    def describe(self) -> dict:
+        return {"agent": self.loaded.name, "agent_sha256": self.loaded.sha256}
+
+    def reset(self, seed: int) -> None:
+        self.loaded.reset([seed])  # the evaluator's derived seed (con_bench.evaluation.seeding.agent_seed)
+
+    def act(self, observation: dict, info: dict) -> int:
+        public = public_info(info, False)
+        if self.loaded.batched:
+            batched = {k: np.asarray(v)[None] for k, v in observation.items()}
+            return int(np.asarray(self.loaded.agent.act_batch(batched, [public]))[0])
+        return int(self.loaded.agent.act(observation, public))
 
 
 class ShardWriter:
@@ -299,7 +337,7 @@ def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
 
 
 def _header(settings: GenerateSettings) -> dict:
-    level = compress_level(settings)
+    level, agent = compress_level(settings), settings.behaviour_agent
     return {
         "format": DATASET_FORMAT,
         "format_version": DATASET_FORMAT_VERSION,
@@ -312,6 +350,8 @@ def _header(settings: GenerateSettings) -> dict:
         "arrays": list(ARRAYS),
         # Recorded only when not the legacy level, so a default ConMaze manifest is what it always was.
         **({} if level == LEGACY_COMPRESS_LEVEL else {"compress_level": level}),
+        # Recorded only for a DAgger round's data: the agent whose visits it labels.
+        **({} if agent is None else {"behaviour_agent_sha256": file_sha256(agent)}),
     }
 
 

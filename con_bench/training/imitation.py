@@ -42,6 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from con_bench.io import (
+    bytes_sha256,
     claim_output_folder,
     file_sha256,
     holding_output_folder,
@@ -63,7 +64,8 @@ RecurrentState = RWKV7State | GruState  # what a recurrent model carries between
 
 @dataclass
 class TrainConfig:
-    data: str = ""
+    # A dataset folder, or a list of them (DAgger's rounds: one per round) of one env and frame size
+    data: str | list[str] = ""
     out: str = ""
     model: str = "statelinformer"
     memory_mode: str = "stateful"  # or "stateless": whether a segment starts from the previous one's memory
@@ -76,9 +78,14 @@ class TrainConfig:
     weight_decay: float = 0.01
     epochs: int = 10
     max_frames: int | None = None  # stop after this many labelled frames (all processes together)
-    # A feature folder of ``data`` (con-bench encode): train on its frozen backbone's features instead
-    # of pixels; the model's image encoder is then that backbone with a trained head. "": pixels.
-    features: str = ""
+    # The feature folder of each ``data`` folder, in the same order (con-bench encode): train on their
+    # frozen backbone's features instead of pixels; the model's image encoder is then that backbone
+    # with a trained head. "": pixels.
+    features: str | list[str] = ""
+    # The loss on each task's first ``task_start_steps`` steps weighs ``task_start_weight`` times the
+    # rest: there the way to a goal met in an earlier task is what memory gives (1.0: all steps alike).
+    task_start_weight: float = 1.0
+    task_start_steps: int = 0
     grad_clip: float = 1.0
     seed: int = 0
     checkpoint_every: int = 200  # optimizer steps
@@ -99,6 +106,11 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not self.task_start_weight > 0 or self.task_start_steps < 0:
+            raise ValueError(
+                f"task_start_weight must be > 0 and task_start_steps >= 0, got {self.task_start_weight} "
+                f"and {self.task_start_steps}"
+            )
 
     @classmethod
     def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
@@ -310,27 +322,38 @@ ADAPTERS: dict[str, type[ModelAdapter]] = {  # keys: models.MODEL_KINDS
 
 
 # -- data -------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Source:
+    """One trajectory the trainer reads: its dataset folder and manifest record, and where its cached
+    features are (a feature folder and its shard record; None: the trainer reads pixels)."""
+
+    data_dir: Path
+    record: dict
+    features: tuple[Path, dict] | None = None
+
+
+def dataset_sources(directory: Path, records: list[dict], features: Path | None = None) -> list[Source]:
+    """The trajectories ``records`` of the dataset at ``directory``, with their shards of the feature
+    folder ``features`` when given."""
+    shards = {}
+    if features is not None:
+        shards = {r["index"]: r for r in read_features_manifest(features, directory)["shards"]}
+    return [Source(Path(directory), r, (Path(features), shards[r["index"]]) if features else None) for r in records]
+
+
 class TrajectoryStore:
     """Loads trajectories on demand and keeps the few that batch rows are reading: the least recently
     read goes first, so a cache of one trajectory per row (plus a spare) never drops one still being
-    read. Where the model downscales its frames, they are kept as ``encoder.prepare_images`` makes
+    read. Where the model downscales its frames, they are kept as ``frames.prepare_images`` makes
     them (ConRoom's 394x224 become 128x73 float32: 224 MB per 2000-step trajectory instead of 530 MB,
-    each frame prepared once rather than once per batch it is in). With a feature folder
-    (``TrainConfig.features``), a trajectory's "images" are its frames' backbone features, (T, dim)
-    float16: 15 MB per ConRoom trajectory."""
+    each frame prepared once rather than once per batch it is in). A trajectory with cached features
+    (``Source.features``) has its frames' backbone features as its "images", (T, dim) float16: 15 MB
+    per ConRoom trajectory."""
 
-    def __init__(
-        self,
-        directory: Path,
-        records: list[dict],
-        capacity: int,
-        input_size: tuple[int, int] | None = None,
-        features: tuple[Path, dict[int, dict]] | None = None,
-    ):
-        self.directory, self.records, self.capacity = directory, records, capacity
-        self.features = features  # (feature folder, its shard records by trajectory index): images are features
+    def __init__(self, sources: list[Source], capacity: int, input_size: tuple[int, int] | None = None):
+        self.sources, self.capacity = sources, capacity
         self.prepare = None
-        if input_size is not None and features is None:
+        if input_size is not None and any(source.features is None for source in sources):
             threads = max(1, torch.get_num_threads())  # the downscale's numpy work releases the GIL
             pool = ThreadPoolExecutor(threads, thread_name_prefix="prepare-frames") if threads > 1 else None
 
@@ -351,13 +374,12 @@ class TrajectoryStore:
         else:
             if len(self._cache) >= self.capacity:
                 self._cache.pop(next(iter(self._cache)))
-            record = self.records[index]
-            if self.features is None:
-                data = load_trajectory(self.directory, record, prepare_images=self.prepare)
+            source = self.sources[index]
+            if source.features is None:
+                data = load_trajectory(source.data_dir, source.record, prepare_images=self.prepare)
             else:
-                folder, shards = self.features
-                data = load_trajectory(self.directory, record, tuple(a for a in ARRAYS if a != "images"))
-                data["images"] = load_features(folder, shards[record["index"]])
+                data = load_trajectory(source.data_dir, source.record, tuple(a for a in ARRAYS if a != "images"))
+                data["images"] = load_features(*source.features)
             previous = np.empty(len(data["behaviour_actions"]), dtype=np.int64)
             previous[1:] = data["behaviour_actions"][:-1]
             previous[0] = -1  # replaced by the model's "no previous action" id
@@ -445,26 +467,12 @@ def setup(config: TrainConfig) -> Run:
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", rank % torch.cuda.device_count())
     torch.manual_seed(config.seed)
-    data_dir = Path(config.data)
-    manifest = read_manifest(data_dir)
-    records = manifest["trajectories"]
-    if not records:
-        raise ValueError(f"dataset {data_dir} holds no trajectories")
-    data_hash = manifest_sha256(data_dir)
-    encoder = _encoder(manifest, frame_shape(data_dir, records[0]))
-    features = None
-    if config.features:
-        feature_manifest = read_features_manifest(config.features, data_dir)
-        described = feature_manifest["encoder"]
-        encoder = replace(encoder, backbone=described["backbone"], input_size=tuple(described["input_size"]))
-        features = (Path(config.features), {r["index"]: r for r in feature_manifest["shards"]})
-    store = TrajectoryStore(
-        data_dir, records, capacity=config.batch_size + 2, input_size=encoder.input_size, features=features
-    )
+    manifest, encoder, sources, data_hash = training_data(config)
+    store = TrajectoryStore(sources, capacity=config.batch_size + 2, input_size=encoder.input_size)
     adapter = ADAPTERS[config.model](
         config,
-        [r["length"] for r in records],
-        lambda: [load_trajectory(data_dir, r, ("task_index",))["task_index"] for r in records],
+        [source.record["length"] for source in sources],
+        lambda: [load_trajectory(s.data_dir, s.record, ("task_index",))["task_index"] for s in sources],
     )
     core = build_model(config.model, config.preset, encoder).to(device)
     model = core
@@ -496,6 +504,51 @@ def setup(config: TrainConfig) -> Run:
         steps_per_epoch=steps_per_epoch,
         total_steps=total_steps,
     )
+
+
+def folders(value: str | list[str]) -> list[Path]:
+    """``TrainConfig.data`` or ``.features`` as a list of folders."""
+    return [Path(v) for v in ([value] if isinstance(value, str | Path) else value) if str(v)]
+
+
+def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source], str]:
+    """The first dataset's manifest, the step encoder the data calls for, every trajectory of every
+    dataset (with its cached features), and the data's hash (one dataset's manifest SHA-256; of
+    several, the SHA-256 of theirs in order): a resumed run must read the same data."""
+    data_dirs, feature_dirs = folders(config.data), folders(config.features)
+    if not data_dirs:
+        raise ValueError("no dataset given (--data)")
+    if feature_dirs and len(feature_dirs) != len(data_dirs):
+        raise ValueError(
+            f"--features needs one feature folder per --data dataset, in the same order "
+            f"(got {len(feature_dirs)} for {len(data_dirs)})"
+        )
+    manifests = [read_manifest(d) for d in data_dirs]
+    first = manifests[0]
+    for directory, manifest in zip(data_dirs[1:], manifests[1:]):
+        if (manifest["env_id"], manifest["env_kwargs"]) != (first["env_id"], first["env_kwargs"]):
+            raise ValueError(
+                f"dataset {directory} is of {manifest['env_id']} {manifest['env_kwargs']}, {data_dirs[0]} of "
+                f"{first['env_id']} {first['env_kwargs']}: one run trains on one env's frames"
+            )
+    sources = [
+        source
+        for i, (directory, manifest) in enumerate(zip(data_dirs, manifests))
+        for source in dataset_sources(directory, manifest["trajectories"], feature_dirs[i] if feature_dirs else None)
+    ]
+    if not sources:
+        raise ValueError(f"dataset {data_dirs[0]} holds no trajectories")
+    encoder = _encoder(first, frame_shape(data_dirs[0], first["trajectories"][0]))
+    if feature_dirs:
+        described = [read_features_manifest(f, d)["encoder"] for f, d in zip(feature_dirs, data_dirs)]
+        if any(d != described[0] for d in described):
+            raise ValueError(
+                f"the feature folders {', '.join(map(str, feature_dirs))} hold different encoders' features"
+            )
+        encoder = replace(encoder, backbone=described[0]["backbone"], input_size=tuple(described[0]["input_size"]))
+    hashes = [manifest_sha256(d) for d in data_dirs]
+    data_hash = hashes[0] if len(hashes) == 1 else bytes_sha256(" ".join(hashes).encode())
+    return first, encoder, sources, data_hash
 
 
 def _distributed() -> tuple[int, int]:
@@ -583,7 +636,8 @@ _LATEST_KEYS = (
 def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
     """Refuse a ``latest.pt`` of another run: config, dataset, architecture or number of processes."""
     config, world = asdict(run.config), run.world
-    saved_config = upgrade_config(saved["config"], str(latest))
+    # A field added since the run began holds its default there, as the run trained with it.
+    saved_config = {**asdict(TrainConfig()), **upgrade_config(saved["config"], str(latest))}
     claim_output_folder(
         latest,
         {**saved_config, "data_manifest_sha256": saved["data_manifest_sha256"]},
@@ -633,6 +687,14 @@ def batches(run: Run):
             run.adapter.start(run.core, run.device)  # a new epoch deals new trajectories to every row
 
 
+def loss_weights(config: TrainConfig, task_steps: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(B, T): each labelled step's weight in the loss (0 on padding)."""
+    weights = mask.to(torch.float32)
+    if config.task_start_weight != 1.0 and config.task_start_steps > 0:
+        weights = weights * torch.where(task_steps < config.task_start_steps, config.task_start_weight, 1.0)
+    return weights
+
+
 def train_step(run: Run, segments: list[Segment | None], idle: bool) -> tuple[float, int, int]:
     """One optimizer step; returns the batch's mean loss, correct labels and labelled frames (this
     process's). An idle step's mask is all zero: its loss and gradients are zero."""
@@ -640,7 +702,8 @@ def train_step(run: Run, segments: list[Segment | None], idle: bool) -> tuple[fl
     logits = run.adapter.forward(run.model, batch, segments)
     mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
     token_loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none")
-    loss = (token_loss * mask.reshape(-1)).sum() / mask.sum().clamp(min=1)
+    weights = loss_weights(run.config, batch["task_steps"], mask).reshape(-1)
+    loss = (token_loss * weights).sum() / weights.sum().clamp(min=1)
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.config.grad_clip)

@@ -1,0 +1,80 @@
+"""DAgger rounds: the model drives the env and the expert labels its visits; the rounds' data are
+trained on together; a killed run resumes where it stopped, redoing nothing finished."""
+
+import json
+
+import pytest
+import torch
+
+from con_bench.training.dagger import DaggerSettings, dagger
+from con_bench.training.datasets import GenerateSettings, generate, load_trajectory, read_manifest
+from con_bench.training.imitation import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "maze"
+    generate(GenerateSettings("ConMaze-v0", out, n_envs=2, traj_len=80), show_progress=False)
+    return out
+
+
+def recipe(base) -> TrainConfig:
+    return TrainConfig(data=str(base), batch_size=2, segment_len=40, epochs=1, checkpoint_every=1)
+
+
+@pytest.mark.slow
+def test_a_round_labels_the_models_own_visits_and_a_kill_resumes_it(base, tmp_path, monkeypatch):
+    settings = DaggerSettings(tmp_path / "dagger", recipe(base), rounds=1, n_envs=2, traj_len=60)
+    real_step, calls = torch.optim.AdamW.step, [0]
+
+    def step_until_round_1(self, *args, **kwargs):  # round 0 trains 2 steps; kill round 1 at its 2nd
+        calls[0] += 1
+        if calls[0] == 4:
+            raise KeyboardInterrupt
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", step_until_round_1)
+    with pytest.raises(KeyboardInterrupt):
+        dagger(settings, show_progress=False)
+    monkeypatch.undo()
+    round_0 = settings.out_dir / "round_0" / "model"
+    assert (round_0 / "done.json").is_file()
+    trained_at = (round_0 / "model.pt").stat().st_mtime_ns
+    log = dagger(settings, show_progress=False)
+    assert (round_0 / "model.pt").stat().st_mtime_ns == trained_at  # not trained again
+    assert [r["round"] for r in log["rounds"]] == [0, 1]
+
+    data = read_manifest(settings.out_dir / "round_1" / "data")
+    agent_sha = data["behaviour_agent_sha256"]
+    assert all(t["behaviour"]["agent_sha256"] == agent_sha for t in data["trajectories"])
+    base_indices = {t["index"] for t in read_manifest(base)["trajectories"]}
+    assert not base_indices & {t["index"] for t in data["trajectories"]}  # new train scenes
+    # the behaviour is the model's own: its actions are not the labels everywhere
+    arrays = load_trajectory(settings.out_dir / "round_1" / "data", data["trajectories"][0])
+    assert (arrays["behaviour_actions"] != arrays["label_actions"]).any()
+    final = json.loads((settings.out_dir / "round_1" / "model" / "done.json").read_text())
+    assert final["data"] == [str(base), str(settings.out_dir / "round_1" / "data")]
+    assert final["frames"] == 2 * 80 + 2 * 60  # one epoch over both datasets' trajectories
+
+
+def test_training_on_several_datasets_reads_them_all_and_refuses_mixed_envs(base, tmp_path):
+    second = tmp_path / "second"
+    generate(GenerateSettings("ConMaze-v0", second, n_envs=1, traj_len=50, seed_offset=9), show_progress=False)
+    config = TrainConfig(
+        data=[str(base), str(second)], out=str(tmp_path / "run"), batch_size=3, segment_len=50, epochs=1
+    )
+    summary = train(config, show_progress=False)
+    assert summary["frames"] == 2 * 80 + 50
+    other = tmp_path / "other"
+    generate(GenerateSettings("ConMaze-v0", other, n_envs=1, traj_len=50, image_size=32), show_progress=False)
+    with pytest.raises(ValueError, match="one run trains on one env's frames"):
+        train(TrainConfig(data=[str(base), str(other)], out=str(tmp_path / "x")), show_progress=False)
+    with pytest.raises(ValueError, match="one feature folder per --data dataset"):
+        train(TrainConfig(data=[str(base), str(second)], features=str(tmp_path), out=str(tmp_path / "y")))
+
+
+def test_bad_dagger_settings_are_refused(base, tmp_path):
+    with pytest.raises(ValueError, match="rounds must be >= 0"):
+        DaggerSettings(tmp_path, recipe(base), rounds=-1)
+    with pytest.raises(ValueError, match="the one base dataset"):
+        DaggerSettings(tmp_path, TrainConfig(data=[str(base), str(base)]))
