@@ -18,7 +18,8 @@ def prefilled_rows() -> list[dict]:
     table = [line for line in lines if line.startswith("| Con")]
     rows = []
     for line in table:
-        env, entry, agent_file, sr, steps, spl, hidden = (cell.strip() for cell in line.strip("|").split("|"))
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        env, entry, agent_file, sr, steps, spl, hidden, goals, memory = cells
         privileged = entry.endswith(", privileged")
         rows.append(
             {
@@ -30,6 +31,8 @@ def prefilled_rows() -> list[dict]:
                 "steps": steps,
                 "spl": spl,
                 "hidden": hidden,
+                "goals": goals,
+                "memory": memory,
             }
         )
     return rows
@@ -39,6 +42,20 @@ def as_on_the_page(metric: dict, digits: int) -> str:
     """The scorer's figure, less a CI that is one point at this precision (the page leaves those out)."""
     one_point = len({f"{bound:.{digits}f}" for bound in (metric["value"], *metric["ci"])}) == 1
     return figure(metric, digits, ci=not one_point)
+
+
+def memory_page_cells(record: dict) -> tuple[str, str]:
+    """The hidden goals per 1000 steps and the memory dividend (steps wiped / kept) as the table shows them."""
+    goals = record["hidden"].get("goals_per_1000_steps")
+    memory = record.get("memory")
+    if memory is None:
+        dividend = "old record"
+    elif not memory["measured"]:
+        dividend = "not measured"
+    else:
+        ratio = memory["paired"]["steps_to_goal"]["ratio"]
+        dividend = f"x{ratio['value']:.2f} [{ratio['ci'][0]:.2f}, {ratio['ci'][1]:.2f}]"
+    return ("old record" if goals is None else f"{goals['value']:.2f}"), dividend
 
 
 def test_every_board_entry_has_one_row_and_every_row_an_entry():
@@ -60,6 +77,8 @@ def test_each_row_shows_its_entrys_figures_and_agent_file():
         assert row["spl"] == f"{summary['spl']['value']:.3f}", where
         assert verification and verification["verdict"] == "verified", f"{where}: not verified"
         assert row["hidden"] == f"{verification['hidden']['success_rate']['value']:.3f} verified", where
+        assert row["goals"] == memory_page_cells(verification)[0], where
+        assert row["memory"] == memory_page_cells(verification)[1], where
         agent_bytes = (ROOT / row["agent_file"]).read_bytes()
         assert hashlib.sha256(agent_bytes).hexdigest() == entry["agent_sha256"], where
 

@@ -57,10 +57,14 @@ def test_the_weights_are_the_wheels_and_classify_drawn_pictures(encoder):
     assert logits.softmax(-1)[1, TENNIS_BALL] > 0.5
 
 
-def test_the_encoder_is_frozen_and_deterministic(encoder):
+def test_the_encoder_is_frozen_and_a_frames_features_do_not_depend_on_its_batch(encoder):
+    from con_bench.models.backbone import FrozenBackbone
+
     assert not encoder.training and not any(p.requires_grad for p in encoder.parameters())
-    frames = torch.rand(2, 3, 73, 128)
     with torch.no_grad():
-        first, alone = encoder.feature_map(frames), encoder.feature_map(frames[:1])
-    assert first.shape == (2, 1280, 3, 4)  # ceil(73 / 32), ceil(128 / 32)
-    assert torch.allclose(first[:1], alone, atol=1e-5)  # a frame's features do not depend on its batch
+        assert encoder.feature_map(torch.rand(1, 3, 73, 128)).shape == (1, 1280, 3, 4)  # ceil(73/32), ceil(128/32)
+    backbone = FrozenBackbone("efficientnet-lite0", (73, 128))
+    frames = torch.randint(0, 256, (3, 73, 128, 3), dtype=torch.uint8)
+    together, alone = backbone(frames), backbone(frames[1:2])
+    assert together.shape == (3, 320 * 3 * 4) and together.dtype == torch.float16
+    assert torch.equal(together[1:2], alone)  # always chunks of 16 frames: the same numbers
