@@ -45,7 +45,7 @@ from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.isolation import ISOLATION_TEXT, Isolation
 from con_bench.evaluation.report import figure, signed_figure
 from con_bench.evaluation.results import ResultsError, load_results
-from con_bench.evaluation.scoring import GOALS_RATE, paired_comparison
+from con_bench.evaluation.scoring import GOALS_RATE, METRICS, PAIRED_FIGURES, paired_comparison
 from con_bench.io import file_sha256
 from con_bench.leaderboard.integrity import (
     RULE_TEXT,
@@ -146,13 +146,10 @@ def memory_dividend(kept: dict, wiped: dict, stream_steps: int) -> dict:
         "wiped": {
             "environments": summary["environments"],
             "tasks": summary["tasks"],
-            **{m: summary[m] for m in (*MEMORY_METRICS, GOALS_RATE)},
+            **{m: summary[m] for m in PAIRED_FIGURES},
         },
         "paired": paired_comparison(kept["tasks"], wiped["tasks"], seeds, stream_steps),
     }
-
-
-MEMORY_METRICS = ("success_rate", "steps_to_goal", "spl")
 
 
 def verify(settings: VerifySettings, show_progress: bool = True) -> dict:
@@ -228,7 +225,7 @@ def build_record(
     scorer's summary of the hidden scenes; signed with the key. ``isolation``: how the agent ran
     (``Isolation`` levels; None for a record made before verify isolated agents); ``memory``: the
     memory dividend (``memory_dividend``, or not measured and why)."""
-    metrics = ("success_rate", "steps_to_goal", "spl")
+    metrics = METRICS
     record = {
         "format": VERIFICATION_FORMAT,
         "format_version": VERIFICATION_VERSION,
