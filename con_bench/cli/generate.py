@@ -42,6 +42,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="DAgger: an agent file (a trained model's agent.py) drives the env instead of the exploring expert; "
         "the label policy labels the states it visits",
     )
+    gen.add_argument(
+        "--perception-labels",
+        action="store_true",
+        help="also record each frame's dense perception targets (goals in view, their steps and first action, "
+        "forward blocked), for con-bench pretrain-encoder",
+    )
     gen.set_defaults(run=_generate)
 
     enc = commands.add_parser(
@@ -75,6 +81,7 @@ def _generate(args: argparse.Namespace) -> int:
         ray_address=args.ray_address,
         compress_level=args.compress_level,
         behaviour_agent=Path(args.behaviour_agent) if args.behaviour_agent else None,
+        perception_labels=args.perception_labels,
     )
     try:
         with stop_on_signals():

@@ -10,6 +10,7 @@ from pathlib import Path
 from con_bench.cli.common import count, fail, stopped
 from con_bench.io import FileFormatError, read_json
 from con_bench.models import MODEL_KINDS
+from con_bench.parallel.local import Stopped, stop_on_signals
 
 # RLSettings' defaults, as train-rl's help states them. con_bench.training.rl imports stable-baselines3 and
 # torch, which building the parser must not need (con-bench runs without the [rl] extra, and fast), so the
@@ -38,6 +39,27 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     dg.add_argument("--traj-len", type=count, default=2000, help="their length (default 2000)")
     dg.add_argument("--workers", type=count, default=1, help="generate's processes (default 1)")
     dg.set_defaults(run=_dagger)
+
+    pe = commands.add_parser(
+        "pretrain-encoder",
+        help="pretrain the models' CNN on a dataset's perception targets (generate --perception-labels)",
+    )
+    pe.add_argument("--data", required=True, help="a dataset made with con-bench generate --perception-labels")
+    pe.add_argument(
+        "--out", required=True, help="the run folder (resumable: run again to finish it); writes encoder.pt"
+    )
+    # Defaults: PretrainConfig's (stated here without importing torch; tests/test_perception.py checks them).
+    for flag, kind, text in (
+        ("--steps", count, "optimizer steps (default 3000)"),
+        ("--batch-size", count, "frames per step (default 128)"),
+        ("--lr", float, "peak learning rate, cosine-decayed (default 1e-3)"),
+        ("--frame-stride", count, "every k-th frame of each trajectory (default 4)"),
+        ("--max-frames", count, "at most this many training frames (default 100000)"),
+        ("--val-trajectories", count, "the dataset's last trajectories held out for val (default 2)"),
+        ("--seed", int, "(default 0)"),
+    ):
+        pe.add_argument(flag, type=kind, help=text)
+    pe.set_defaults(run=_pretrain_encoder)
 
     # Flags left out are None, so RLSettings' own defaults apply.
     rl = commands.add_parser("train-rl", help="train an SB3 PPO or recurrent-PPO baseline on train-split scenes")
@@ -88,6 +110,10 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         help="the feature folder of each --data folder (con-bench encode): train on its backbone's features",
     )
     tr.add_argument(
+        "--image-encoder",
+        help="a pretrained image encoder (pretrain-encoder's encoder.pt): the CNN trunk starts from it, frozen",
+    )
+    tr.add_argument(
         "--task-start-weight", type=float, help="loss weight of each task's first --task-start-steps steps (1.0)"
     )
     tr.add_argument("--task-start-steps", type=int, help="how many first steps of a task --task-start-weight weighs")
@@ -123,6 +149,34 @@ def _recipe(args: argparse.Namespace):
     return config
 
 
+def _pretrain_encoder(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.training.perception import PretrainConfig, pretrain
+    except ModuleNotFoundError as error:
+        return fail("pretrain-encoder", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
+    names = ("steps", "batch_size", "lr", "frame_stride", "max_frames", "val_trajectories", "seed")
+    given = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
+    try:
+        config = PretrainConfig(data=args.data, out=args.out, **given)
+        with stop_on_signals():
+            val = pretrain(config)
+    except Stopped as stop:
+        return stopped("pretrain-encoder", stop, f"run it again to resume from {args.out}/latest.pt")
+    except (FileFormatError, ValueError) as error:
+        return fail("pretrain-encoder", error)
+    print(
+        f"encoder written to {Path(args.out) / 'encoder.pt'}; on {val['frames']} held-out frames:\n"
+        f"  goals in view: balanced accuracy {val['visible_balanced_accuracy']:.3f} "
+        f"({val['visible_share']:.1%} of goal-frames in view)\n"
+        f"  first action to a goal in view: {val['action_accuracy']:.3f} "
+        f"(always the most common action: {val['action_majority_accuracy']:.3f})\n"
+        f"  steps to a goal in view: median error {val['steps_median_abs_error']:.1f}\n"
+        f"  forward blocked: {val['blocked_accuracy']:.3f} (always the most common answer: "
+        f"{val['blocked_majority_accuracy']:.3f})"
+    )
+    return 0
+
+
 def _train(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.imitation import train
@@ -152,7 +206,6 @@ def _dagger(args: argparse.Namespace) -> int:
     except ModuleNotFoundError as error:
         print(f"con-bench dagger needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
         return 2
-    from con_bench.parallel.local import Stopped, stop_on_signals
 
     try:
         recipe = _recipe(args)

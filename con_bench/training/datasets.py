@@ -22,6 +22,11 @@ record ``traj_<index>.json``, holding
 | ``task_success`` | (T,) bool | the task succeeded on step t's action |
 | ``task_timeout`` | (T,) bool | the task timed out on step t's action |
 
+With ``--perception-labels`` (``GenerateSettings.perception_labels``) each shard also holds the dense
+perception targets of ``con_bench.envs.perception`` at every step: ``goal_visible`` (T, G) bool,
+``goal_steps`` (T, G) int16, ``goal_action`` (T, G) int8 and ``forward_blocked`` (T,) bool, for G
+goal ids; the manifest's ``arrays`` lists them, and readers of the base arrays read either kind.
+
 The manifest records the env and its settings, the label policy, the shards' deflate level
 (``compress_level``; absent: 6, numpy's ``savez_compressed``, as for every dataset made before the
 field existed), whether all requested trajectories are there (``complete``), and per shard its
@@ -52,6 +57,7 @@ import numpy as np
 
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.envs.experts import ExploringExpert, OracleExpert
+from con_bench.envs.perception import PERCEPTION_TARGETS, PerceptionLabeller
 from con_bench.envs.splits import Protocol, split_seeds
 from con_bench.envs.task_stream import public_info
 from con_bench.evaluation.agent_api import load_agent
@@ -73,6 +79,8 @@ DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
 LABEL_POLICIES = ("explorer", "oracle")
 ARRAYS = ("images", "goals", "behaviour_actions", "label_actions", "task_index", "task_success", "task_timeout")
+# Written after ARRAYS with GenerateSettings.perception_labels; the manifest's "arrays" lists what a dataset holds.
+PERCEPTION_ARRAYS = PERCEPTION_TARGETS
 # numpy's savez_compressed level: every dataset made before compress_level existed, and ConMaze's default,
 # so ConMaze shards (and the manifest hash the shipped checkpoints cite) stay byte for byte what they were.
 LEGACY_COMPRESS_LEVEL = 6
@@ -109,6 +117,10 @@ class GenerateSettings:
     # expert, acting on the public observation and info as in evaluation; the label policy still
     # labels every state it visits. None: the expert behaviour policy of the paper's data protocol.
     behaviour_agent: Path | None = None
+    # Also record the dense perception targets of every frame (con_bench.envs.perception), for
+    # pretraining an image encoder on the simulator's own labels. Off by default, so a default dataset's
+    # shards (and the manifest hash the shipped checkpoints cite) stay what they were.
+    perception_labels: bool = False
 
 
 def default_compress_level(env_id: str) -> int:
@@ -194,6 +206,14 @@ def record_trajectory(
         "task_success": np.empty(t_len, dtype=bool),
         "task_timeout": np.empty(t_len, dtype=bool),
     }
+    labeller = None
+    if settings.perception_labels:
+        num_goals = env.observation_space["goal"].n
+        labeller = PerceptionLabeller(num_goals, env.unwrapped.action_names.index("move_forward"))
+        arrays["goal_visible"] = np.empty((t_len, num_goals), dtype=bool)
+        arrays["goal_steps"] = np.empty((t_len, num_goals), dtype=np.int16)
+        arrays["goal_action"] = np.empty((t_len, num_goals), dtype=np.int8)
+        arrays["forward_blocked"] = np.empty(t_len, dtype=bool)
     if writer is None:
         arrays = {"images": np.empty((t_len, h, w, 3), dtype=np.uint8), **arrays}
         put_image = arrays["images"].__setitem__
@@ -204,6 +224,10 @@ def record_trajectory(
         put_image(t, observation["image"])
         arrays["goals"][t] = observation["goal"]
         arrays["task_index"][t] = info["task_index"]
+        if labeller is not None:
+            visible, steps, goal_action, blocked = labeller(info["privileged"])
+            arrays["goal_visible"][t], arrays["goal_steps"][t], arrays["goal_action"][t] = visible, steps, goal_action
+            arrays["forward_blocked"][t] = blocked
         arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
         action = behaviour.act(observation, info)
         arrays["behaviour_actions"][t] = action
@@ -324,7 +348,7 @@ class ShardWriter:
         if self.count != self.shape[0]:
             raise ValueError(f"ShardWriter.finish: {self.count} frames put, the header says {self.shape[0]}")
         self.member.close()
-        for name in ARRAYS[1:]:
+        for name in [*ARRAYS[1:], *(a for a in PERCEPTION_ARRAYS if a in arrays)]:
             with self.zip.open(f"{name}.npy", "w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(arrays[name]))
         self.zip.close()
@@ -347,12 +371,22 @@ def _header(settings: GenerateSettings) -> dict:
         "split": "train",
         "label_policy": settings.label_policy,
         "traj_len": settings.traj_len,
-        "arrays": list(ARRAYS),
+        "arrays": list(dataset_arrays(settings.perception_labels)),
         # Recorded only when not the legacy level, so a default ConMaze manifest is what it always was.
         **({} if level == LEGACY_COMPRESS_LEVEL else {"compress_level": level}),
         # Recorded only for a DAgger round's data: the agent whose visits it labels.
         **({} if agent is None else {"behaviour_agent_sha256": file_sha256(agent)}),
     }
+
+
+def dataset_arrays(perception_labels: bool) -> tuple[str, ...]:
+    """The arrays of each shard, in the order they are written."""
+    return ARRAYS + PERCEPTION_ARRAYS if perception_labels else ARRAYS
+
+
+def has_perception_labels(manifest: dict) -> bool:
+    """Whether a dataset's shards hold the perception targets (datasets made before them do not)."""
+    return all(name in manifest.get("arrays", ()) for name in PERCEPTION_ARRAYS)
 
 
 def stored_compress_level(manifest: dict) -> int:
@@ -420,6 +454,7 @@ def repair_hint(directory: Path, manifest: dict | None = None) -> str:
         size = "" if size is None else f" --image-size {size if isinstance(size, int) else 'x'.join(map(str, size))}"
         level = stored_compress_level(manifest)
         level = "" if level == default_compress_level(manifest["env_id"]) else f" --compress-level {level}"
+        level += " --perception-labels" if has_perception_labels(manifest) else ""
         command = (
             f"con-bench generate --env {manifest['env_id']} --n-envs {count} --seed-offset {first} "
             f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size}{level} "

@@ -86,6 +86,9 @@ class TrainConfig:
     # rest: there the way to a goal met in an earlier task is what memory gives (1.0: all steps alike).
     task_start_weight: float = 1.0
     task_start_steps: int = 0
+    # A pretrained image encoder (con-bench pretrain-encoder's encoder.pt): the model's CNN trunk starts
+    # from it and stays frozen; only the projection above it trains. "": the CNN trains from zero.
+    image_encoder: str = ""
     grad_clip: float = 1.0
     seed: int = 0
     checkpoint_every: int = 200  # optimizer steps
@@ -106,6 +109,11 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.image_encoder and folders(self.features):
+            raise ValueError(
+                "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
+                "give one"
+            )
         if not self.task_start_weight > 0 or self.task_start_steps < 0:
             raise ValueError(
                 f"task_start_weight must be > 0 and task_start_steps >= 0, got {self.task_start_weight} "
@@ -474,7 +482,10 @@ def setup(config: TrainConfig) -> Run:
         [source.record["length"] for source in sources],
         lambda: [load_trajectory(s.data_dir, s.record, ("task_index",))["task_index"] for s in sources],
     )
-    core = build_model(config.model, config.preset, encoder).to(device)
+    core = build_model(config.model, config.preset, encoder)
+    if config.image_encoder:
+        freeze_pretrained_trunk(core, config.image_encoder)
+    core = core.to(device)
     model = core
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(
@@ -484,7 +495,8 @@ def setup(config: TrainConfig) -> Run:
     total_steps = sum(steps_per_epoch)
     if config.max_frames is not None:
         total_steps = steps_for_budget(adapter, config.epochs, world, config.max_frames)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    trained = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: max(0.0, 1.0 - s / max(1, total_steps)))
     adapter.start(core, device)
     return Run(
@@ -504,6 +516,25 @@ def setup(config: TrainConfig) -> Run:
         steps_per_epoch=steps_per_epoch,
         total_steps=total_steps,
     )
+
+
+def freeze_pretrained_trunk(model: torch.nn.Module, path: str | Path) -> None:
+    """Load a pretrained encoder file's CNN trunk into ``model``'s image encoder and freeze it. The
+    trunk must be the model's own (widths, patch, input size): a ValueError naming both otherwise."""
+    from con_bench.training.perception import read_encoder_file
+
+    saved = read_encoder_file(path)
+    mine, theirs = model.encoder.config, saved["encoder"]
+    shape = ("channels", "patch", "input_size")
+    if any(getattr(mine, k) != getattr(theirs, k) for k in shape):
+        raise ValueError(
+            f"image encoder {path} is a CNN of {', '.join(f'{k} {getattr(theirs, k)}' for k in shape)}; "
+            f"this model's is {', '.join(f'{k} {getattr(mine, k)}' for k in shape)} "
+            "(pretrain it with this model's widths and frames)"
+        )
+    trunk = {k[len("conv.") :]: v for k, v in saved["image_encoder"].items() if k.startswith("conv.")}
+    model.encoder.image.conv.load_state_dict(trunk)
+    model.encoder.image.conv.requires_grad_(False)
 
 
 def folders(value: str | list[str]) -> list[Path]:
