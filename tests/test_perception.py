@@ -3,6 +3,7 @@
 import argparse
 import csv
 import dataclasses
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -10,9 +11,13 @@ import pytest
 import torch
 
 import con_bench  # noqa: F401
-from con_bench.cli import main
+from con_bench.cli import build_parser, main
+from con_bench.cli.train import _recipe
 from con_bench.envs.perception import PerceptionLabeller
 from con_bench.envs.planning import UNREACHABLE, greedy_action
+from con_bench.envs.splits import Protocol
+from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.training.cards import CardError, write_card
 from con_bench.training.datasets import (
     ARRAYS,
     PERCEPTION_ARRAYS,
@@ -191,10 +196,28 @@ def test_a_pretrained_trunk_is_loaded_frozen_and_a_mismatched_one_is_refused(dat
     with pytest.raises(ValueError, match="not a con-bench pretrained image encoder|unreadable"):
         read_encoder_file(out / "model.pt")
 
+    # Shipped as a reference agent: checkpoint, curve, card and agent file, every figure from the run
+    agents = tmp_path / "agents"
+    card = write_card(out, "maze_perception", agents, notes="a test run")
+    assert (agents / "checkpoints" / "maze_perception.pt").read_bytes() == (out / "model.pt").read_bytes()
+    assert (agents / "checkpoints" / "maze_perception.metrics.csv").read_bytes() == (out / "metrics.csv").read_bytes()
+    assert card["image_encoder"]["val"] == read_encoder_file(encoder_file)["val"]
+    assert card["frames"] > 0 and card["optimizer_steps"] > 0 and card["env_id"] == "ConMaze-v0"
+    assert json.loads((agents / "checkpoints" / "maze_perception.json").read_text()) == card
+    # the card's command trains the same config again
+    args = build_parser().parse_args(card["commands"][0].split()[1:])
+    assert dataclasses.asdict(_recipe(args)) == dataclasses.asdict(config)
+    assert write_card(out, "maze_perception", agents, notes="a test run") == card  # the same bytes: kept
+    with pytest.raises(CardError, match="other contents"):
+        write_card(out, "maze_perception", agents, notes="changed")
+    results = evaluate(
+        EvalSettings(agents / "maze_perception.py", Protocol("ConMaze-v0", n_envs=1, steps=60), tmp_path / "eval"),
+        show_progress=False,
+    )
+    assert results["complete"] and results["agent"]["name"] == "maze-perception"
+
 
 def test_pretrain_encoder_flags_state_the_config_defaults_and_bad_input_is_named(tmp_path, capsys):
-    from con_bench.cli import build_parser
-
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices["pretrain-encoder"]
     defaults = {f.name: f.default for f in dataclasses.fields(PretrainConfig)}

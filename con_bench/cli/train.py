@@ -61,6 +61,16 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         pe.add_argument(flag, type=kind, help=text)
     pe.set_defaults(run=_pretrain_encoder)
 
+    cd = commands.add_parser(
+        "card", help="ship a trained run as a reference agent: checkpoint, curve, model card, agent file"
+    )
+    cd.add_argument("run", help="the run folder (con-bench train --out, or a dagger round's model folder)")
+    cd.add_argument("--name", required=True, help="the agent's name: writes AGENTS_DIR/NAME.py and checkpoints/NAME.*")
+    cd.add_argument("--agents-dir", default="agents", help="where the agent file goes (default agents)")
+    cd.add_argument("--title", default="", help="the agent file's first line (default: model, memory mode, env)")
+    cd.add_argument("--notes", default="", help="what the card should say that the run folder does not")
+    cd.set_defaults(run=_card)
+
     # Flags left out are None, so RLSettings' own defaults apply.
     rl = commands.add_parser("train-rl", help="train an SB3 PPO or recurrent-PPO baseline on train-split scenes")
     rl.add_argument("--algo", required=True, choices=("ppo", "recurrent-ppo"))
@@ -173,6 +183,24 @@ def _pretrain_encoder(args: argparse.Namespace) -> int:
         f"  steps to a goal in view: median error {val['steps_median_abs_error']:.1f}\n"
         f"  forward blocked: {val['blocked_accuracy']:.3f} (always the most common answer: "
         f"{val['blocked_majority_accuracy']:.3f})"
+    )
+    return 0
+
+
+def _card(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.training.cards import write_card
+    except ModuleNotFoundError as error:
+        return fail("card", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
+    try:
+        card = write_card(args.run, args.name, args.agents_dir, args.title, args.notes)
+    except (FileFormatError, ValueError, OSError) as error:
+        return fail("card", error)
+    print(
+        f"{card['agent_file']}: {card['kind']} ({card['memory_mode']}) on {card['env_id']}, {card['parameters']:,} "
+        f"parameters, {card['frames']:,} frames in {card['optimizer_steps']:,} steps, last 100 steps: loss "
+        f"{card['last_100_steps']['loss']}, label accuracy {card['last_100_steps']['label_accuracy']}; card "
+        f"{args.agents_dir}/checkpoints/{args.name}.json"
     )
     return 0
 
