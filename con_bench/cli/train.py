@@ -61,6 +61,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         pe.add_argument(flag, type=kind, help=text)
     pe.set_defaults(run=_pretrain_encoder)
 
+    sw = commands.add_parser("sweep", help="train several recipes and score each on the val split, in one table")
+    sw.add_argument("spec", help="the sweep file: JSON with base, runs and val (docs/models.md#sweeps-on-val)")
+    sw.add_argument("--out", required=True, help="the sweep folder (resumable: run again to finish it)")
+    sw.set_defaults(run=_sweep)
+
     cd = commands.add_parser(
         "card", help="ship a trained run as a reference agent: checkpoint, curve, model card, agent file"
     )
@@ -184,6 +189,22 @@ def _pretrain_encoder(args: argparse.Namespace) -> int:
         f"  forward blocked: {val['blocked_accuracy']:.3f} (always the most common answer: "
         f"{val['blocked_majority_accuracy']:.3f})"
     )
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    try:
+        from con_bench.training.sweep import sweep
+    except ModuleNotFoundError as error:
+        return fail("sweep", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
+    try:
+        with stop_on_signals():
+            sweep(args.spec, args.out)
+    except Stopped as stop:
+        return stopped("sweep", stop, f"run the same command again to resume {args.out}")
+    except (FileFormatError, ValueError, OSError) as error:
+        return fail("sweep", error)
+    print((Path(args.out) / "sweep.md").read_text(), end="")
     return 0
 
 
