@@ -29,6 +29,9 @@ COMMANDS = {
     "encode",
     "train",
     "dagger",
+    "pretrain-encoder",
+    "sweep",
+    "card",
     "train-rl",
     "export-minari",
     "analyze-memory",
@@ -193,6 +196,7 @@ CASES = [
             ("train", ["train", "--data"], ["--out", "{root}/new", "--max-frames", "64"]),
             ("encode", ["encode", "--data"], ["--out", "{root}/new"]),
             ("dagger", ["dagger", "--data"], ["--out", "{root}/new", "--max-frames", "64"]),
+            ("pretrain-encoder", ["pretrain-encoder", "--data"], ["--out", "{root}/new"]),
             ("export-minari", ["export-minari"], ["--dataset-id", "con-bench/sweep-v0", "--minari-dir", "{root}/new"]),
         )
         for kind, folder, named in (
@@ -218,6 +222,13 @@ CASES = [
         ["export-minari", "{root}/dataset", "--dataset-id", "x/y-v0", "--minari-dir", "{root}/new"],
         "x/y-v0",
     ),
+    ("pretrain-encoder-no-targets", ["pretrain-encoder", "--data", "{root}/dataset", "--out", "{root}/new"], "labels"),
+    ("sweep-spec-missing", ["sweep", "{root}/missing.json", "--out", "{root}/new"], "missing.json"),
+    ("sweep-spec-binary", ["sweep", "{root}/binary.json", "--out", "{root}/new"], "binary.json"),
+    ("sweep-spec-a-manifest", ["sweep", "{root}/a_manifest.json", "--out", "{root}/new"], "a_manifest.json"),
+    ("card-run-missing", ["card", "{root}/missing_run", "--name", "x"], "missing_run"),
+    ("card-not-a-run", ["card", "{root}/a_folder", "--name", "x"], "a_folder"),
+    ("card-bad-name", ["card", "{root}/a_folder", "--name", "not-an-identifier"], "not-an-identifier"),
     ("train-config-missing", ["train", "--config", "{root}/missing.json"], "missing.json"),
     ("train-config-binary", ["train", "--config", "{root}/binary.json"], "binary.json"),
     (

@@ -42,7 +42,7 @@ def random_results(tmp_path):
 
 
 def test_the_committed_leaderboard_checks_out(capsys):
-    assert main(["leaderboard", "--check", "--leaderboard", str(REPO_BOARD)]) == 0
+    assert main(["leaderboard", "check", "--leaderboard", str(REPO_BOARD)]) == 0
     out = capsys.readouterr().out
     entries = committed_entries()
     assert {e["env_id"] for e in entries} == {"ConMaze-v0", "ConRoom-v0"}
@@ -264,3 +264,31 @@ def test_a_run_of_an_agent_object_cannot_be_submitted(board, random_results):
     with pytest.raises(LeaderboardError, match="names no agent file"):
         board.submit(random_results, "object", [])
     assert not board.path.exists()
+
+
+def test_each_leaderboard_mode_is_a_subcommand_and_the_old_flags_still_work_with_a_note(tmp_path, capsys):
+    copy_dir = tmp_path / "board"
+    shutil.copytree(REPO_BOARD, copy_dir)
+    # options before or after the subcommand's name
+    assert main(["leaderboard", "--leaderboard", str(copy_dir), "show", "--env", "ConRoom-v0"]) == 0
+    shown = capsys.readouterr().out
+    assert "ConRoom-v0:" in shown and "ConMaze-v0:" not in shown
+    assert main(["leaderboard", "--leaderboard", str(copy_dir), "--env", "ConRoom-v0"]) == 0  # show is the default
+    assert capsys.readouterr().out == shown
+    assert main(["leaderboard", "check", "--leaderboard", str(copy_dir)]) == 0
+    checked = capsys.readouterr()
+    assert "checked 18 entries" in checked.out and checked.err == ""
+    assert main(["leaderboard", "--check", "--leaderboard", str(copy_dir)]) == 0
+    old = capsys.readouterr()
+    assert old.out == checked.out and "--check is now 'con-bench leaderboard check'" in old.err
+    assert main(["leaderboard", "migrate", "--leaderboard", str(copy_dir)]) == 0
+    assert "already in schema version" in capsys.readouterr().out
+    assert main(["leaderboard", "--migrate", "--check", "--leaderboard", str(copy_dir)]) == 0
+    both = capsys.readouterr()
+    assert "already in schema version" in both.out and "checked 18 entries" in both.out
+    assert "--migrate is now" in both.err and "--check is now" in both.err
+    for mode in (["attach", "record.json"], ["rotate-key"]):
+        assert main(["leaderboard", *mode, "--leaderboard", str(copy_dir)]) == 2
+        assert f"{mode[0]} needs the maintainers' key (--key-file)" in capsys.readouterr().err
+    assert main(["leaderboard", "check", "--leaderboard", str(tmp_path / "none")]) == 2
+    assert "none" in capsys.readouterr().err

@@ -24,7 +24,7 @@ AFTER_A_FULL_DISK = {
     "train": "the checkpoints written so far are kept: free some space and run the same command with --resume",
     "train-rl": "the checkpoints written so far are kept: free some space and run the same command with --resume",
     "verify": "verify keeps only a record it finished writing (--out): free some space and run the same command "
-    "again (verify starts over), or store that record with con-bench leaderboard --attach RECORD",
+    "again (verify starts over), or store that record with con-bench leaderboard attach RECORD",
     "export-minari": "the partial export was removed: free some space and run the same command again",
     "submit": "the leaderboard is unchanged: free some space and submit again",
     "leaderboard": "the leaderboard file is unchanged: free some space and run the same command again",

@@ -25,23 +25,46 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     _leaderboard_argument(submit)
     submit.set_defaults(run=_submit)
 
-    board = commands.add_parser("leaderboard", help="print the ranked leaderboard (or check it, or serve its page)")
-    board.add_argument("--env", help="only this env")
-    _leaderboard_argument(board)
-    board.add_argument("--check", action="store_true", help="re-verify every entry against its stored results file")
-    board.add_argument("--serve", action="store_true", help="serve leaderboard/index.html on localhost")
-    board.add_argument("--port", type=int, default=8000)
-    board.add_argument("--migrate", action="store_true", help="rewrite an older leaderboard file in the current schema")
-    board.add_argument("--key-file", help="the maintainers' key: with --check, also check verification signatures")
-    board.add_argument(
-        "--rotate-key",
-        action="store_true",
-        help="rank by the --key-file key from now on (entries wait for re-verification with it)",
+    board = commands.add_parser(
+        "leaderboard",
+        help="print the ranked leaderboard; its subcommands check it, serve its page, attach records, ...",
+        description="With no subcommand: print the ranked leaderboard (as 'show').",
     )
-    board.add_argument(
-        "--attach", nargs="+", metavar="RECORD", help="store verification records (from con-bench verify --out)"
+    _board_arguments(board, None)
+    # The mode flags from before the subcommands, kept for users' scripts (each prints a note naming its
+    # subcommand); hidden from --help.
+    board.add_argument("--check", action="store_true", help=argparse.SUPPRESS)
+    board.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
+    board.add_argument("--port", type=int, default=8000, help=argparse.SUPPRESS)
+    board.add_argument("--migrate", action="store_true", help=argparse.SUPPRESS)
+    board.add_argument("--rotate-key", action="store_true", help=argparse.SUPPRESS)
+    board.add_argument("--attach", nargs="+", metavar="RECORD", help=argparse.SUPPRESS)
+    board.set_defaults(run=_leaderboard_flags)
+    modes = board.add_subparsers(dest="mode", metavar="SUBCOMMAND")
+    show = modes.add_parser("show", help="print the ranked leaderboard (the default)")
+    _board_arguments(show, argparse.SUPPRESS)
+    show.set_defaults(run=_show)
+    check = modes.add_parser("check", help="re-verify every entry against its stored results file (and signatures)")
+    _board_arguments(check, argparse.SUPPRESS)
+    check.set_defaults(run=_check)
+    serve = modes.add_parser("serve", help="serve the leaderboard's page on localhost")
+    _board_arguments(serve, argparse.SUPPRESS)
+    serve.add_argument("--port", type=int, default=8000)
+    serve.set_defaults(run=_serve_mode)
+    migrate = modes.add_parser("migrate", help="rewrite an older leaderboard file in the current schema")
+    _board_arguments(migrate, argparse.SUPPRESS)
+    migrate.set_defaults(run=_migrate)
+    attach = modes.add_parser(
+        "attach", help="store verification records (from con-bench verify --out); needs --key-file"
     )
-    board.set_defaults(run=_leaderboard)
+    attach.add_argument("records", nargs="+", metavar="RECORD")
+    _board_arguments(attach, argparse.SUPPRESS)
+    attach.set_defaults(run=_attach)
+    rotate = modes.add_parser(
+        "rotate-key", help="rank by the --key-file key from now on (entries wait for re-verification with it)"
+    )
+    _board_arguments(rotate, argparse.SUPPRESS)
+    rotate.set_defaults(run=_rotate_key)
 
     ver = commands.add_parser(
         "verify", help="re-run an agent on public streams and on the hidden scenes, and judge its results file"
@@ -64,8 +87,20 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     ver.set_defaults(run=_verify)
 
 
-def _leaderboard_argument(command: argparse.ArgumentParser) -> None:
-    command.add_argument("--leaderboard", default="leaderboard", help="leaderboard folder (default ./leaderboard)")
+def _leaderboard_argument(command: argparse.ArgumentParser, default: str | None = "leaderboard") -> None:
+    command.add_argument("--leaderboard", default=default, help="leaderboard folder (default ./leaderboard)")
+
+
+def _board_arguments(command: argparse.ArgumentParser, default) -> None:
+    """The options every leaderboard mode takes, on the command and on each subcommand. A subcommand's
+    defaults are SUPPRESS, so that an option given before the subcommand's name is not overwritten."""
+    command.add_argument("--env", default=default, help="only this env")
+    _leaderboard_argument(command, "leaderboard" if default is None else default)
+    command.add_argument(
+        "--key-file",
+        default=default,
+        help="the maintainers' key: checks verification signatures (check, attach, rotate-key)",
+    )
 
 
 def _submit(args: argparse.Namespace) -> int:
@@ -82,45 +117,145 @@ def _submit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _leaderboard(args: argparse.Namespace) -> int:
-    from con_bench.leaderboard.board import SCHEMA_VERSION, Leaderboard, LeaderboardError, leaderboard_table
+def _board(args: argparse.Namespace):
+    from con_bench.leaderboard.board import Leaderboard
+
+    return Leaderboard(args.leaderboard)
+
+
+def _key(args: argparse.Namespace, needed_by: str | None = None):
     from con_bench.leaderboard.integrity import IntegrityError, load_key
 
-    board = Leaderboard(args.leaderboard)
-    try:
-        key = load_key(args.key_file) if args.key_file else None
-        if (args.rotate_key or args.attach) and key is None:
-            raise IntegrityError("--rotate-key and --attach need the maintainers' key (--key-file)")
-        if args.migrate:
-            changed = board.migrate()
-            print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
-        if args.rotate_key:
-            waiting = board.rotate_key(key)
-            print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
-        for path in args.attach or []:
-            entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
-            print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
-        entries = board.check(key) if args.check else board.load()
-    except (LeaderboardError, FileFormatError, IntegrityError) as error:
-        return fail("leaderboard", error)
+    if args.key_file:
+        return load_key(args.key_file)
+    if needed_by:
+        raise IntegrityError(f"{needed_by} the maintainers' key (--key-file)")
+    return None
+
+
+def _handled(mode):
+    """Run one leaderboard mode; the board's errors end it with their message."""
+
+    def run(args: argparse.Namespace) -> int:
+        from con_bench.leaderboard.board import LeaderboardError
+        from con_bench.leaderboard.integrity import IntegrityError
+
+        try:
+            return mode(args)
+        except (LeaderboardError, FileFormatError, IntegrityError) as error:
+            return fail("leaderboard", error)
+
+    return run
+
+
+def _print_board(args: argparse.Namespace, board, entries) -> None:
+    from con_bench.leaderboard.board import leaderboard_table
+
     print(leaderboard_table(entries, args.env, board.ranking_key_id))
-    if args.check:
-        signed = "; verification signatures checked with the key" if key else ""
+
+
+@_handled
+def _show(args: argparse.Namespace) -> int:
+    board = _board(args)
+    _print_board(args, board, board.load())
+    return 0
+
+
+@_handled
+def _check(args: argparse.Namespace) -> int:
+    board = _board(args)
+    key = _key(args)
+    entries = board.check(key)
+    _print_board(args, board, entries)
+    return _report_check(board, entries, key)
+
+
+def _report_check(board, entries, key) -> int:
+    signed = "; verification signatures checked with the key" if key else ""
+    print(
+        f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry, "
+        f"every verification record matches its entry{signed}"
+    )
+    for note in board.notes:
+        print(f"note: {note}")
+    for orphan in board.orphans:
         print(
-            f"checked {len(entries)} entries: every results file is present, unchanged and re-scores to its entry, "
-            f"every verification record matches its entry{signed}"
+            f"con-bench leaderboard: {orphan} is a results file that no entry names (a submit that did not "
+            f"finish?): add it with con-bench submit {orphan} --name NAME --leaderboard {board.directory}, "
+            "or delete it",
+            file=sys.stderr,
         )
-        for note in board.notes:
-            print(f"note: {note}")
-        for orphan in board.orphans:
-            print(
-                f"con-bench leaderboard: {orphan} is a results file that no entry names (a submit that did not "
-                f"finish?): add it with con-bench submit {orphan} --name NAME --leaderboard {board.directory}, "
-                "or delete it",
-                file=sys.stderr,
-            )
-        if board.orphans:
-            return 1
+    return 1 if board.orphans else 0
+
+
+@_handled
+def _serve_mode(args: argparse.Namespace) -> int:
+    board = _board(args)
+    board.load()  # a missing or malformed board is an error before the server starts
+    _serve(board.directory, args.port)
+    return 0
+
+
+@_handled
+def _migrate(args: argparse.Namespace) -> int:
+    from con_bench.leaderboard.board import SCHEMA_VERSION
+
+    board = _board(args)
+    changed = board.migrate()
+    print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+    return 0
+
+
+@_handled
+def _attach(args: argparse.Namespace) -> int:
+    from con_bench.leaderboard.board import LeaderboardError
+
+    board, key = _board(args), _key(args, "attach needs")
+    for path in args.records:
+        entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
+        print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
+    _print_board(args, board, board.load())
+    return 0
+
+
+@_handled
+def _rotate_key(args: argparse.Namespace) -> int:
+    board, key = _board(args), _key(args, "rotate-key needs")
+    waiting = board.rotate_key(key)
+    print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
+    return 0
+
+
+OLD_FLAGS = {"migrate": "migrate", "rotate_key": "rotate-key", "attach": "attach", "check": "check", "serve": "serve"}
+
+
+@_handled
+def _leaderboard_flags(args: argparse.Namespace) -> int:
+    """``con-bench leaderboard`` with no subcommand: the board, or the modes its old flags name, in the
+    order they always ran (migrate, rotate the key, attach, then check or print, then serve)."""
+    from con_bench.leaderboard.board import SCHEMA_VERSION
+
+    given = [name for name in OLD_FLAGS if getattr(args, name)]
+    for name in given:
+        flag = "--" + name.replace("_", "-")
+        print(f"con-bench leaderboard: {flag} is now 'con-bench leaderboard {OLD_FLAGS[name]}'", file=sys.stderr)
+    board = _board(args)
+    key = _key(args, "--rotate-key and --attach need" if (args.rotate_key or args.attach) else None)
+    if args.migrate:
+        changed = board.migrate()
+        print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+    if args.rotate_key:
+        waiting = board.rotate_key(key)
+        print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
+    for path in args.attach or []:
+        from con_bench.leaderboard.board import LeaderboardError
+
+        entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
+        print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
+    entries = board.check(key) if args.check else board.load()
+    _print_board(args, board, entries)
+    if args.check and _report_check(board, entries, key):
+        return 1
     if args.serve:
         _serve(board.directory, args.port)
     return 0

@@ -69,7 +69,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     cd = commands.add_parser(
         "card", help="ship a trained run as a reference agent: checkpoint, curve, model card, agent file"
     )
-    cd.add_argument("run", help="the run folder (con-bench train --out, or a dagger round's model folder)")
+    cd.add_argument(
+        "run_dir", metavar="RUN", help="the run folder (con-bench train --out, or a dagger round's model folder)"
+    )
     cd.add_argument("--name", required=True, help="the agent's name: writes AGENTS_DIR/NAME.py and checkpoints/NAME.*")
     cd.add_argument("--agents-dir", default="agents", help="where the agent file goes (default agents)")
     cd.add_argument("--title", default="", help="the agent file's first line (default: model, memory mode, env)")
@@ -214,7 +216,7 @@ def _card(args: argparse.Namespace) -> int:
     except ModuleNotFoundError as error:
         return fail("card", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
     try:
-        card = write_card(args.run, args.name, args.agents_dir, args.title, args.notes)
+        card = write_card(args.run_dir, args.name, args.agents_dir, args.title, args.notes)
     except (FileFormatError, ValueError, OSError) as error:
         return fail("card", error)
     print(

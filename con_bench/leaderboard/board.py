@@ -3,7 +3,7 @@
 ``submit`` accepts a results file only if it is a complete run of the official protocol on the
 ``test`` seeds and every figure in it is what the scorer recomputes from its own task records. The
 full results file is stored as ``leaderboard/results/<sha256>.json`` beside the entry, so anyone can
-re-score an entry (``con-bench leaderboard --check``). Both files are replaced atomically, results
+re-score an entry (``con-bench leaderboard check``). Both files are replaced atomically, results
 file first, so the JSON never names a file that is not there.
 
 Writes are serialised: every change (submit, attach, rotate_key, migrate) holds the board's OS lock
@@ -23,7 +23,7 @@ the board (``null`` until the first record is attached). Every entry has a ``ver
 null until the maintainers run ``con-bench verify`` with that key, then the signed record
 (``con_bench.leaderboard.verify``). Version 4 adds goals reached per 1000 steps to each entry's
 summary and curve, rescored from the stored results files. Older files are read as version 4
-(``con-bench leaderboard --migrate`` rewrites them).
+(``con-bench leaderboard migrate`` rewrites them).
 """
 
 from __future__ import annotations
@@ -391,7 +391,7 @@ class Leaderboard:
         if key is not None and self.ranking_key_id not in (None, key_id(key)):
             raise LeaderboardError(
                 f"{self.path} ranks by key {self.ranking_key_id}, not by the key given ({key_id(key)}): "
-                "pass that key, or rotate the board to this one with con-bench leaderboard --rotate-key"
+                "pass that key, or rotate the board to this one with con-bench leaderboard rotate-key"
             )
         notes = []
         for i, entry in enumerate(entries):
@@ -466,7 +466,7 @@ class Leaderboard:
         if key_id(key) != ranking:
             raise LeaderboardError(
                 f"{self.path} ranks by key {ranking}, not by the key given ({key_id(key)}): to change keys, "
-                "run con-bench leaderboard --rotate-key --key-file NEW first (see docs/leaderboard.md)"
+                "run con-bench leaderboard rotate-key --key-file NEW first (see docs/leaderboard.md)"
             )
         for i, entry in enumerate(entries):
             if entry["results_sha256"] == record["results_sha256"]:
