@@ -17,8 +17,8 @@ from con_bench.envs.splits import Protocol
 from con_bench.evaluation.evaluate import EvalSettings, evaluate
 from con_bench.models.policy import load_model
 from con_bench.models.rwkv7 import RWKV7Config, RWKV7State
-from con_bench.training.datasets import GenerateSettings, generate
-from con_bench.training.imitation import Segment, TrainConfig, carry_state, segment_plan, train, window_plan
+from con_bench.training.datasets import GenerateSettings, generate, load_trajectory
+from con_bench.training.imitation import Segment, TrainConfig, carry_state, collate, segment_plan, train, window_plan
 
 
 @pytest.fixture(scope="module")
@@ -519,3 +519,48 @@ def test_the_loss_weighs_each_tasks_first_steps_as_configured():
     assert weighted.tolist() == [[4, 4, 1, 1, 4, 0]]  # padding stays out
     with pytest.raises(ValueError, match="task_start_weight must be > 0"):
         TrainConfig(task_start_weight=0.0).check()
+    memory = torch.tensor([[False, True, False, True, True, True]])  # label != the episodic explorer's
+    both = loss_weights(
+        TrainConfig(task_start_weight=4.0, task_start_steps=2, memory_label_weight=3.0), task_steps, mask, memory
+    )
+    assert both.tolist() == [[4, 12, 1, 3, 12, 0]]
+    with pytest.raises(ValueError, match="memory_label_weight must be > 0"):
+        TrainConfig(memory_label_weight=-1.0).check()
+
+
+def test_episodic_labels_are_the_explorer_wiped_at_each_task_start_and_weigh_the_steps_memory_decides(tmp_path):
+    from con_bench.envs.experts import ExploringExpert
+    from con_bench.envs.maze import ConMazeEnv
+    from con_bench.training.imitation import TrajectoryStore, training_data
+
+    out = tmp_path / "episodic"
+    manifest = generate(
+        GenerateSettings("ConMaze-v0", out, n_envs=1, traj_len=800, episodic_labels=True), show_progress=False
+    )
+    assert manifest["arrays"][-1] == "episodic_label_actions"
+    data = load_trajectory(
+        out, manifest["trajectories"][0], ("behaviour_actions", "label_actions", "episodic_label_actions")
+    )
+    env = ConMazeEnv(privileged=True)
+    observation, info = env.reset(seed=0)
+    episodic = ExploringExpert(keep_ratio=1.0)
+    episodic.reset(seed=0)
+    for t in range(800):
+        if info["task_step"] == 0:
+            episodic.forget()
+        assert data["episodic_label_actions"][t] == episodic.act(observation, info)
+        observation, _, _, _, info = env.step(int(data["behaviour_actions"][t]))
+    differs = data["label_actions"] != data["episodic_label_actions"]
+    assert 0 < differs.mean() < 1  # memory decides some steps, not all
+    config = TrainConfig(data=str(out), out=str(tmp_path / "run"), memory_label_weight=2.0, segment_len=40)
+    _, _, sources, _ = training_data(config)
+    store = TrajectoryStore(sources, 2, extra_arrays=("episodic_label_actions",))
+    batch = collate(store, [Segment(0, 0, 800, True)], 3)
+    assert batch["memory_steps"][0].numpy().tolist() == differs.tolist()
+    # a dataset without them is refused, naming the flag that makes them
+    plain = tmp_path / "plain"
+    generate(GenerateSettings("ConMaze-v0", plain, n_envs=1, traj_len=50), show_progress=False)
+    with pytest.raises(ValueError, match="--episodic-labels"):
+        training_data(TrainConfig(data=str(plain), out=str(tmp_path / "x"), memory_label_weight=2.0))
+    with pytest.raises(ValueError, match="label policy 'explorer'"):
+        generate(GenerateSettings("ConMaze-v0", tmp_path / "o", 1, 50, label_policy="oracle", episodic_labels=True))

@@ -48,6 +48,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="also record each frame's dense perception targets (goals in view, their steps and first action, "
         "forward blocked), for con-bench pretrain-encoder",
     )
+    gen.add_argument(
+        "--episodic-labels",
+        action="store_true",
+        help="also record the label of the explorer wiped at every task start (where it differs, the label needs "
+        "memory: train --memory-label-weight)",
+    )
     gen.set_defaults(run=_generate)
 
     enc = commands.add_parser(
@@ -82,6 +88,7 @@ def _generate(args: argparse.Namespace) -> int:
         compress_level=args.compress_level,
         behaviour_agent=Path(args.behaviour_agent) if args.behaviour_agent else None,
         perception_labels=args.perception_labels,
+        episodic_labels=args.episodic_labels,
     )
     try:
         with stop_on_signals():

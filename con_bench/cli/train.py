@@ -133,6 +133,12 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
     tr.add_argument(
         "--task-start-weight", type=float, help="loss weight of each task's first --task-start-steps steps (1.0)"
     )
+    tr.add_argument(
+        "--memory-label-weight",
+        type=float,
+        help="loss weight of steps whose label the explorer wiped at each task start misses "
+        "(generate --episodic-labels)",
+    )
     tr.add_argument("--task-start-steps", type=int, help="how many first steps of a task --task-start-weight weighs")
     tr.add_argument("--seed", type=int)
     tr.add_argument("--checkpoint-every", type=int)

@@ -26,6 +26,9 @@ With ``--perception-labels`` (``GenerateSettings.perception_labels``) each shard
 perception targets of ``con_bench.envs.perception`` at every step: ``goal_visible`` (T, G) bool,
 ``goal_steps`` (T, G) int16, ``goal_action`` (T, G) int8 and ``forward_blocked`` (T,) bool, for G
 goal ids; the manifest's ``arrays`` lists them, and readers of the base arrays read either kind.
+With ``--episodic-labels`` a shard also holds ``episodic_label_actions`` (T,) int8: the action of the
+same explorer wiped at every task start, at the same states; where it differs from ``label_actions``
+the label takes memory of earlier tasks.
 
 The manifest records the env and its settings, the label policy, the shards' deflate level
 (``compress_level``; absent: 6, numpy's ``savez_compressed``, as for every dataset made before the
@@ -81,6 +84,7 @@ LABEL_POLICIES = ("explorer", "oracle")
 ARRAYS = ("images", "goals", "behaviour_actions", "label_actions", "task_index", "task_success", "task_timeout")
 # Written after ARRAYS with GenerateSettings.perception_labels; the manifest's "arrays" lists what a dataset holds.
 PERCEPTION_ARRAYS = PERCEPTION_TARGETS
+EPISODIC_ARRAYS = ("episodic_label_actions",)  # written last, with GenerateSettings.episodic_labels
 # numpy's savez_compressed level: every dataset made before compress_level existed, and ConMaze's default,
 # so ConMaze shards (and the manifest hash the shipped checkpoints cite) stay byte for byte what they were.
 LEGACY_COMPRESS_LEVEL = 6
@@ -121,6 +125,10 @@ class GenerateSettings:
     # pretraining an image encoder on the simulator's own labels. Off by default, so a default dataset's
     # shards (and the manifest hash the shipped checkpoints cite) stay what they were.
     perception_labels: bool = False
+    # Also record, at every step, the action of the exploring expert that forgets its map at every task
+    # start (``episodic_label_actions``): where it differs from the label, the label needs memory of
+    # earlier tasks (train --memory-label-weight weighs those steps). Needs the explorer label policy.
+    episodic_labels: bool = False
 
 
 def default_compress_level(env_id: str) -> int:
@@ -206,6 +214,11 @@ def record_trajectory(
         "task_success": np.empty(t_len, dtype=bool),
         "task_timeout": np.empty(t_len, dtype=bool),
     }
+    episodic = None
+    if settings.episodic_labels:
+        episodic = ExploringExpert(keep_ratio=1.0)
+        episodic.reset(seed=seed)
+        arrays["episodic_label_actions"] = np.empty(t_len, dtype=np.int8)
     labeller = None
     if settings.perception_labels:
         num_goals = env.observation_space["goal"].n
@@ -229,6 +242,10 @@ def record_trajectory(
             arrays["goal_visible"][t], arrays["goal_steps"][t], arrays["goal_action"][t] = visible, steps, goal_action
             arrays["forward_blocked"][t] = blocked
         arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
+        if episodic is not None:
+            if info["task_step"] == 0:
+                episodic.forget()
+            arrays["episodic_label_actions"][t] = episodic.act(observation, info)
         action = behaviour.act(observation, info)
         arrays["behaviour_actions"][t] = action
         return action
@@ -348,7 +365,7 @@ class ShardWriter:
         if self.count != self.shape[0]:
             raise ValueError(f"ShardWriter.finish: {self.count} frames put, the header says {self.shape[0]}")
         self.member.close()
-        for name in [*ARRAYS[1:], *(a for a in PERCEPTION_ARRAYS if a in arrays)]:
+        for name in [*ARRAYS[1:], *(a for a in (*PERCEPTION_ARRAYS, *EPISODIC_ARRAYS) if a in arrays)]:
             with self.zip.open(f"{name}.npy", "w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(arrays[name]))
         self.zip.close()
@@ -371,7 +388,7 @@ def _header(settings: GenerateSettings) -> dict:
         "split": "train",
         "label_policy": settings.label_policy,
         "traj_len": settings.traj_len,
-        "arrays": list(dataset_arrays(settings.perception_labels)),
+        "arrays": list(dataset_arrays(settings.perception_labels, settings.episodic_labels)),
         # Recorded only when not the legacy level, so a default ConMaze manifest is what it always was.
         **({} if level == LEGACY_COMPRESS_LEVEL else {"compress_level": level}),
         # Recorded only for a DAgger round's data: the agent whose visits it labels.
@@ -379,14 +396,19 @@ def _header(settings: GenerateSettings) -> dict:
     }
 
 
-def dataset_arrays(perception_labels: bool) -> tuple[str, ...]:
+def dataset_arrays(perception_labels: bool, episodic_labels: bool = False) -> tuple[str, ...]:
     """The arrays of each shard, in the order they are written."""
-    return ARRAYS + PERCEPTION_ARRAYS if perception_labels else ARRAYS
+    return ARRAYS + (PERCEPTION_ARRAYS if perception_labels else ()) + (EPISODIC_ARRAYS if episodic_labels else ())
 
 
 def has_perception_labels(manifest: dict) -> bool:
     """Whether a dataset's shards hold the perception targets (datasets made before them do not)."""
     return all(name in manifest.get("arrays", ()) for name in PERCEPTION_ARRAYS)
+
+
+def has_episodic_labels(manifest: dict) -> bool:
+    """Whether a dataset's shards hold the episodic explorer's labels (generate --episodic-labels)."""
+    return all(name in manifest.get("arrays", ()) for name in EPISODIC_ARRAYS)
 
 
 def stored_compress_level(manifest: dict) -> int:
@@ -455,6 +477,7 @@ def repair_hint(directory: Path, manifest: dict | None = None) -> str:
         level = stored_compress_level(manifest)
         level = "" if level == default_compress_level(manifest["env_id"]) else f" --compress-level {level}"
         level += " --perception-labels" if has_perception_labels(manifest) else ""
+        level += " --episodic-labels" if has_episodic_labels(manifest) else ""
         command = (
             f"con-bench generate --env {manifest['env_id']} --n-envs {count} --seed-offset {first} "
             f"--traj-len {manifest['traj_len']} --label-policy {manifest.get('label_policy')}{size}{level} "
@@ -476,6 +499,8 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
 
     if settings.label_policy not in LABEL_POLICIES:
         raise ValueError(f"label policy must be one of {LABEL_POLICIES}, got {settings.label_policy!r}")
+    if settings.episodic_labels and settings.label_policy != "explorer":
+        raise ValueError("episodic labels compare with the explorer's labels: use label policy 'explorer'")
     if settings.backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
     on_ray = settings.backend == "ray"

@@ -56,7 +56,15 @@ from con_bench.models.frames import prepare_images
 from con_bench.models.gru import GruState
 from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
-from con_bench.training.datasets import ARRAYS, frame_shape, load_trajectory, manifest_sha256, read_manifest
+from con_bench.training.datasets import (
+    ARRAYS,
+    EPISODIC_ARRAYS,
+    frame_shape,
+    has_episodic_labels,
+    load_trajectory,
+    manifest_sha256,
+    read_manifest,
+)
 from con_bench.training.features import load_features, read_features_manifest
 
 RecurrentState = RWKV7State | GruState  # what a recurrent model carries between segments
@@ -86,6 +94,10 @@ class TrainConfig:
     # rest: there the way to a goal met in an earlier task is what memory gives (1.0: all steps alike).
     task_start_weight: float = 1.0
     task_start_steps: int = 0
+    # The loss on steps where the label differs from the action of the explorer wiped at every task start
+    # (the dataset's episodic_label_actions: generate --episodic-labels) weighs this many times the rest:
+    # those are the decisions that memory of earlier tasks makes (1.0: all steps alike).
+    memory_label_weight: float = 1.0
     # A pretrained image encoder (con-bench pretrain-encoder's encoder.pt): the model's CNN trunk starts
     # from it and stays frozen; only the projection above it trains. "": the CNN trains from zero.
     image_encoder: str = ""
@@ -109,6 +121,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not self.memory_label_weight > 0:
+            raise ValueError(f"memory_label_weight must be > 0, got {self.memory_label_weight}")
         if self.image_encoder and folders(self.features):
             raise ValueError(
                 "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
@@ -358,8 +372,15 @@ class TrajectoryStore:
     (``Source.features``) has its frames' backbone features as its "images", (T, dim) float16: 15 MB
     per ConRoom trajectory."""
 
-    def __init__(self, sources: list[Source], capacity: int, input_size: tuple[int, int] | None = None):
+    def __init__(
+        self,
+        sources: list[Source],
+        capacity: int,
+        input_size: tuple[int, int] | None = None,
+        extra_arrays: tuple[str, ...] = (),
+    ):
         self.sources, self.capacity = sources, capacity
+        self.arrays = ARRAYS + tuple(extra_arrays)  # what each trajectory is read with
         self.prepare = None
         if input_size is not None and any(source.features is None for source in sources):
             threads = max(1, torch.get_num_threads())  # the downscale's numpy work releases the GIL
@@ -384,9 +405,9 @@ class TrajectoryStore:
                 self._cache.pop(next(iter(self._cache)))
             source = self.sources[index]
             if source.features is None:
-                data = load_trajectory(source.data_dir, source.record, prepare_images=self.prepare)
+                data = load_trajectory(source.data_dir, source.record, self.arrays, prepare_images=self.prepare)
             else:
-                data = load_trajectory(source.data_dir, source.record, tuple(a for a in ARRAYS if a != "images"))
+                data = load_trajectory(source.data_dir, source.record, tuple(a for a in self.arrays if a != "images"))
                 data["images"] = load_features(*source.features)
             previous = np.empty(len(data["behaviour_actions"]), dtype=np.int64)
             previous[1:] = data["behaviour_actions"][:-1]
@@ -415,6 +436,7 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     previous = np.full((batch, length), no_action, dtype=np.int64)
     labels = np.zeros((batch, length), dtype=np.int64)
     task_steps = np.zeros((batch, length), dtype=np.int64)
+    memory_steps = np.zeros((batch, length), dtype=bool)  # the label is not the episodic explorer's
     mask = np.zeros((batch, length), dtype=bool)
     for row, seg in enumerate(segments):
         if seg is None:
@@ -425,12 +447,20 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
         previous[row, :n] = data["previous_actions"][seg.start : seg.end]
         labels[row, :n] = data["label_actions"][seg.start : seg.end]
         task_steps[row, :n] = data["task_steps"][seg.start : seg.end]
+        if "episodic_label_actions" in data:
+            memory_steps[row, :n] = labels[row, :n] != data["episodic_label_actions"][seg.start : seg.end]
         mask[row, :n] = True
     previous[previous < 0] = no_action
     return {
         k: torch.from_numpy(v)
         for k, v in dict(
-            images=images, goals=goals, previous=previous, labels=labels, task_steps=task_steps, mask=mask
+            images=images,
+            goals=goals,
+            previous=previous,
+            labels=labels,
+            task_steps=task_steps,
+            memory_steps=memory_steps,
+            mask=mask,
         ).items()
     }
 
@@ -476,7 +506,8 @@ def setup(config: TrainConfig) -> Run:
         device = torch.device("cuda", rank % torch.cuda.device_count())
     torch.manual_seed(config.seed)
     manifest, encoder, sources, data_hash = training_data(config)
-    store = TrajectoryStore(sources, capacity=config.batch_size + 2, input_size=encoder.input_size)
+    extra = EPISODIC_ARRAYS if config.memory_label_weight != 1.0 else ()
+    store = TrajectoryStore(sources, capacity=config.batch_size + 2, input_size=encoder.input_size, extra_arrays=extra)
     adapter = ADAPTERS[config.model](
         config,
         [source.record["length"] for source in sources],
@@ -562,6 +593,13 @@ def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source
                 f"dataset {directory} is of {manifest['env_id']} {manifest['env_kwargs']}, {data_dirs[0]} of "
                 f"{first['env_id']} {first['env_kwargs']}: one run trains on one env's frames"
             )
+    if config.memory_label_weight != 1.0:
+        for directory, manifest in zip(data_dirs, manifests):
+            if not has_episodic_labels(manifest):
+                raise ValueError(
+                    f"memory_label_weight needs the episodic explorer's labels, which dataset {directory} lacks: "
+                    "make it with con-bench generate --episodic-labels"
+                )
     sources = [
         source
         for i, (directory, manifest) in enumerate(zip(data_dirs, manifests))
@@ -718,11 +756,15 @@ def batches(run: Run):
             run.adapter.start(run.core, run.device)  # a new epoch deals new trajectories to every row
 
 
-def loss_weights(config: TrainConfig, task_steps: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def loss_weights(
+    config: TrainConfig, task_steps: torch.Tensor, mask: torch.Tensor, memory_steps: torch.Tensor | None = None
+) -> torch.Tensor:
     """(B, T): each labelled step's weight in the loss (0 on padding)."""
     weights = mask.to(torch.float32)
     if config.task_start_weight != 1.0 and config.task_start_steps > 0:
         weights = weights * torch.where(task_steps < config.task_start_steps, config.task_start_weight, 1.0)
+    if config.memory_label_weight != 1.0 and memory_steps is not None:
+        weights = weights * torch.where(memory_steps, config.memory_label_weight, 1.0)
     return weights
 
 
@@ -733,7 +775,7 @@ def train_step(run: Run, segments: list[Segment | None], idle: bool) -> tuple[fl
     logits = run.adapter.forward(run.model, batch, segments)
     mask = torch.zeros_like(batch["mask"]) if idle else batch["mask"]
     token_loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none")
-    weights = loss_weights(run.config, batch["task_steps"], mask).reshape(-1)
+    weights = loss_weights(run.config, batch["task_steps"], mask, batch["memory_steps"]).reshape(-1)
     loss = (token_loss * weights).sum() / weights.sum().clamp(min=1)
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
