@@ -213,12 +213,7 @@ def pretrain(config: PretrainConfig, show_progress: bool = True) -> dict:
         "channels": list(config.channels),
         "dataset_manifest_sha256": manifest_sha256(data),
     }
-    out.mkdir(parents=True, exist_ok=True)
-    if (out / "config.json").exists():
-        before = read_json(out / "config.json", "pretrain config", ValueError)
-        if {k: v for k, v in before.items() if k != "out"} != {k: v for k, v in saved_config.items() if k != "out"}:
-            raise ValueError(f"{out} holds a pretraining run of other settings or data; use another --out")
-    write_json_atomic(out / "config.json", saved_config)
+    _claim(out, saved_config)
 
     torch.manual_seed(config.seed)
     encoder = _encoder_config(manifest, data, config)
@@ -230,19 +225,12 @@ def pretrain(config: PretrainConfig, show_progress: bool = True) -> dict:
     share = train_targets["goal_visible"].mean(axis=0)
     visible_weight = torch.from_numpy(np.clip((1 - share) / np.maximum(share, 1e-6), 1.0, MAX_VISIBLE_WEIGHT)).float()
     rng = np.random.default_rng(config.seed)
-    step, rows = 0, []
     latest = out / "latest.pt"
-    if latest.exists():
-        saved = torch.load(latest, map_location="cpu", weights_only=False)
-        model.load_state_dict(saved["model"])
-        optimizer.load_state_dict(saved["optimizer"])
-        rng.bit_generator.state = saved["rng"]
-        torch.set_rng_state(saved["torch_rng"])
-        step, rows = saved["step"], saved["rows"]
+    step, rows = _resume(latest, model, optimizer, rng)
     bar = progress_bar(
         total=config.steps, initial=step, desc="pretrain-encoder", unit="step", disable=not show_progress
     )
-    started, running = time.monotonic(), []
+    started, running = time.monotonic() - (rows[-1]["seconds"] if rows else 0.0), []  # seconds add up over resumes
     while step < config.steps:
         pick = rng.integers(0, len(train_images), config.batch_size)
         target = {name: torch.from_numpy(train_targets[name][pick]) for name in PERCEPTION_TARGETS}
@@ -280,6 +268,31 @@ def pretrain(config: PretrainConfig, show_progress: bool = True) -> dict:
     }
     _write_torch(out / "encoder.pt", encoder_file)
     return encoder_file["val"]
+
+
+def _claim(out: Path, saved_config: dict) -> None:
+    """Start the run folder, or check that it holds this run (the same settings and data)."""
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "config.json").exists():
+        before = read_json(out / "config.json", "pretrain config", ValueError)
+        if {k: v for k, v in before.items() if k != "out"} != {k: v for k, v in saved_config.items() if k != "out"}:
+            raise ValueError(f"{out} holds a pretraining run of other settings or data; use another --out")
+    write_json_atomic(out / "config.json", saved_config)
+
+
+def _resume(latest: Path, model, optimizer, rng) -> tuple[int, list]:
+    """Take up ``latest.pt`` when there is one: (step, metrics rows so far); (0, []) otherwise."""
+    if not latest.exists():
+        return 0, []
+    try:
+        saved = torch.load(latest, map_location="cpu", weights_only=False)
+        model.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = saved["rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        return saved["step"], saved["rows"]
+    except Exception as error:  # a cut-short or foreign file: torch raises many kinds
+        raise ValueError(f"{latest} is damaged ({error}); delete it to start the run over") from None
 
 
 def _save(path: Path, model, optimizer, rng, step: int, rows: list) -> None:
