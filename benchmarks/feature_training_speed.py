@@ -48,14 +48,17 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--segment-len", type=int, default=64)
     parser.add_argument("--warmup", type=int, default=2)
-    parser.add_argument("--steps", type=int, default=6)
+    parser.add_argument("--steps", type=int, default=14)  # each row crosses two 400-step trajectories
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="feature-speed-"))
     data = Path(args.data) if args.data else work / "data"
     if not args.data:
-        trajectories = args.batch_size + 2  # every row its own trajectory, as in a real run
+        # Twice the trainer's cache (batch + 2 trajectories), as a real dataset (hundreds) is far larger than
+        # it: rows move on to trajectories not in the cache, and each such read is a load (pixels: inflate
+        # and downscale; features: read), at the rate a real run meets them.
+        trajectories = 2 * (args.batch_size + 2)
         print(f"generating {trajectories} trajectories of {args.env} into {data} ...")
         generate(GenerateSettings(args.env, data, n_envs=trajectories, traj_len=400, workers=2), show_progress=False)
     features = Path(args.features) if args.features else work / "features"
