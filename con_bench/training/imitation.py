@@ -405,7 +405,7 @@ class TrajectoryStore:
                 self._cache.pop(next(iter(self._cache)))
             source = self.sources[index]
             if source.features is None:
-                data = load_trajectory(source.data_dir, source.record, self.arrays, prepare_images=self.prepare)
+                data = load_trajectory(source.data_dir, source.record, arrays=self.arrays, prepare_images=self.prepare)
             else:
                 data = load_trajectory(source.data_dir, source.record, tuple(a for a in self.arrays if a != "images"))
                 data["images"] = load_features(*source.features)
