@@ -63,3 +63,23 @@ def test_train_rl_help_states_the_rl_settings_defaults():
     for name, value in RL_DEFAULTS.items():
         stated = helps[name].split("(default ")[1].rstrip(")")
         assert float(stated.replace(",", "")) == value, (name, helps[name])
+
+
+@pytest.mark.parametrize(
+    "argv, module",
+    [
+        (["train", "--data", "d", "--out", "o"], "con_bench.training.imitation"),
+        (["dagger", "--data", "d", "--out", "o"], "con_bench.training.dagger"),
+        (["pretrain-encoder", "--data", "d", "--out", "o"], "con_bench.training.perception"),
+        (["sweep", "spec.json", "--out", "o"], "con_bench.training.sweep"),
+        (["card", "run", "--name", "x"], "con_bench.training.cards"),
+        (["encode", "--data", "d", "--out", "o"], "con_bench.training.features"),
+    ],
+)
+def test_a_command_without_its_model_packages_says_so_the_same_way(argv, module, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, module, None)  # its import now fails as a missing package's does
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"con-bench {argv[0]}: needs PyTorch") and "pip install -e '.[models]'" in err

@@ -15,6 +15,11 @@ def fail(command: str | None, error: object, code: int = 2) -> int:
     return code
 
 
+def missing_models(command: str, error: ModuleNotFoundError, what: str = "PyTorch") -> int:
+    """The one message of a command whose optional model packages are not installed (exit status 2)."""
+    return fail(command, f"needs {what} ({error}): pip install -e '.[models]'", 2)
+
+
 # What each command keeps when the disk fills up, and how to go on: the end of its one-line error.
 AFTER_A_FULL_DISK = {
     "evaluate": "the finished streams are kept: free some space and run the same command again to resume",

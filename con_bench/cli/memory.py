@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from con_bench.cli.common import count, default, fail
+from con_bench.cli.common import count, default, fail, missing_models
 from con_bench.envs.splits import SPLITS
 from con_bench.evaluation.agent_api import AgentError
 
@@ -36,8 +35,7 @@ def _analyze_memory(args: argparse.Namespace) -> int:
     try:
         from con_bench.evaluation.memory_norms import MemorySettings, analyze, memory_table
     except ModuleNotFoundError as error:
-        print(f"con-bench analyze-memory needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
-        return 2
+        return missing_models("analyze-memory", error)
     out = Path(args.out) if args.out else Path("runs") / f"memory-{args.env}"
     settings = MemorySettings(
         agent_paths=[Path(a) for a in args.agents],

@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from con_bench.cli.common import count, fail, stopped
+from con_bench.cli.common import count, fail, missing_models, stopped
 from con_bench.io import FileFormatError, read_json
 from con_bench.models import MODEL_KINDS
 from con_bench.parallel.local import Stopped, stop_on_signals
@@ -176,7 +176,7 @@ def _pretrain_encoder(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.perception import PretrainConfig, pretrain
     except ModuleNotFoundError as error:
-        return fail("pretrain-encoder", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
+        return missing_models("pretrain-encoder", error)
     names = ("steps", "batch_size", "lr", "frame_stride", "max_frames", "val_trajectories", "seed")
     given = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
     try:
@@ -204,7 +204,7 @@ def _sweep(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.sweep import sweep
     except ModuleNotFoundError as error:
-        return fail("sweep", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
+        return missing_models("sweep", error)
     try:
         with stop_on_signals():
             sweep(args.spec, args.out)
@@ -220,7 +220,7 @@ def _card(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.cards import write_card
     except ModuleNotFoundError as error:
-        return fail("card", f"needs PyTorch ({error}): pip install -e '.[models]'", 2)
+        return missing_models("card", error)
     try:
         card = write_card(args.run_dir, args.name, args.agents_dir, args.title, args.notes)
     except (FileFormatError, ValueError, OSError) as error:
@@ -238,8 +238,7 @@ def _train(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.imitation import train
     except ModuleNotFoundError as error:
-        print(f"con-bench train needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
-        return 2
+        return missing_models("train", error)
 
     try:
         config = _recipe(args)
@@ -261,8 +260,7 @@ def _dagger(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.dagger import DaggerSettings, dagger
     except ModuleNotFoundError as error:
-        print(f"con-bench dagger needs PyTorch ({error}): pip install -e '.[models]'", file=sys.stderr)
-        return 2
+        return missing_models("dagger", error)
 
     try:
         recipe = _recipe(args)
