@@ -25,7 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from con_bench.parallel.local import THREAD_VARIABLES, available_cores
+from con_bench.parallel.base import THREAD_VARIABLES
+from con_bench.parallel.local import available_cores
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -64,3 +64,47 @@ def test_the_model_kinds_the_command_line_offers_are_the_ones_checkpoints_and_th
     from con_bench.training.imitation import ADAPTERS
 
     assert set(MODEL_KINDS) == set(MODELS) == set(ADAPTERS)
+
+
+def imported_modules(path: Path) -> set[str]:
+    """The con_bench modules a file imports, at its top or inside functions (a lazy import still ties two modules)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("con_bench"):
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)  # `from con_bench.x import module`
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names if a.name.startswith("con_bench"))
+    return names
+
+
+def module_graph() -> dict[str, set[str]]:
+    files = {p for p in PACKAGE.rglob("*.py") if "__pycache__" not in p.parts}
+    module_of = {p: ".".join(("con_bench", *p.relative_to(PACKAGE).with_suffix("").parts)) for p in files}
+    module_of = {p: m.removesuffix(".__init__") for p, m in module_of.items()}
+    known = set(module_of.values())
+    return {m: {n for n in imported_modules(p) if n in known and n != m} for p, m in module_of.items()}
+
+
+def test_the_module_import_graph_has_no_circle_outside_package_initialisers():
+    # A package's __init__ re-exporting its modules points down into them, not across; circles are
+    # looked for between modules.
+    graph = {m: deps for m, deps in module_graph().items()}
+    packages = {m for m in graph if any(other.startswith(m + ".") for other in graph)}
+    graph = {m: deps - packages for m, deps in graph.items() if m not in packages}
+    state: dict[str, int] = {}
+    circles = []
+
+    def visit(node, path):
+        state[node] = 1
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                circles.append(" -> ".join([*path[path.index(nxt) :], nxt]))
+            elif nxt not in state:
+                visit(nxt, [*path, nxt])
+        state[node] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not circles, "\n".join(circles)

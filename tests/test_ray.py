@@ -11,7 +11,7 @@ import pytest
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
 from con_bench.evaluation.evaluate import EvaluationError
-from con_bench.parallel.local import FAULT_VARIABLE
+from con_bench.parallel.base import FAULT_VARIABLE
 from con_bench.training.datasets import GenerateSettings, generate, manifest_sha256
 from tests.helpers import evaluate_quietly
 

@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 import sys
 
-from con_bench.parallel.local import BACKENDS, Stopped
+from con_bench.parallel.base import BACKENDS, Stopped
 
 
 def fail(command: str | None, error: object, code: int = 2) -> int:

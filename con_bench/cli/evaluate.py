@@ -13,7 +13,8 @@ from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.report import context_table, results_table, revisit_table
 from con_bench.evaluation.results import load_results
 from con_bench.io import FileFormatError
-from con_bench.parallel.local import Stopped, stop_on_signals
+from con_bench.parallel.base import Stopped
+from con_bench.parallel.local import stop_on_signals
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:

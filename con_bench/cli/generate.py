@@ -17,7 +17,8 @@ from con_bench.cli.common import (
     workers,
 )
 from con_bench.io import FileFormatError
-from con_bench.parallel.local import BackendError, Stopped, stop_on_signals
+from con_bench.parallel.base import BackendError, Stopped
+from con_bench.parallel.local import stop_on_signals
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:

@@ -9,7 +9,8 @@ from pathlib import Path
 from con_bench.cli.common import fail, isolation_arguments, parallel_arguments, stopped, workers
 from con_bench.evaluation.agent_api import AgentError
 from con_bench.io import FileFormatError, read_json, write_json_atomic
-from con_bench.parallel.local import BackendError, Stopped, stop_on_signals
+from con_bench.parallel.base import BackendError, Stopped
+from con_bench.parallel.local import stop_on_signals
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:

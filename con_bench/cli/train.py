@@ -10,7 +10,8 @@ from pathlib import Path
 from con_bench.cli.common import count, fail, missing_models, stopped
 from con_bench.io import FileFormatError, read_json
 from con_bench.models import MODEL_KINDS
-from con_bench.parallel.local import Stopped, stop_on_signals
+from con_bench.parallel.base import Stopped
+from con_bench.parallel.local import stop_on_signals
 
 # RLSettings' defaults, as train-rl's help states them. con_bench.training.rl imports stable-baselines3 and
 # torch, which building the parser must not need (con-bench runs without the [rl] extra, and fast), so the

@@ -45,7 +45,9 @@ from con_bench.evaluation.results import (
 from con_bench.evaluation.runner import run_streams
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.io import claim_output_folder, holding_output_folder, write_json_atomic
-from con_bench.parallel.local import BACKENDS, BackendError, fault_point, location, make_backend
+from con_bench.parallel.backends import make_backend
+from con_bench.parallel.base import BACKENDS, BackendError, location
+from con_bench.parallel.local import fault_point
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
 PROGRESS_EVERY = 50  # steps between progress reports from worker processes

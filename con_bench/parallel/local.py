@@ -15,8 +15,9 @@
 
 Workers ignore SIGINT: Ctrl-C reaches the whole foreground process group, and the parent decides.
 
-``make_backend`` picks where the jobs run: ``LocalBackend`` (this pool) or ``con_bench.parallel.ray_cluster``'s
-``RayBackend`` (Ray tasks, ``--backend ray``); both run the same job functions and differ only in dispatch.
+``LocalBackend`` runs jobs in this pool; ``con_bench.parallel.ray_cluster``'s ``RayBackend`` as Ray
+tasks (``--backend ray``); both run the same job functions and differ only in dispatch, and
+``con_bench.parallel.backends.make_backend`` picks one.
 """
 
 from __future__ import annotations
@@ -30,25 +31,18 @@ import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
-from pathlib import Path
 
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
-FALLING_BACK_TO_OMP = ("MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")  # each reads OMP_NUM_THREADS when unset
+from con_bench.parallel.base import (  # noqa: F401  (Stopped, BackendError, BACKENDS: names callers imported from here)
+    BACKENDS,
+    FALLING_BACK_TO_OMP,
+    FAULT_VARIABLE,
+    THREAD_VARIABLES,
+    BackendError,
+    Dispatch,
+    Stopped,
+)
+
 PARENT_CHECK_SECONDS = 0.5
-
-
-class Stopped(KeyboardInterrupt):
-    """SIGTERM or SIGINT stopped the run. A KeyboardInterrupt, so that no ``except Exception`` on the
-    way (an agent's guard, say) mistakes it for a failure."""
-
-    def __init__(self, signum: int):
-        self.signum = signum
-        self.signal_name = signal.Signals(signum).name
-        super().__init__(f"stopped by {self.signal_name}")
-
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum  # what a shell reports for a process ended by that signal
 
 
 def spawn_context():
@@ -183,14 +177,6 @@ def end_workers(pool: ProcessPoolExecutor, grace: float = 2.0) -> None:
 # function runs it wherever the backend puts it: the same function, with the same initializer, in a
 # local pool's process or in a Ray task. Only dispatch differs, and the bytes a job returns do not.
 
-BACKENDS = ("local", "ray")
-FAULT_VARIABLE = "CON_BENCH_KILL_ONCE"  # a test hook: "<job key>:<step>:<marker file>" (fault_point)
-
-
-class BackendError(RuntimeError):
-    """The backend could not run a job (a worker lost past its retries, a cluster that cannot be
-    reached, a package missing on a worker); the message names what and where."""
-
 
 class ProgressCounter:
     """Steps the pool's workers have done, summed across its processes (one shared integer).
@@ -211,19 +197,6 @@ class ProgressCounter:
 
     def close(self) -> None:
         pass
-
-
-class Dispatch:
-    """Jobs handed to a backend: ``done(timeout)`` returns the results of jobs that finished since the
-    last call (a job function's exception is raised here), ``cancel()`` drops the jobs not started."""
-
-    pending: int
-
-    def done(self, timeout: float | None = None) -> list:
-        raise NotImplementedError
-
-    def cancel(self) -> None:
-        raise NotImplementedError
 
 
 class _PoolDispatch(Dispatch):
@@ -264,29 +237,6 @@ class LocalBackend:
         """Run ``fn(job)`` for every job; yields the ``Dispatch``."""
         with worker_pool(min(self.workers, len(jobs)), initializer, initargs) as pool:
             yield _PoolDispatch(pool, fn, jobs)
-
-
-def make_backend(backend: str, workers: int, address: str | None = None, files: Path | None = None):
-    """The backend named ``backend`` ("local" or "ray"). ``workers``: processes of the local pool, or
-    the most Ray tasks at once (0: as many as the cluster schedules); ``address``: the Ray cluster;
-    ``files``: a folder the jobs read (the agent's), which Ray ships to workers on other machines."""
-    if backend == "local":
-        if address is not None:
-            raise ValueError(f"a Ray address ({address!r}) needs backend 'ray', not 'local'")
-        return LocalBackend(workers)
-    if backend == "ray":
-        from con_bench.parallel.ray_cluster import RayBackend
-
-        return RayBackend(workers, address, files)
-    raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-
-
-_location = {"where": ""}
-
-
-def location() -> str:
-    """Where this job runs, for error messages: "" here or in the local pool, " on Ray node <ip>" in a Ray task."""
-    return _location["where"]
 
 
 def fault_point(key, step: int) -> None:

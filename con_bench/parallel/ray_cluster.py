@@ -25,8 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import con_bench
-from con_bench.parallel import local as _workers
-from con_bench.parallel.local import FAULT_VARIABLE, THREAD_VARIABLES, BackendError, Dispatch, Stopped
+from con_bench.parallel.base import FAULT_VARIABLE, THREAD_VARIABLES, BackendError, Dispatch, Stopped, set_location
 
 TASK_CPUS = 1  # each task's CPU request, and so its thread count
 MAX_RETRIES = 3  # runs of a task after its worker died
@@ -108,7 +107,7 @@ def _run_job(fn: Callable, initializer: Callable | None, initargs: tuple, key: s
             f"con-bench {con_bench.__version__} on Ray node {_node()}, {version} on the driver: install the "
             "same con-bench on every node (results must be the same bytes)"
         )
-    _workers._location["where"] = f" on Ray node {_node()}"
+    set_location(f" on Ray node {_node()}")
     if initializer is not None and _initialized["key"] != key:
         initializer(*[_here(arg, files) for arg in initargs])
         _initialized["key"] = key

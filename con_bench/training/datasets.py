@@ -76,7 +76,9 @@ from con_bench.io import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from con_bench.parallel.local import BACKENDS, fault_point, make_backend
+from con_bench.parallel.backends import make_backend
+from con_bench.parallel.base import BACKENDS
+from con_bench.parallel.local import fault_point
 
 DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
