@@ -564,3 +564,12 @@ def test_episodic_labels_are_the_explorer_wiped_at_each_task_start_and_weigh_the
         training_data(TrainConfig(data=str(plain), out=str(tmp_path / "x"), memory_label_weight=2.0))
     with pytest.raises(ValueError, match="label policy 'explorer'"):
         generate(GenerateSettings("ConMaze-v0", tmp_path / "o", 1, 50, label_policy="oracle", episodic_labels=True))
+
+
+def test_a_config_defaults_its_memory_mode_to_the_models_own():
+    spoc = TrainConfig(data="d", out="o", model="spoc")
+    spoc.check()  # from Python as from the command line: SPOC trains stateless
+    assert spoc.memory_mode == "stateless"
+    assert TrainConfig(data="d", out="o").memory_mode == "stateful"
+    assert TrainConfig(data="d", out="o", model="gru").memory_mode == "stateful"
+    assert replace(spoc, lr=3e-4).memory_mode == "stateless"

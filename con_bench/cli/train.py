@@ -166,8 +166,6 @@ def _recipe(args: argparse.Namespace):
         if args.config
         else TrainConfig(**{k: v for k, v in flags.items() if v is not None})
     )
-    if config.model == "spoc" and args.memory_mode is None:
-        config.memory_mode = "stateless"
     if not config.data or not config.out:
         raise ValueError("--data and --out are required (flags or config file)")
     return config

@@ -76,7 +76,9 @@ class TrainConfig:
     data: str | list[str] = ""
     out: str = ""
     model: str = "statelinformer"
-    memory_mode: str = "stateful"  # or "stateless": whether a segment starts from the previous one's memory
+    # "stateful" or "stateless": whether a segment starts from the previous one's memory; "": the model's
+    # own (stateful where it carries memory, stateless for SPOC), filled in when the config is made.
+    memory_mode: str = ""
     preset: str = "small"
     # Chosen on the val split for the reference agents (docs/results.md): the paper's lr 1e-4 at batch
     # 4 plateaued early on CPU-sized budgets; 1e-3 at batch 16 beat 3e-3 at batch 16.
@@ -106,6 +108,10 @@ class TrainConfig:
     checkpoint_every: int = 200  # optimizer steps
     log_every: int = 10
     device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if not self.memory_mode and self.model in ADAPTERS:
+            self.memory_mode = ADAPTERS[self.model].memory_modes[0]
 
     def check(self) -> None:
         if self.model not in ADAPTERS:
