@@ -197,33 +197,43 @@ def _serve_mode(args: argparse.Namespace) -> int:
     return 0
 
 
-@_handled
-def _migrate(args: argparse.Namespace) -> int:
+def _migrate_board(board) -> None:
     from con_bench.leaderboard.board import SCHEMA_VERSION
 
-    board = _board(args)
     changed = board.migrate()
     print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+
+
+def _attach_records(board, paths: list[str], key) -> None:
+    from con_bench.leaderboard.board import LeaderboardError
+
+    for path in paths:
+        entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
+        print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
+
+
+def _rotate_board_key(board, key) -> None:
+    waiting = board.rotate_key(key)
+    print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
+
+
+@_handled
+def _migrate(args: argparse.Namespace) -> int:
+    _migrate_board(_board(args))
     return 0
 
 
 @_handled
 def _attach(args: argparse.Namespace) -> int:
-    from con_bench.leaderboard.board import LeaderboardError
-
-    board, key = _board(args), _key(args, "attach needs")
-    for path in args.records:
-        entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
-        print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
+    board = _board(args)
+    _attach_records(board, args.records, _key(args, "attach needs"))
     _print_board(args, board, board.load())
     return 0
 
 
 @_handled
 def _rotate_key(args: argparse.Namespace) -> int:
-    board, key = _board(args), _key(args, "rotate-key needs")
-    waiting = board.rotate_key(key)
-    print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
+    _rotate_board_key(_board(args), _key(args, "rotate-key needs"))
     return 0
 
 
@@ -234,8 +244,6 @@ OLD_FLAGS = {"migrate": "migrate", "rotate_key": "rotate-key", "attach": "attach
 def _leaderboard_flags(args: argparse.Namespace) -> int:
     """``con-bench leaderboard`` with no subcommand: the board, or the modes its old flags name, in the
     order they always ran (migrate, rotate the key, attach, then check or print, then serve)."""
-    from con_bench.leaderboard.board import SCHEMA_VERSION
-
     given = [name for name in OLD_FLAGS if getattr(args, name)]
     for name in given:
         flag = "--" + name.replace("_", "-")
@@ -243,16 +251,10 @@ def _leaderboard_flags(args: argparse.Namespace) -> int:
     board = _board(args)
     key = _key(args, "--rotate-key and --attach need" if (args.rotate_key or args.attach) else None)
     if args.migrate:
-        changed = board.migrate()
-        print(f"{board.path}: {'rewritten in' if changed else 'already in'} schema version {SCHEMA_VERSION}")
+        _migrate_board(board)
     if args.rotate_key:
-        waiting = board.rotate_key(key)
-        print(f"{board.path} now ranks by key {board.ranking_key_id}; {len(waiting)} entries await re-verification")
-    for path in args.attach or []:
-        from con_bench.leaderboard.board import LeaderboardError
-
-        entry = board.attach(read_json(path, "verification record", LeaderboardError), key)
-        print(f"stored the record {path} in entry {entry['name']!r} ({entry['env_id']})")
+        _rotate_board_key(board, key)
+    _attach_records(board, args.attach or [], key)
     entries = board.check(key) if args.check else board.load()
     _print_board(args, board, entries)
     if args.check and _report_check(board, entries, key):
