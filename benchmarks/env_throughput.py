@@ -8,7 +8,7 @@ every pose), so the figures are what a user gets over a real evaluation, not a w
 MiniGrid uses gym.make("MiniGrid-FourRooms-v0") with RGBImgPartialObsWrapper (56x56 RGB partial
 view), reset whenever an episode ends. Ratios are to the MiniGrid figure from the same run.
 
-Rows marked "(numpy reference renderer)" load mazes with ``MazeRenderer(reference=True)``, the
+Rows marked "(numpy reference renderer)" load mazes with ``reference_renderers.ReferenceMazeRenderer``, the
 all-numpy renderer that the compiled one replaced and must equal bit for bit
 (tests/test_speed_equivalence.py): the before and after figures of the same run, side by side.
 """
@@ -18,9 +18,11 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from contextlib import nullcontext
 
 import gymnasium as gym
 import numpy as np
+from reference_renderers import ReferenceMazeRenderer, reference_renderer
 
 import con_bench  # noqa: F401  (registers ConMaze-v0)
 
@@ -38,8 +40,8 @@ def random_steps_per_second(env: gym.Env, actions: np.ndarray, seed: int) -> flo
 
 def conmaze_single(steps: int, image_size: int, rng: np.random.Generator, reference: bool = False) -> float:
     env = gym.make("ConMaze-v0", image_size=image_size)
-    env.unwrapped.core.renderer.reference = reference
-    return random_steps_per_second(env, rng.integers(3, size=steps), int(rng.integers(1 << 30)))
+    with reference_renderer(env) if reference else nullcontext():
+        return random_steps_per_second(env, rng.integers(3, size=steps), int(rng.integers(1 << 30)))
 
 
 def conmaze_vector(
@@ -52,13 +54,13 @@ def conmaze_vector(
         image_size=image_size,
         max_steps=stream_steps,
     )
-    envs.unwrapped.core.renderer.reference = reference
     actions = rng.integers(envs.single_action_space.n, size=(stream_steps, num_envs))
-    envs.reset(seed=0)  # first touch of the view tables, not counted
-    start = time.perf_counter()
-    envs.reset(seed=int(rng.integers(1 << 30)))
-    for a in actions:
-        envs.step(a)
+    with reference_renderer(envs) if reference else nullcontext():
+        envs.reset(seed=0)  # first touch of the view tables, not counted
+        start = time.perf_counter()
+        envs.reset(seed=int(rng.integers(1 << 30)))
+        for a in actions:
+            envs.step(a)
     return stream_steps * num_envs / (time.perf_counter() - start)
 
 
@@ -67,7 +69,8 @@ def conmaze_renderer(views: int, image_size: int, reference: bool = False) -> fl
 
     core = ConMazeCore(1, (image_size, image_size), 90.0, 500, 5000, False)
     core.load(np.arange(1), [np.random.default_rng(0)])
-    core.renderer.reference = reference
+    if reference:
+        core.renderer.__class__ = ReferenceMazeRenderer
     cells = np.resize(np.flatnonzero(~core.walls[0].ravel()), views)
     headings = np.arange(views) % 4
     rep = lambda a: np.repeat(a[:1], views, axis=0)  # noqa: E731
@@ -88,15 +91,14 @@ def conmaze_reset_ms(image_size: int, resets: int = 5) -> tuple[float, float]:
     """Median times (numpy reference renderer, compiled renderer) of reset() to a new maze
     (generation, goal distances, every pose's view), interleaved."""
     env = gym.make("ConMaze-v0", image_size=image_size)
-    renderer = env.unwrapped.core.renderer
     env.reset(seed=0)
     times: dict[bool, list[float]] = {True: [], False: []}
     for seed in range(1, resets + 1):
         for reference in (True, False):
-            renderer.reference = reference
-            start = time.perf_counter()
-            env.reset(seed=seed)
-            times[reference].append(time.perf_counter() - start)
+            with reference_renderer(env) if reference else nullcontext():
+                start = time.perf_counter()
+                env.reset(seed=seed)
+                times[reference].append(time.perf_counter() - start)
     return 1000 * statistics.median(times[True]), 1000 * statistics.median(times[False])
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from con_bench.envs.splits import official_protocol
-from con_bench.evaluation.evaluate import EvalSettings, agent_spec, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, agent_spec, evaluate
 from con_bench.evaluation.isolation import Isolation, available_level, load_isolated_agent
 
 DO_NOTHING = """

@@ -21,10 +21,10 @@ import sys
 from pathlib import Path
 
 from con_bench.api import make_protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.report import figure
-from con_bench.io import write_json_atomic
+from con_bench.files import write_json_atomic
 
 KEPT = "kept"
 TASK_START = "task start"

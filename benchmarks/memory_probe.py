@@ -1,6 +1,6 @@
 """Probe what the StateLinFormers' memory holds, and how much memory their training labels ask for.
 
-(con_bench/evaluation/memory_probe.py says how.) For each agent file: runs ``--n-envs`` held-out ConMaze-v0
+(con_bench/analysis/memory_probe.py says how.) For each agent file: runs ``--n-envs`` held-out ConMaze-v0
 streams (``val`` split by default), keeps the memory state at every task start, and prints per
 layer the linear probes' balanced accuracy for "the goal's landmark was seen earlier" (chance 0.5)
 and "where it lies relative to the agent" (4 directions, chance 0.25), beside the majority-class
@@ -21,12 +21,12 @@ import sys
 import time
 from pathlib import Path
 
+from con_bench.agent import load_agent
+from con_bench.analysis.memory_probe import ProbeRecording, label_memory_needs, probe_figures, record_probe_run
 from con_bench.api import make_protocol
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.agent_api import load_agent
-from con_bench.evaluation.evaluate import agent_spec
-from con_bench.evaluation.memory_probe import ProbeRecording, label_memory_needs, probe_figures, record_probe_run
-from con_bench.io import write_json_atomic
+from con_bench.evaluation.evaluator import agent_spec
+from con_bench.files import write_json_atomic
 
 WINDOWS = (0, 16, 64, 256, 1000)
 

@@ -19,9 +19,9 @@ import time
 from pathlib import Path
 
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import DEFAULT_BATCH_SIZE, EvalSettings, evaluate
+from con_bench.evaluation.evaluator import DEFAULT_BATCH_SIZE, EvalSettings, evaluate
 from con_bench.evaluation.isolation import Isolation
-from con_bench.io import file_sha256
+from con_bench.files import file_sha256
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -10,7 +10,7 @@ by getCameraImage with default settings (TinyRenderer, segmentation mask on), wi
 collision check and a pixel count per step. ``--renderers`` adds ConRoom's own pybullet paths
 ("tiny": TinyRenderer with shadows off; "egl": the EGL plugin, where a GPU driver loads it).
 Every figure is the median over --repeats houses; ratios are to the naive figure of the same run.
-The "reference kernels" row is the same env with ``env.rasteriser.reference = True``: the first
+The "reference kernels" row is the same env under ``reference_renderers.reference_renderer(env)``: the first
 rasteriser kernels, which render the same frames bit for bit (tests/test_speed_equivalence.py), run
 on the same houses and actions interleaved with the current ones, so before and after come from one run.
 
@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pybullet
+from reference_renderers import reference_renderer
 
 from con_bench.envs.room.env import ConRoomEnv
 from con_bench.envs.room.house import FAR
@@ -106,9 +107,8 @@ def main() -> None:
     env.reset(seed=0)  # compiles the rasteriser (cached on disk after the first run)
     runs, reference_runs = [], []
     for s in seeds:  # interleaved, so machine noise hits both kernels alike
-        env.rasteriser.reference = True
-        reference_runs.append(conroom_steps_per_second(env, actions, s)[0])
-        env.rasteriser.reference = False
+        with reference_renderer(env):
+            reference_runs.append(conroom_steps_per_second(env, actions, s)[0])
         runs.append(conroom_steps_per_second(env, actions, s))
     conroom = statistics.median(r[0] for r in runs)
     reference = statistics.median(reference_runs)

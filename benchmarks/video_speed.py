@@ -29,10 +29,10 @@ from pathlib import Path
 import cv2
 import gymnasium as gym
 import numpy as np
+from reference_renderers import full_redraws
 
 import con_bench  # noqa: F401  (registers the envs)
-from con_bench.envs.map_cache import redrawn
-from con_bench.evaluation.video import (
+from con_bench.streams.video import (
     CAPTION_HEIGHT,
     TRAIL_RGB,
     X264_OPTIONS,
@@ -44,7 +44,7 @@ from con_bench.evaluation.video import (
 
 
 class OldStreamVideo(StreamVideo):
-    """The frame composition as it was: map redrawn (under ``redrawn()``), caption drawn whole."""
+    """The frame composition as it was: map redrawn (under ``full_redraws()``), caption drawn whole."""
 
     def _frame(self, scene, observation: dict, info: dict) -> np.ndarray:
         height = self.view_height
@@ -127,7 +127,7 @@ def run_old(env_id: str, steps: int, seed: int, video_path: Path) -> tuple[float
         video.writer = OldVideoWriter(path, video.writer.fps)
         return video
 
-    with redrawn():
+    with full_redraws():
         return run(env_id, steps, seed, video_path, old_video)
 
 

@@ -2,7 +2,11 @@
 
 from gymnasium.envs.registration import register, registry
 
+from con_bench import old_paths
+
 __version__ = "0.1.0"
+
+old_paths.install()  # import paths of earlier versions keep working (con_bench/old_paths.py)
 
 if "ConMaze-v0" not in registry:
     register(

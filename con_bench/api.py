@@ -1,7 +1,7 @@
 """The Python entry point of evaluation: ``con_bench.evaluate_agent``, ``con-bench evaluate`` from a
 notebook or a training loop.
 
-It runs ``con_bench.evaluation.evaluate.evaluate`` itself, so its records are the command's record for record:
+It runs ``con_bench.evaluation.evaluator.evaluate`` itself, so its records are the command's record for record:
 the official protocol of the env unless a field is given, the agent guarded (public info only, the
 per-step time limit, the action check) and seeded per stream with the derived seed. An agent object
 is treated exactly as an agent file's ``make_agent(spec)`` result; build it from ``make_spec`` to
@@ -16,12 +16,12 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from con_bench.agent import AgentError, AgentSpec
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.agent_api import AgentError, AgentSpec
-from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, agent_spec, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, EvaluationError, agent_spec, evaluate
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.results import ResultsError
-from con_bench.io import read_json
+from con_bench.files import read_json
 
 _DEFAULTS = {f.name: f.default for f in fields(EvalSettings)}
 

@@ -24,7 +24,7 @@ import numpy as np
 
 import con_bench  # noqa: F401 - registers the envs
 from con_bench.envs.experts import OracleExpert
-from con_bench.evaluation.runner import run_streams
+from con_bench.streams.runner import run_streams
 
 GOLDEN_FILE = Path(__file__).parent / "golden" / "scenes.json"
 SEEDS = (2000000, 2000007, 2000015)  # official test scenes: the first, one inside, the last

@@ -12,7 +12,7 @@ from pathlib import Path
 from types import ModuleType
 
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.training.datasets import GenerateSettings, generate
 
 

@@ -6,15 +6,15 @@ from pathlib import Path
 import pytest
 
 import con_bench
+from con_bench.agent import AgentError
 from con_bench.cli import main
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
-from con_bench.evaluation.agent_api import AgentError
-from con_bench.evaluation.evaluate import EvaluationError, build_results
+from con_bench.evaluation.evaluator import EvaluationError, build_results
 from con_bench.evaluation.plots import plot_runs
 from con_bench.evaluation.report import MIN_CI_ENVIRONMENTS, context_table, results_table, rollout_summary
 from con_bench.evaluation.results import ResultsError
-from con_bench.evaluation.runner import TaskRecord
+from con_bench.streams.runner import TaskRecord
 from tests.helpers import load_module
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"

@@ -17,7 +17,7 @@ from gymnasium.wrappers.vector import RecordEpisodeStatistics, RecordVideo
 
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.cli import main
-from con_bench.evaluation.runner import run_streams
+from con_bench.streams.runner import run_streams
 from con_bench.training.task_statistics import RecordTaskStatistics, RecordTaskStatisticsVector
 from tests.helpers import generate_dataset, write_agent
 

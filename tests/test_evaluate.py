@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
+from con_bench.agent import AgentError
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol, split_seeds
-from con_bench.evaluation.agent_api import AgentError
-from con_bench.evaluation.evaluate import EvaluationError
+from con_bench.evaluation.evaluator import EvaluationError
 from con_bench.evaluation.results import ResultsError, load_results
 from tests.helpers import evaluate_quietly, without_run, write_agent
 
@@ -125,7 +125,7 @@ def test_a_crashing_agent_is_stopped_with_a_clear_message_and_keeps_partial_resu
         tmp_path,
         "crashes",
         """
-        from con_bench.evaluation.seeding import agent_seed
+        from con_bench.agent.seeding import agent_seed
         class Crashes:
             def reset(self, seed=None):
                 self.seed = seed

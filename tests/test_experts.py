@@ -3,7 +3,7 @@ import pytest
 
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.maze import ConMazeEnv
-from con_bench.evaluation.runner import run_stream
+from con_bench.streams.runner import run_stream
 from tests.helpers import load_module
 
 

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 import con_bench
+from con_bench.agent import AgentError
 from con_bench.cli import main
-from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
 from con_bench.evaluation.results import ResultsError
 from con_bench.leaderboard.board import LeaderboardError, check_results
@@ -162,8 +162,8 @@ def test_a_run_with_forgetting_cannot_be_submitted_or_resumed_as_another_run(tmp
 
 
 def test_the_recurrent_ppo_agent_forgets_one_streams_lstm_state():
+    from con_bench.agent import load_agent
     from con_bench.api import make_spec
-    from con_bench.evaluation.agent_api import load_agent
 
     agent = load_agent(AGENTS / "recurrent_ppo.py", make_spec("ConMaze-v0")).agent
     agent.reset(seeds=[1, 2])

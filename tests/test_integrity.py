@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from con_bench.agent.seeding import agent_seed
 from con_bench.cli import main
 from con_bench.envs.splits import SPLITS, Protocol
 from con_bench.evaluation.isolation import Isolation
-from con_bench.evaluation.seeding import agent_seed
 from con_bench.leaderboard.board import Leaderboard, LeaderboardError, standing
 from con_bench.leaderboard.integrity import (
     HIDDEN_SEED_BASE,
@@ -73,7 +73,7 @@ SEED_TWIN = (
     CHEAT_COMMON
     + """
 from con_bench.evaluation.isolation import Isolation
-from con_bench.evaluation.seeding import agent_seed
+from con_bench.agent.seeding import agent_seed
 
 class SeedTwin(Cheat):
     name = "seed twin"

@@ -2,22 +2,31 @@
 wheel holds it), and the import paths that leaderboard-pinned agent files use keep working."""
 
 import ast
+import importlib
 import inspect
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
+
 import con_bench
+from con_bench.old_paths import MOVED, new_names
 
 PACKAGE = Path(con_bench.__file__).parent
-# A layer may import the layers listed for it (and itself); io and progress are for everyone.
+# A layer may import the layers listed for it (and itself); files and progress are for everyone.
 ALLOWED = {
     "envs": set(),
-    "evaluation": {"envs", "parallel"},
-    "leaderboard": {"envs", "evaluation", "parallel"},
-    "models": {"envs", "evaluation"},
-    "training": {"envs", "evaluation", "models", "parallel"},
     "parallel": set(),
+    "agent": {"envs"},
+    "streams": {"envs"},
+    "evaluation": {"envs", "agent", "streams", "parallel"},
+    "analysis": {"envs", "agent", "streams", "evaluation"},
+    "models": {"envs", "agent"},
+    "training": {"envs", "agent", "streams", "evaluation", "models", "parallel"},
+    "leaderboard": {"envs", "agent", "streams", "evaluation", "parallel"},
 }
-SHARED = {"io", "progress"}
+SHARED = {"files", "progress"}
 
 
 def imported_layers(path: Path) -> set[str]:
@@ -44,15 +53,23 @@ def test_every_source_folder_is_a_package():
     assert [str(f) for f in sorted(folders) if not (f / "__init__.py").exists()] == []
 
 
+def test_every_folder_of_the_package_is_a_layer_the_rule_knows():
+    folders = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists()}
+    assert folders - {"cli"} == set(ALLOWED)
+
+
 def test_the_import_paths_of_pinned_agent_files_keep_their_signatures():
     from con_bench.envs.experts import ExploringExpert, OracleExpert
-    from con_bench.experts import ExploringExpert as OldExploringExpert
-    from con_bench.experts import OracleExpert as OldOracleExpert
     from con_bench.models.policy import make_agent_from_checkpoint
-    from con_bench.rl import RLAgent as OldRLAgent
     from con_bench.training.rl import RLAgent
 
-    assert OldOracleExpert is OracleExpert and OldExploringExpert is ExploringExpert and OldRLAgent is RLAgent
+    sys.modules.pop("con_bench.experts", None), sys.modules.pop("con_bench.rl", None)
+    with pytest.warns(DeprecationWarning, match="con_bench.experts has moved to con_bench.envs.experts"):
+        old_experts = importlib.import_module("con_bench.experts")
+    with pytest.warns(DeprecationWarning, match="con_bench.rl has moved"):
+        old_rl = importlib.import_module("con_bench.rl")
+    assert old_experts.OracleExpert is OracleExpert and old_experts.ExploringExpert is ExploringExpert
+    assert old_rl.RLAgent is RLAgent
     parameters = list(inspect.signature(make_agent_from_checkpoint).parameters)
     assert parameters == ["path", "spec", "device", "name", "sha256"]
     assert list(inspect.signature(RLAgent).parameters) == ["checkpoint", "algo", "name", "spec", "sha256"]
@@ -108,3 +125,112 @@ def test_the_module_import_graph_has_no_circle_outside_package_initialisers():
         if module not in state:
             visit(module, [module])
     assert not circles, "\n".join(circles)
+
+
+# Every import path the docs have given agent writers, past and present (read from the repository's
+# history of README.md and docs/), with a name each must still provide.
+DOCUMENTED_IMPORTS = [
+    ("con_bench.models.policy", "make_agent_from_checkpoint"),
+    ("con_bench.experts", "ExploringExpert"),
+    ("con_bench.experts", "OracleExpert"),
+    ("con_bench.rl", "RLAgent"),
+    ("con_bench.rl", "plot_learning_curves"),
+    ("con_bench.maze", "ConMazeEnv"),
+    ("con_bench.maze", "LANDMARKS"),
+    ("con_bench.room.env", "ConRoomEnv"),
+    ("con_bench.room.layout", "make_item"),
+    ("con_bench.room.core", "RoomDynamics"),
+    ("con_bench.envs.room.core", "RoomDynamics"),
+    ("con_bench.planning", "PrivilegedScene"),
+    ("con_bench.splits", "Protocol"),
+    ("con_bench.streams", "run_stream"),
+    ("con_bench.rollout", "run_stream"),
+    ("con_bench.evaluation.runner", "run_stream"),
+    ("con_bench.datasets", "manifest_sha256"),
+    ("con_bench.integrity", "agent_seed"),
+    ("con_bench.evaluation.seeding", "agent_seed"),
+    ("con_bench.sb3", "make_vec_env"),
+    ("con_bench.training.vec_env", "TaskStatisticsCallback"),
+    ("con_bench.training.task_statistics", "RecordTaskStatisticsVector"),
+    ("con_bench.training.imitation", "plot_training_curves"),
+    ("con_bench.envs.contract", "PrivilegedInfo"),
+    ("con_bench", "evaluate_agent"),
+    ("con_bench", "make_spec"),
+    ("con_bench", "make_protocol"),
+]
+
+
+def test_every_import_path_the_docs_have_given_still_works_in_a_fresh_interpreter():
+    # A fresh interpreter, as a user's script would meet them (this one has imported the new paths already).
+    lines = ["import warnings", "warnings.simplefilter('ignore')"]
+    lines += [f"from {module} import {name}" for module, name in DOCUMENTED_IMPORTS]
+    lines.append("import con_bench.evaluation.agent_host")
+    result = subprocess.run([sys.executable, "-c", "\n".join(lines)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+
+
+def test_an_old_path_is_the_new_module_and_warns_naming_where_it_went():
+    from con_bench.envs.room import env as room_env
+
+    for name in ("con_bench.room", "con_bench.room.env", "con_bench.integrity"):
+        sys.modules.pop(name, None)  # another test may have imported them (the warning comes once)
+    with pytest.warns(DeprecationWarning, match="con_bench.room.env has moved to con_bench.envs.room.env"):
+        old = importlib.import_module("con_bench.room.env")
+    assert old is room_env
+    with pytest.warns(DeprecationWarning, match="con_bench.integrity has moved"):
+        integrity = importlib.import_module("con_bench.integrity")
+    from con_bench.agent.seeding import agent_seed
+    from con_bench.leaderboard.integrity import sign
+
+    assert integrity.agent_seed is agent_seed and integrity.sign is sign
+
+
+def test_every_old_name_points_at_a_module_that_exists_and_is_no_module_of_its_own():
+    for old in MOVED:
+        assert not (PACKAGE.parent / (old.replace(".", "/") + ".py")).exists(), f"{old} is a module again"
+        assert not (PACKAGE.parent / old.replace(".", "/") / "__init__.py").exists(), f"{old} is a package again"
+        for new in new_names(old):
+            assert importlib.util.find_spec(new) is not None, f"{old} points at {new}, which does not exist"
+
+
+def test_no_product_module_imports_an_old_path():
+    wrong = []
+    for path in [*PACKAGE.rglob("*.py"), *(PACKAGE.parent / "benchmarks").glob("*.py")]:
+        wrong += [f"{path.name} imports {name}" for name in imported_modules(path) if new_names(name) is not None]
+    assert not wrong, "\n".join(wrong)
+
+
+# What a user runs: the command line, the Python API, the envs Gymnasium makes, the agent host the
+# evaluator starts, and what agent files import. Every product module is reached from one of them.
+ENTRY_POINTS = {
+    "con_bench.cli",
+    "con_bench.cli.__main__",
+    "con_bench.api",
+    "con_bench.envs.maze.env",
+    "con_bench.envs.room.env",
+    "con_bench.evaluation.agent_host",
+    "con_bench.old_paths",
+}
+
+
+def test_no_product_module_exists_for_tests_alone():
+    graph = module_graph()
+    roots = set(ENTRY_POINTS)
+    for agent_file in (PACKAGE.parent / "agents").glob("*.py"):
+        roots |= {m for m in imported_modules(agent_file) if m in graph}
+    for target in MOVED.values():
+        roots |= {t for t in ((target,) if isinstance(target, str) else target) if t in graph}
+    seen, todo = set(), list(roots)
+    while todo:
+        module = todo.pop()
+        if module in seen:
+            continue
+        seen.add(module)
+        parent = module.rpartition(".")[0]
+        todo += [*graph.get(module, ()), *([parent] if parent in graph else [])]
+    assert sorted(set(graph) - seen) == []
+
+
+def test_no_product_module_reads_a_test_hook_from_the_environment():
+    hooks = [p for p in PACKAGE.rglob("*.py") if "KILL_ONCE" in p.read_text() or "fault_point" in p.read_text()]
+    assert hooks == []

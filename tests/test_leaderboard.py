@@ -10,7 +10,7 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.leaderboard.board import Leaderboard, LeaderboardError, rank, standing
 
 REPO_BOARD = Path(__file__).resolve().parent.parent / "leaderboard"
@@ -63,10 +63,10 @@ def test_every_committed_entry_is_verified_with_the_ranking_key():
 
 
 def test_every_committed_entry_names_an_agent_file_that_loads():
+    from con_bench.agent import load_agent
     from con_bench.envs.splits import official_protocol
-    from con_bench.evaluation.agent_api import load_agent
-    from con_bench.evaluation.evaluate import agent_spec
-    from con_bench.io import file_sha256
+    from con_bench.evaluation.evaluator import agent_spec
+    from con_bench.files import file_sha256
 
     files = {file_sha256(path): path for path in AGENTS.glob("*.py")}
     for entry in committed_entries():

@@ -48,8 +48,8 @@ def test_rsd_is_recomputed_from_the_recorded_norms(tmp_path, capsys):
 
 def test_the_norms_are_those_of_the_agents_state(tmp_path):
     """The recorded norm is the Frobenius norm of each layer's WKV matrix after the step."""
+    from con_bench.analysis.memory_norms import load_recurrent_agent, record_norms
     from con_bench.envs.splits import Protocol
-    from con_bench.evaluation.memory_norms import load_recurrent_agent, record_norms
 
     protocol = Protocol("ConMaze-v0", "test", 2, 5, 500)
     loaded = load_recurrent_agent(_agent_dir(tmp_path, "statelinformer"), "ConMaze-v0", protocol)

@@ -1,4 +1,4 @@
-"""The memory probes and the label-memory analysis (con_bench/evaluation/memory_probe.py,
+"""The memory probes and the label-memory analysis (con_bench/analysis/memory_probe.py,
 benchmarks/memory_probe.py): hand-made cases for each part, and the figures recomputed from a tiny
 recorded run."""
 
@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from con_bench.envs.experts import ExploringExpert
-from con_bench.evaluation.memory_probe import (
+from con_bench.analysis.memory_probe import (
     DIRECTIONS,
     ProbeRecording,
     WindowedExplorer,
@@ -20,9 +19,10 @@ from con_bench.evaluation.memory_probe import (
     recency_bin,
     record_probe_run,
 )
-from con_bench.evaluation.runner import run_streams
+from con_bench.envs.experts import ExploringExpert
 from con_bench.models import gru, statelinformer
 from con_bench.models.policy import PolicyAgent
+from con_bench.streams.runner import run_streams
 
 
 @pytest.mark.parametrize(

@@ -16,7 +16,7 @@ from con_bench.cli.train import _recipe
 from con_bench.envs.perception import PerceptionLabeller
 from con_bench.envs.planning import UNREACHABLE, greedy_action
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.training.cards import CardError, write_card
 from con_bench.training.datasets import (
     ARRAYS,

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from con_bench.agent.seeding import agent_seed
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvaluationError
-from con_bench.parallel.base import FAULT_VARIABLE
+from con_bench.evaluation.evaluator import EvaluationError
 from con_bench.training.datasets import GenerateSettings, generate, manifest_sha256
 from tests.helpers import evaluate_quietly
 
@@ -21,11 +21,28 @@ pytestmark = pytest.mark.slow  # a local Ray cluster takes seconds to start and 
 PROTOCOL = Protocol("ConMaze-v0", "test", n_envs=3, steps=150, task_max_steps=500)
 
 AGENT = """
+import os
 from pathlib import Path
 
 import numpy as np
 
 LOG = Path(__file__).with_suffix(".resets")  # one line per stream started: what ran, and how often
+# Written by a test: "<agent seed> <step> <marker file>": the process dies there once (the marker says
+# it did), as a machine lost mid-job would. The same file with or without it, so its hash is the same.
+KILL = Path(__file__).with_suffix(".kill")
+
+
+def die_here_once(seed, step):
+    if not KILL.exists():
+        return
+    want_seed, want_step, marker = KILL.read_text().split(maxsplit=2)
+    if seed != int(want_seed) or step != int(want_step):
+        return
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return
+    os._exit(70)
 
 
 class Agent:
@@ -34,10 +51,14 @@ class Agent:
 
     def reset(self, seed=None):
         self.rng = np.random.default_rng(seed)
+        self.seed, self.steps = seed, 0
         with open(LOG, "a") as log:
             log.write(f"{seed}\\n")
+        die_here_once(seed, 0)
 
     def act(self, observation, info):
+        self.steps += 1
+        die_here_once(self.seed, self.steps)
         return int(self.rng.integers(self.n))
 
 
@@ -99,13 +120,13 @@ def test_ray_writes_the_records_and_summary_of_one_worker_and_resumes_only_what_
     assert resumed["tasks"] == local["tasks"] and resumed["summary"] == local["summary"]
 
 
-def test_a_worker_killed_mid_stream_is_run_again_from_the_start_and_counted_once(tmp_path, monkeypatch):
+def test_a_worker_killed_mid_stream_is_run_again_from_the_start_and_counted_once(tmp_path):
     agent = _agent(tmp_path / "agent")
     reference = _evaluate(agent, tmp_path / "local")
     agent.with_suffix(".resets").unlink()
     marker = tmp_path / "killed"
     victim = PROTOCOL.seeds()[1]
-    monkeypatch.setenv(FAULT_VARIABLE, f"{victim}:100:{marker}")  # dies at stream step 100 of that stream
+    agent.with_suffix(".kill").write_text(f"{agent_seed(victim)} 100 {marker}")  # dies at step 100 of that stream
     disturbed = _evaluate(agent, tmp_path / "ray", backend="ray")
     assert marker.exists()  # the worker did die
     starts = _starts(agent)
@@ -148,13 +169,14 @@ def test_a_package_missing_on_a_worker_is_named(tmp_path):
         _evaluate(agent, tmp_path / "ray", backend="ray")
 
 
-def test_generate_on_ray_writes_the_shards_and_manifest_of_one_worker_through_a_lost_worker(
-    tmp_path, monkeypatch, capsys
-):
-    local = generate(GenerateSettings("ConMaze-v0", tmp_path / "local", n_envs=3, traj_len=120), show_progress=False)
+def test_generate_on_ray_writes_the_shards_and_manifest_of_one_worker_through_a_lost_worker(tmp_path, capsys):
+    behaviour = _agent(tmp_path / "agent")  # the behaviour agent's process dies as its job starts
+    settings = GenerateSettings("ConMaze-v0", tmp_path / "local", n_envs=3, traj_len=120, behaviour_agent=behaviour)
+    local = generate(settings, show_progress=False)
     marker = tmp_path / "killed"
-    monkeypatch.setenv(FAULT_VARIABLE, f"{local['trajectories'][2]['seed']}:0:{marker}")
-    args = ["generate", "--n-envs", "3", "--traj-len", "120", "--out", str(tmp_path / "ray")]
+    behaviour.with_suffix(".kill").write_text(f"{agent_seed(local['trajectories'][2]['seed'])} 0 {marker}")
+    args = ["generate", "--n-envs", "3", "--traj-len", "120", "--behaviour-agent", str(behaviour)]
+    args += ["--out", str(tmp_path / "ray")]
     assert main([*args, "--backend", "ray"]) == 0
     assert marker.exists()
     assert manifest_sha256(tmp_path / "ray") == manifest_sha256(tmp_path / "local")

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from con_bench.agent import load_agent
 from con_bench.envs.splits import Protocol, official_protocol
-from con_bench.evaluation.agent_api import load_agent
-from con_bench.evaluation.evaluate import EvalSettings, agent_spec, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, agent_spec, evaluate
 
 AGENTS = Path(__file__).parents[1] / "agents"
 # agent file: (model kind, memory mode, env, labelled frames at least)
@@ -68,7 +68,7 @@ def test_shipped_agent_loads_its_pinned_checkpoint_and_acts_reproducibly(filenam
 def test_shipped_agent_refuses_a_changed_checkpoint(tmp_path):
     import shutil
 
-    from con_bench.evaluation.agent_api import AgentError
+    from con_bench.agent import AgentError
 
     (tmp_path / "checkpoints").mkdir()
     shutil.copy(AGENTS / "statelinformer.py", tmp_path / "statelinformer.py")

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from con_bench.agent import load_agent
 from con_bench.cli import main
 from con_bench.envs.splits import SPLITS, Protocol
-from con_bench.evaluation.agent_api import load_agent
-from con_bench.evaluation.evaluate import EvalSettings, agent_spec, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, agent_spec, evaluate
 from con_bench.training.rl import (
     RLAgent,
     RLSettings,

@@ -3,13 +3,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from con_bench.agent import load_agent
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.room.env import ConRoomEnv
 from con_bench.envs.room.navigation import STOP
 from con_bench.envs.splits import official_protocol
-from con_bench.evaluation.agent_api import load_agent
-from con_bench.evaluation.evaluate import agent_spec
-from con_bench.evaluation.runner import run_stream
+from con_bench.evaluation.evaluator import agent_spec
+from con_bench.streams.runner import run_stream
 
 
 def _records(make_agent, seeds, steps, **env_kwargs):

@@ -1,16 +1,18 @@
 """The compiled fast paths render exactly what the reference paths render, bit for bit.
 
-ConMaze's renderer (``MazeRenderer(reference=True)``: the all-numpy ray march and palette gather)
-and ConRoom's rasteriser (``Rasteriser(reference=True)``: the first kernels) are kept as the
-specification; the fast paths only skip or hoist work whose result is known, so every frame,
+ConMaze's renderer (the all-numpy ray march and palette gather) and ConRoom's rasteriser (the first
+kernels) are kept, in benchmarks/reference_renderers.py, as the specification; the fast paths only
+skip or hoist work whose result is known, so every frame,
 depth map, instance mask and info must match exactly, not within a tolerance.
 """
 
 import math
+from contextlib import nullcontext
 
 import numpy as np
 import pytest
 
+from benchmarks.reference_renderers import _draw_triangle_reference, id_counts_reference, reference_renderer, swapped
 from con_bench.envs.maze.core import ConMazeCore
 from con_bench.envs.maze.layout import GRID_SIZE
 from con_bench.envs.maze.raycaster import _march, cast_rays
@@ -29,8 +31,8 @@ def test_maze_views_equal_the_numpy_reference(image_size, fov):
     tables = []
     for reference in (True, False):
         core = ConMazeCore(len(seeds), image_size, fov, 500, 5000, False, track_visibility=True)
-        core.renderer.reference = reference
-        core.load(np.arange(len(seeds)), [np.random.default_rng(s) for s in seeds])
+        with swapped(core.renderer) if reference else nullcontext():
+            core.load(np.arange(len(seeds)), [np.random.default_rng(s) for s in seeds])
         tables.append((core.views.copy(), core.visible.copy(), core.walls.copy()))
     (ref_views, ref_visible, walls), (views, visible, _) = tables
     free = ~walls.reshape(len(seeds), -1)[:, np.arange(ref_views.shape[1]) // 4]
@@ -59,11 +61,11 @@ def test_maze_march_equals_cast_rays_on_random_rays():
 
 # -- ConRoom ------------------------------------------------------------------------------------
 def _frames(env, poses, reference):
-    env.rasteriser.reference = reference
     out = []
-    for x, y, heading in poses:
-        rgb, depth, ids = env.house.render(x, y, heading)
-        out.append((rgb.copy(), depth.copy(), ids.copy()))
+    with reference_renderer(env) if reference else nullcontext():
+        for x, y, heading in poses:
+            rgb, depth, ids = env.house.render(x, y, heading)
+            out.append((rgb.copy(), depth.copy(), ids.copy()))
     return out
 
 
@@ -94,12 +96,12 @@ def test_room_stream_equals_the_reference_kernels():
     streams = []
     for reference in (True, False):
         env = ConRoomEnv(depth=True, privileged=True)
-        env.rasteriser.reference = reference
-        obs, info = env.reset(seed=11)
-        steps = [(obs, info)]
-        for action in np.random.default_rng(3).integers(6, size=60):
-            obs, reward, terminated, truncated, info = env.step(int(action))
-            steps.append((obs, info, reward, terminated, truncated))
+        with reference_renderer(env) if reference else nullcontext():
+            obs, info = env.reset(seed=11)
+            steps = [(obs, info)]
+            for action in np.random.default_rng(3).integers(6, size=60):
+                obs, reward, terminated, truncated, info = env.step(int(action))
+                steps.append((obs, info, reward, terminated, truncated))
         streams.append(steps)
     for ref, fast in zip(*streams):
         np.testing.assert_array_equal(fast[0]["image"], ref[0]["image"])
@@ -132,7 +134,7 @@ def test_room_triangle_kernel_equals_the_reference_on_random_triangles(seed):
     height, width, focal = 224, 394, 201.9
     buffers = []
     colours = np.random.default_rng(seed + 100).uniform(0, 255, size=(3000, 3)).astype(np.float32)
-    for draw in (raster._draw_triangle_reference, raster._draw_triangle):
+    for draw in (_draw_triangle_reference, raster._draw_triangle):
         rgb = np.zeros((height, width, 3), dtype=np.uint8)
         depth = np.full((height, width), 1e9, dtype=np.float32)
         ids = np.zeros((height, width), dtype=np.int32)
@@ -172,4 +174,4 @@ def test_id_counts_equal_bincount():
     ids = np.where(rng.random((224, 394)) < 0.8, 0, rng.integers(0, 17, size=(224, 394))).astype(np.int32)
     expected = np.bincount(ids.ravel(), minlength=17)
     np.testing.assert_array_equal(raster.id_counts(ids, 17), expected)
-    np.testing.assert_array_equal(raster.id_counts(ids, 17, True), expected)
+    np.testing.assert_array_equal(id_counts_reference(ids, 17), expected)

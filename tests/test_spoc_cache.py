@@ -102,9 +102,9 @@ def test_shipped_agent_acts_the_same_with_and_without_the_cache():
     that windows clear at task starts and slide past 100 within 400 steps; every action identical."""
     import gymnasium as gym
 
+    from con_bench.agent import load_agent
     from con_bench.envs.splits import official_protocol
-    from con_bench.evaluation.agent_api import load_agent
-    from con_bench.evaluation.evaluate import agent_spec
+    from con_bench.evaluation.evaluator import agent_spec
 
     spec = agent_spec("ConMaze-v0", official_protocol("ConMaze-v0"))
     agents = [load_agent(Path(__file__).parents[1] / "agents" / "spoc.py", spec) for _ in range(2)]

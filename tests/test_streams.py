@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from con_bench.envs.maze import ConMazeEnv, ConMazeVectorEnv
-from con_bench.evaluation.runner import TASK_FIELDS, TaskRecord, run_streams
+from con_bench.streams.runner import TASK_FIELDS, TaskRecord, run_streams
 
 SEEDS = [11, 12, 13]
 

@@ -14,7 +14,7 @@ import torch
 
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.models.policy import load_model
 from con_bench.models.rwkv7 import RWKV7Config, RWKV7State
 from con_bench.training.datasets import GenerateSettings, generate, load_trajectory
@@ -232,7 +232,7 @@ def test_a_changed_checkpoint_is_refused_by_its_agent_file(dataset, tmp_path):
     payload = torch.load(out / "model.pt", weights_only=True)
     payload["steps"] = -1
     torch.save(payload, out / "model.pt")
-    from con_bench.evaluation.agent_api import AgentError
+    from con_bench.agent import AgentError
 
     with pytest.raises(AgentError, match="SHA-256"):
         evaluate(

@@ -8,15 +8,16 @@ import pytest
 
 import con_bench.envs.maze.top_down as maze_top_down
 import con_bench.envs.room.top_down as room_top_down
-from con_bench.envs.map_cache import StaticLayers, redrawn
-from con_bench.evaluation.video import StreamVideo, VideoError, VideoWriter
+from benchmarks.reference_renderers import full_redraws
+from con_bench.envs.map_cache import StaticLayers
+from con_bench.streams.video import StreamVideo, VideoError, VideoWriter
 from tests.video_clips import CLIPS, FIXTURE, film, frame_hash
 
 
 @pytest.mark.parametrize("clip", list(CLIPS))
 def test_frames_equal_those_of_the_full_redraw(tmp_path, clip):
     frames = film(clip, tmp_path)
-    with redrawn():
+    with full_redraws():
         redrawn_frames = film(clip, tmp_path)
     assert len(frames) == len(redrawn_frames) == CLIPS[clip][3]
     for step, (frame, reference) in enumerate(zip(frames, redrawn_frames)):
@@ -56,11 +57,11 @@ def test_each_map_is_a_fresh_copy_of_its_own_scene(env_id):
     first = env.unwrapped.render_top_down()
     first[:] = 0  # a caller drawing on its map must not reach the next one
     again = env.unwrapped.render_top_down()
-    with redrawn():
+    with full_redraws():
         assert np.array_equal(again, env.unwrapped.render_top_down()) and again.any()
     env.reset(seed=12)  # a new scene gets its own map, not the cached one of the last
     other = env.unwrapped.render_top_down()
-    with redrawn():
+    with full_redraws():
         assert np.array_equal(other, env.unwrapped.render_top_down())
     assert not np.array_equal(other, again)
     env.close()
@@ -83,11 +84,11 @@ def test_static_layers_keep_the_latest_and_are_read_only():
     assert len(calls) == 3
     layers(a, 1)
     assert len(calls) == 4
-    with redrawn():
+    with full_redraws():
         layers(c, 1), layers(c, 1)
     assert len(calls) == 6
     layers(c, 1)
-    assert len(calls) == 7  # nothing drawn under redrawn() was kept
+    assert len(calls) == 7  # nothing drawn under full_redraws() was kept
 
 
 def test_an_mp4_holds_the_frames_in_their_colours(tmp_path):

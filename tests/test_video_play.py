@@ -10,7 +10,7 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.video import StreamVideo, VideoError, check_video_path
+from con_bench.streams.video import StreamVideo, VideoError, check_video_path
 from tests.helpers import evaluate_quietly, without_run
 
 AGENTS = Path(__file__).resolve().parent.parent / "agents"

@@ -12,7 +12,7 @@ import pytest
 
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import EvalSettings, evaluate
+from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.parallel import local as workers
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -23,7 +23,7 @@ import pytest
 import con_bench.evaluation.results as results_module
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
-from con_bench.io import LockHeld, hold_lock, output_folder_lock
+from con_bench.files import LockHeld, hold_lock, output_folder_lock
 from con_bench.leaderboard.board import LOCK_FILE, Leaderboard
 from con_bench.leaderboard.verify import build_record
 from tests.helpers import evaluate_quietly, without_run, write_agent
@@ -294,7 +294,7 @@ def test_evaluate_on_a_full_disk_says_so_in_one_line_and_the_rerun_resumes(tmp_p
 
 
 def test_generate_on_a_full_disk_says_so_in_one_line_and_the_rerun_completes(tmp_path, monkeypatch, capsys):
-    import con_bench.io as io_module
+    import con_bench.files as io_module
 
     out = tmp_path / "data"
     args = ["generate", "--env", "ConMaze-v0", "--n-envs", "3", "--traj-len", "40", "--workers", "1", "--out", str(out)]

@@ -18,7 +18,7 @@ import numpy as np
 
 import con_bench  # noqa: F401  (registers the envs)
 from con_bench.envs.experts import OracleExpert
-from con_bench.evaluation.video import GIF_VIEW_HEIGHT, VIEW_HEIGHT, StreamVideo
+from con_bench.streams.video import GIF_VIEW_HEIGHT, VIEW_HEIGHT, StreamVideo
 
 FIXTURE = Path(__file__).resolve().parent / "video_frames.json"
 

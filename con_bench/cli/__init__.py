@@ -7,7 +7,7 @@ import argparse
 import con_bench
 from con_bench.cli import evaluate, export_minari, generate, leaderboard, memory, play, rollout, train
 from con_bench.cli.common import out_of_space
-from con_bench.io import no_space
+from con_bench.files import no_space
 
 # In the order `con-bench --help` lists their commands.
 COMMAND_MODULES = (evaluate, leaderboard, play, generate, train, export_minari, memory, rollout)

@@ -6,19 +6,19 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from con_bench.agent import AgentError
 from con_bench.cli.common import count, default, fail, isolation_arguments, parallel_arguments, stopped, workers
 from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol
-from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.report import context_table, results_table, revisit_table
 from con_bench.evaluation.results import load_results
-from con_bench.io import FileFormatError
+from con_bench.files import FileFormatError
 from con_bench.parallel.base import Stopped
 from con_bench.parallel.local import stop_on_signals
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    from con_bench.evaluation.evaluate import EvalSettings
+    from con_bench.evaluation.evaluator import EvalSettings
 
     evaluate = commands.add_parser("evaluate", help="run an agent file through the CON protocol and score it")
     evaluate.add_argument("agent", help="agent file defining make_agent(spec) (see docs/agents.md)")
@@ -75,7 +75,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.evaluate import EvalSettings, EvaluationError, evaluate
+    from con_bench.evaluation.evaluator import EvalSettings, EvaluationError, evaluate
     from con_bench.evaluation.isolation import Isolation
 
     official = OFFICIAL.get(args.env)

@@ -16,7 +16,7 @@ from con_bench.cli.common import (
     stopped,
     workers,
 )
-from con_bench.io import FileFormatError
+from con_bench.files import FileFormatError
 from con_bench.parallel.base import BackendError, Stopped
 from con_bench.parallel.local import stop_on_signals
 

@@ -6,15 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from con_bench.agent import AgentError
 from con_bench.cli.common import fail, isolation_arguments, parallel_arguments, stopped, workers
-from con_bench.evaluation.agent_api import AgentError
-from con_bench.io import FileFormatError, read_json, write_json_atomic
+from con_bench.files import FileFormatError, read_json, write_json_atomic
 from con_bench.parallel.base import BackendError, Stopped
 from con_bench.parallel.local import stop_on_signals
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    from con_bench.evaluation.evaluate import DEFAULT_STEP_TIME_LIMIT
+    from con_bench.evaluation.evaluator import DEFAULT_STEP_TIME_LIMIT
     from con_bench.leaderboard.integrity import KEY_ENV_VAR
     from con_bench.leaderboard.verify import DEFAULT_RERUN_STREAMS, VerifySettings
 
@@ -278,7 +278,7 @@ def _serve(directory: Path, port: int) -> None:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.evaluate import EvaluationError
+    from con_bench.evaluation.evaluator import EvaluationError
     from con_bench.evaluation.isolation import Isolation
     from con_bench.leaderboard.board import Leaderboard, LeaderboardError
     from con_bench.leaderboard.integrity import IntegrityError, load_key

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from con_bench.agent import AgentError
 from con_bench.cli.common import count, default, fail, missing_models
 from con_bench.envs.splits import SPLITS
-from con_bench.evaluation.agent_api import AgentError
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    from con_bench.evaluation.memory_norms import MemorySettings
+    from con_bench.analysis.memory_norms import MemorySettings
 
     memory = commands.add_parser(
         "analyze-memory", help="record the memory-state norm of recurrent agents along long streams (RSD per layer)"
@@ -33,7 +33,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 def _analyze_memory(args: argparse.Namespace) -> int:
     try:
-        from con_bench.evaluation.memory_norms import MemorySettings, analyze, memory_table
+        from con_bench.analysis.memory_norms import MemorySettings, analyze, memory_table
     except ModuleNotFoundError as error:
         return missing_models("analyze-memory", error)
     out = Path(args.out) if args.out else Path("runs") / f"memory-{args.env}"

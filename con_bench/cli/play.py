@@ -7,7 +7,7 @@ from pathlib import Path
 
 from con_bench.cli.common import count, default, fail
 from con_bench.evaluation.report import results_table
-from con_bench.io import FileFormatError
+from con_bench.files import FileFormatError
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from con_bench.agent import AgentError
 from con_bench.cli.common import count, fail, image_size_arg
-from con_bench.evaluation.agent_api import AgentError
 from con_bench.evaluation.report import rollout_summary, task_table
 from con_bench.evaluation.rollout import EXPERTS
 from con_bench.progress import progress_bar
@@ -28,9 +28,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.evaluate import AgentFailure
+    from con_bench.evaluation.evaluator import AgentFailure
     from con_bench.evaluation.rollout import rollout_agent, rollout_expert
-    from con_bench.evaluation.video import VideoError, check_video_path
+    from con_bench.streams.video import VideoError, check_video_path
 
     who = Path(args.agent_file).name if args.agent_file else args.agent
     try:

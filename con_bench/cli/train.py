@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from con_bench.cli.common import count, fail, missing_models, stopped
-from con_bench.io import FileFormatError, read_json
+from con_bench.files import FileFormatError, read_json
 from con_bench.models import MODEL_KINDS
 from con_bench.parallel.base import Stopped
 from con_bench.parallel.local import stop_on_signals

@@ -9,8 +9,7 @@ layout object and a goal name one layer for good.
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 
 import numpy as np
 
@@ -21,16 +20,12 @@ class StaticLayers:
     """``draw(layout, *args)`` memoised on the layout object's identity and ``args``; the least
     recently used layers go first. The layers are read-only: copy one before drawing on it."""
 
-    redraw = False  # set by ``redrawn()``: draw every layer anew, as before there was a cache
-
     def __init__(self, draw: Callable[..., np.ndarray], size: int = LAYERS_KEPT):
         self.draw = draw
         self.size = size
         self._layers: OrderedDict[tuple, tuple[object, np.ndarray]] = OrderedDict()
 
     def __call__(self, layout, *args) -> np.ndarray:
-        if StaticLayers.redraw:
-            return self.draw(layout, *args)
         key = (id(layout), *args)
         entry = self._layers.get(key)
         if entry is None or entry[0] is not layout:  # the entry holds its layout, so ids are not reused
@@ -41,13 +36,3 @@ class StaticLayers:
                 self._layers.popitem(last=False)
         self._layers.move_to_end(key)
         return entry[1]
-
-
-@contextmanager
-def redrawn() -> Iterator[None]:
-    """Every map drawn in full on every call (the reference the cached maps are checked against)."""
-    before, StaticLayers.redraw = StaticLayers.redraw, True
-    try:
-        yield
-    finally:
-        StaticLayers.redraw = before

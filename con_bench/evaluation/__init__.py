@@ -1,3 +1,3 @@
-"""Evaluation: the agent interface, the one stream runner, ``con-bench evaluate`` (workers, journal,
-resume), results files, the scorer, tables and plots, videos, single rollouts, play mode, forced
-forgetting and the memory analyses."""
+"""The evaluator and what it writes: ``con-bench evaluate`` (workers, isolation, journal, resume) in
+``evaluator``, results files, the scorer, tables and plots, forced forgetting (a protocol option), single
+rollouts and play mode."""

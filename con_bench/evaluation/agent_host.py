@@ -80,7 +80,7 @@ class SharedFrames:
 
 
 def serve(requests: Connection, answers: Connection) -> None:
-    from con_bench.evaluation.agent_api import AgentError, describe_failure, load_agent
+    from con_bench.agent import AgentError, describe_failure, load_agent
 
     loaded, scenes, frames = None, {}, SharedFrames(None)
     while True:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 import con_bench
-from con_bench.evaluation.agent_api import AgentError, AgentSpec, LoadedAgent, agent_file, wrap_agent
+from con_bench.agent import AgentError, AgentSpec, LoadedAgent, agent_file, wrap_agent
 
 DEFAULT_MEMORY_LIMIT_GIB = 16.0  # address space; torch alone maps a few GiB it never touches
 LOAD_TIME_LIMIT = 300.0  # seconds for the agent file to import and make_agent to return

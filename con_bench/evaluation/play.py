@@ -26,10 +26,10 @@ import gymnasium as gym
 import numpy as np
 
 from con_bench.envs.splits import OFFICIAL, Protocol, split_seeds
-from con_bench.evaluation.evaluate import build_results
+from con_bench.evaluation.evaluator import build_results
 from con_bench.evaluation.results import Journal, ResultsError
-from con_bench.evaluation.runner import TaskRecorder
-from con_bench.io import claim_output_folder, holding_output_folder, write_json_atomic
+from con_bench.files import claim_output_folder, holding_output_folder, write_json_atomic
+from con_bench.streams.runner import TaskRecorder
 
 DEFAULT_HUMAN_STEPS = 1000  # a person plays far fewer steps than an agent's 5000
 VIEW_PIXELS = 448  # height of the view on screen

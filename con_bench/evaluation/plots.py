@@ -8,7 +8,7 @@ from pathlib import Path
 
 from con_bench.evaluation.report import check_comparable, has_ci, run_labels
 from con_bench.evaluation.scoring import REVISIT_GROUPS
-from con_bench.io import save_atomic
+from con_bench.files import save_atomic
 
 CONTEXT_PLOTS = (
     ("success_rate", "success rate", "success_vs_context.png"),

@@ -16,8 +16,8 @@ import numpy as np
 
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.results import with_current_scores
-from con_bench.evaluation.runner import TaskRecord
 from con_bench.evaluation.scoring import GOALS_RATE, METRICS, paired_comparison, task_spl
+from con_bench.streams.runner import TaskRecord
 
 METRIC_LABELS = {"success_rate": "SR", "steps_to_goal": "steps", "spl": "SPL"}
 MIN_CI_ENVIRONMENTS = 5

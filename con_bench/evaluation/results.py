@@ -15,9 +15,9 @@ import json
 import os
 from pathlib import Path
 
-from con_bench.evaluation.runner import TASK_FIELDS
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, LATER_FIGURES, score
-from con_bench.io import FileFormatError, check_output_folder, naming, read_json
+from con_bench.files import FileFormatError, check_output_folder, naming, read_json
+from con_bench.streams.runner import TASK_FIELDS
 
 RESULTS_FORMAT = "con-bench-results"
 RESULTS_FORMAT_VERSION = 1

@@ -3,7 +3,7 @@
 An agent file runs as in an evaluation (public info only, the same guards, the derived seed), on the
 env's official task cap; an expert gets the privileged env and is seeded with the scene seed, so the
 same command always prints the same tasks. With a video path the stream is also written as a video
-(``con_bench.evaluation.video``); if the agent fails, the video of the steps so far is kept.
+(``con_bench.streams.video``); if the agent fails, the video of the steps so far is kept.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import gymnasium as gym
 
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol, split_of
-from con_bench.evaluation.evaluate import DEFAULT_STEP_TIME_LIMIT, AgentRunner
-from con_bench.evaluation.runner import TaskRecord, run_streams
+from con_bench.evaluation.evaluator import DEFAULT_STEP_TIME_LIMIT, AgentRunner
+from con_bench.streams.runner import TaskRecord, run_streams
 
 EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
 
@@ -56,7 +56,7 @@ def rollout_expert(
     env_kwargs: dict | None = None,
 ) -> list[TaskRecord]:
     """One stream of a privileged expert, seeded with the scene seed."""
-    from con_bench.evaluation.video import StreamVideo
+    from con_bench.streams.video import StreamVideo
 
     env = gym.make(env_id, max_steps=steps, privileged=True, **(env_kwargs or {}))
     agent = EXPERTS[expert](seed=seed)

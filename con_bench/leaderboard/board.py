@@ -40,7 +40,7 @@ from con_bench.envs.splits import OFFICIAL, Protocol, official_protocol
 from con_bench.evaluation.report import aligned, figure
 from con_bench.evaluation.results import load_results, with_current_scores
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, GOALS_RATE, LATER_FIGURES, PAIRED_FIGURES, score
-from con_bench.io import bytes_sha256, file_sha256, hold_lock, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.files import bytes_sha256, file_sha256, hold_lock, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.leaderboard.integrity import judge, key_id, signature_valid
 
 SCHEMA_VERSION = 4

@@ -2,7 +2,7 @@
 
 Three things stop an agent from winning by knowing the scene instead of navigating it:
 
-- **The agent never receives the env seed.** ``agent_seed(env_seed)`` (con_bench/evaluation/seeding.py:
+- **The agent never receives the env seed.** ``agent_seed(env_seed)`` (con_bench/agent/seeding.py:
   SHA-256 of a fixed tag and the env seed, 63 bits) seeds the agent's own randomness; runs stay
   reproducible and independent of ``--workers``, but the agent cannot rebuild the scene from what it
   is handed.
@@ -27,7 +27,7 @@ import json
 import os
 from pathlib import Path
 
-from con_bench.evaluation.seeding import SEED_BITS, hash63
+from con_bench.agent.seeding import SEED_BITS, hash63
 
 HIDDEN_SCENE_TAG = b"con-bench hidden scene v1:"
 SIGNATURE_TAG = b"con-bench verification signature v1"

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import con_bench
 from con_bench.envs.splits import Protocol
-from con_bench.evaluation.evaluate import (
+from con_bench.evaluation.evaluator import (
     DEFAULT_BATCH_SIZE,
     DEFAULT_STEP_TIME_LIMIT,
     EvalSettings,
@@ -46,7 +46,7 @@ from con_bench.evaluation.isolation import ISOLATION_TEXT, Isolation
 from con_bench.evaluation.report import figure, signed_figure
 from con_bench.evaluation.results import ResultsError, load_results
 from con_bench.evaluation.scoring import GOALS_RATE, METRICS, PAIRED_FIGURES, paired_comparison
-from con_bench.io import file_sha256
+from con_bench.files import file_sha256
 from con_bench.leaderboard.integrity import (
     RULE_TEXT,
     SR_MARGIN,
@@ -73,7 +73,7 @@ class VerifySettings:
     key: bytes | None  # None: steps 1 and 2 only (no verdict on the hidden scenes)
     rerun_streams: int = DEFAULT_RERUN_STREAMS
     workers: int = 1
-    backend: str = "local"  # or "ray": the re-runs as Ray tasks (con_bench.evaluation.evaluate.EvalSettings.backend)
+    backend: str = "local"  # or "ray": the re-runs as Ray tasks (con_bench.evaluation.evaluator.EvalSettings.backend)
     ray_address: str | None = None
     # The agent always runs in a confined process of its own (con_bench.evaluation.isolation); these
     # are its limits. A call over the time limit, or an agent over the memory limit, fails the run.

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from con_bench.evaluation.agent_api import check_checkpoint_fits, check_checkpoint_sha256
-from con_bench.evaluation.sampling import StreamSampler, stream_seeds
+from con_bench.agent import check_checkpoint_fits, check_checkpoint_sha256
+from con_bench.agent.sampling import StreamSampler, stream_seeds
 from con_bench.models import gru, spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 
@@ -64,7 +64,7 @@ class PolicyAgent:
     """A trained model as a con-bench agent.
 
     Actions are sampled from the policy's softmax, each stream with its own generator seeded from the
-    seed the evaluator derives for that stream (``con_bench.evaluation.sampling``), so results are
+    seed the evaluator derives for that stream (``con_bench.agent.sampling``), so results are
     reproducible and do not depend on how streams are batched (``sample=False``: greedy argmax, which
     tends to get stuck in loops).
     """

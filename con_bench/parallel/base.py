@@ -10,7 +10,6 @@ import signal
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
 FALLING_BACK_TO_OMP = ("MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")  # each reads OMP_NUM_THREADS when unset
 BACKENDS = ("local", "ray")
-FAULT_VARIABLE = "CON_BENCH_KILL_ONCE"  # a test hook: "<job key>:<step>:<marker file>" (local.fault_point)
 
 
 class Stopped(KeyboardInterrupt):

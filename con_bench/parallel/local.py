@@ -35,7 +35,6 @@ from contextlib import contextmanager
 from con_bench.parallel.base import (  # noqa: F401  (Stopped, BackendError, BACKENDS: names callers imported from here)
     BACKENDS,
     FALLING_BACK_TO_OMP,
-    FAULT_VARIABLE,
     THREAD_VARIABLES,
     BackendError,
     Dispatch,
@@ -237,19 +236,3 @@ class LocalBackend:
         """Run ``fn(job)`` for every job; yields the ``Dispatch``."""
         with worker_pool(min(self.workers, len(jobs)), initializer, initargs) as pool:
             yield _PoolDispatch(pool, fn, jobs)
-
-
-def fault_point(key, step: int) -> None:
-    """Fault injection for tests: the job ``key`` kills its own process at ``step`` once (a marker file
-    says it happened), as a machine lost mid-job would. Off unless ``CON_BENCH_KILL_ONCE`` is set."""
-    spec = os.environ.get(FAULT_VARIABLE)
-    if not spec:
-        return
-    want_key, want_step, marker = spec.split(":", 2)
-    if str(key) != want_key or step < int(want_step):
-        return
-    try:
-        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-    except FileExistsError:
-        return
-    os._exit(70)

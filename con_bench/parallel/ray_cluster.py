@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import con_bench
-from con_bench.parallel.base import FAULT_VARIABLE, THREAD_VARIABLES, BackendError, Dispatch, Stopped, set_location
+from con_bench.parallel.base import THREAD_VARIABLES, BackendError, Dispatch, Stopped, set_location
 
 TASK_CPUS = 1  # each task's CPU request, and so its thread count
 MAX_RETRIES = 3  # runs of a task after its worker died
@@ -250,8 +250,8 @@ class RayBackend:
     @staticmethod
     def _env_vars() -> dict:
         # Each task gets its CPU request's threads, as a pool worker gets its share; a user's own
-        # settings and the test hook travel along (workers on other machines do not inherit them).
-        names = [*THREAD_VARIABLES, FAULT_VARIABLE]
+        # settings travel along (workers on other machines do not inherit them).
+        names = THREAD_VARIABLES
         env = {name: os.environ[name] for name in names if os.environ.get(name)}
         env.update({name: str(TASK_CPUS) for name in THREAD_VARIABLES if name not in env})
         return env

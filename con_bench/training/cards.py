@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from con_bench.io import file_sha256, read_json, write_bytes_atomic
+from con_bench.files import file_sha256, read_json, write_bytes_atomic
 from con_bench.training.imitation import TrainConfig
 
 CARD_FORMAT = "con-bench-model-card"

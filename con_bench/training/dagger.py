@@ -25,7 +25,13 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import con_bench
-from con_bench.io import check_output_folder, claim_output_folder, holding_output_folder, read_json, write_json_atomic
+from con_bench.files import (
+    check_output_folder,
+    claim_output_folder,
+    holding_output_folder,
+    read_json,
+    write_json_atomic,
+)
 from con_bench.training.datasets import GenerateSettings, generate, read_manifest
 from con_bench.training.features import EncodeSettings, encode, read_features_manifest
 from con_bench.training.imitation import TrainConfig, train

@@ -59,13 +59,12 @@ import gymnasium as gym
 import numpy as np
 
 import con_bench  # noqa: F401  (registers the envs)
+from con_bench.agent import load_agent
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.perception import PERCEPTION_TARGETS, PerceptionLabeller
 from con_bench.envs.splits import Protocol, split_seeds
 from con_bench.envs.task_stream import public_info
-from con_bench.evaluation.agent_api import load_agent
-from con_bench.evaluation.runner import run_streams
-from con_bench.io import (
+from con_bench.files import (
     FileFormatError,
     bytes_sha256,
     check_output_folder,
@@ -78,7 +77,7 @@ from con_bench.io import (
 )
 from con_bench.parallel.backends import make_backend
 from con_bench.parallel.base import BACKENDS
-from con_bench.parallel.local import fault_point
+from con_bench.streams.runner import run_streams
 
 DATASET_FORMAT = "con-bench-dataset"
 DATASET_FORMAT_VERSION = 1
@@ -266,7 +265,7 @@ class AgentBehaviour:
     scene as the evaluator seeds it (``agent_seed``), shown the public observation and info only."""
 
     def __init__(self, agent_path: Path, env_id: str, task_max_steps: int | None):
-        from con_bench.evaluation.evaluate import agent_spec
+        from con_bench.evaluation.evaluator import agent_spec
 
         protocol = Protocol(env_id, "train", 1, None, task_max_steps, 0)  # None: the official task cap
         self.loaded = load_agent(agent_path, agent_spec(env_id, protocol))
@@ -277,7 +276,7 @@ class AgentBehaviour:
         return {"agent": self.loaded.name, "agent_sha256": self.loaded.sha256}
 
     def reset(self, seed: int) -> None:
-        self.loaded.reset([seed])  # the evaluator's derived seed (con_bench.evaluation.seeding.agent_seed)
+        self.loaded.reset([seed])  # the evaluator's derived seed (con_bench.agent.seeding.agent_seed)
 
     def act(self, observation: dict, info: dict) -> int:
         public = public_info(info, False)
@@ -375,7 +374,6 @@ class ShardWriter:
 
 
 def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
-    fault_point(args[2], 0)
     return generate_trajectory(*args)
 
 

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 import con_bench
-from con_bench.io import (
+from con_bench.files import (
     FileFormatError,
     bytes_sha256,
     check_output_folder,

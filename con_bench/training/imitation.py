@@ -41,7 +41,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from con_bench.io import (
+from con_bench.files import (
     bytes_sha256,
     claim_output_folder,
     file_sha256,

@@ -31,7 +31,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from con_bench.io import no_space
+from con_bench.files import no_space
 from con_bench.training.datasets import DatasetError, load_trajectory, manifest_sha256, read_manifest
 
 MINARI_ID_HELP = "namespace/name-vN, e.g. con-bench/maze-explorer-v0"

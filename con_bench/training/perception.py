@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from con_bench.envs.perception import PERCEPTION_TARGETS
-from con_bench.io import check_output_folder, holding_output_folder, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.files import check_output_folder, holding_output_folder, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.models.encoders import EncoderConfig, ImageEncoder, encoder_for, encoder_from_dict
 from con_bench.models.frames import prepare_images
 from con_bench.training.datasets import (

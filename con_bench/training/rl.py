@@ -29,10 +29,10 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from con_bench.agent import check_checkpoint_fits, check_checkpoint_sha256
+from con_bench.agent.sampling import StreamSampler, stream_seeds
 from con_bench.envs.splits import SPLITS
-from con_bench.evaluation.agent_api import check_checkpoint_fits, check_checkpoint_sha256
-from con_bench.evaluation.sampling import StreamSampler, stream_seeds
-from con_bench.io import (
+from con_bench.files import (
     FileFormatError,
     check_output_folder,
     claim_output_folder,

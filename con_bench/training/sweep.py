@@ -31,7 +31,7 @@ from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 from con_bench.envs.splits import Protocol
-from con_bench.io import check_output_folder, holding_output_folder, read_json, write_bytes_atomic, write_json_atomic
+from con_bench.files import check_output_folder, holding_output_folder, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.training.datasets import read_manifest
 from con_bench.training.imitation import TrainConfig, folders, train
 
@@ -92,7 +92,7 @@ def _train_stage(name: str, recipe: TrainConfig, out: Path, show: bool) -> None:
 
 
 def _val_stage(agent: Path, env_id: str, val: dict, out: Path, show: bool) -> dict:
-    from con_bench.evaluation.evaluate import EvalSettings, evaluate
+    from con_bench.evaluation.evaluator import EvalSettings, evaluate
     from con_bench.evaluation.results import load_results
 
     if _done(out) is None:

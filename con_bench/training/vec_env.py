@@ -24,7 +24,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
 
 import con_bench  # noqa: F401  (registers the envs)
-from con_bench.evaluation.runner import plain_infos
+from con_bench.streams.runner import plain_infos
 from con_bench.training.task_statistics import TaskTracker
 
 

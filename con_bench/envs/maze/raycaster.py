@@ -3,10 +3,11 @@
 One call renders N views at once (any mix of mazes and poses): a DDA ray march per image column
 finds the wall hit, walls are textured and shaded by side and distance, and landmarks are drawn as
 billboard sprites clipped against the per-column wall depth, so walls occlude them. The ray march
-and the per-pixel texturing are numba kernels over all rays of all views together, the rest numpy;
-``MazeRenderer(reference=True)`` renders with the all-numpy version they replaced (the same views, bit
-for bit). The env renders every pose on a free cell once, when the maze is loaded (see core.py), so a
-step never calls it.
+and the per-pixel texturing are numba kernels over all rays of all views together, the rest numpy.
+The all-numpy version they replaced, which they must equal bit for bit, overrides those two steps
+in a subclass beside the equivalence tests and benchmarks (benchmarks/reference_renderers.py). The
+env renders every pose on a free cell once, when the maze is loaded (see core.py), so a step never
+calls it.
 
 Coordinates are (row, col) in cell units; a cell's centre is (r + 0.5, c + 0.5).
 """
@@ -114,23 +115,18 @@ def cast_rays(
 class MazeRenderer:
     """Renders first-person views of grid mazes at a fixed resolution and field of view."""
 
-    def __init__(self, width: int = 64, height: int = 64, fov_degrees: float = 90.0, reference: bool = False):
+    def __init__(self, width: int = 64, height: int = 64, fov_degrees: float = 90.0):
         if width < 8 or height < 8:
             raise ValueError(f"image must be at least 8x8, got {width}x{height}")
         if not 20.0 <= fov_degrees <= 150.0:
             raise ValueError(f"fov_degrees must be in [20, 150], got {fov_degrees}")
         self.width, self.height, self.fov_degrees = width, height, fov_degrees
-        # True: render with the original all-numpy path that the compiled one must equal bit for bit
-        # (tests/test_speed_equivalence.py compares them; benchmarks/env_throughput.py times both).
-        self.reference = reference
         tan_half = np.tan(np.radians(fov_degrees) / 2)
         self.focal = (width / 2) / tan_half  # square pixels: the same focal length both ways
         self.column_offset = ((np.arange(width) + 0.5) / width * 2 - 1) * tan_half  # (W,)
         self.row_centre = np.arange(height, dtype=np.float32) + 0.5  # (H,)
         ray_offsets = ((np.arange(VISIBILITY_RAYS) + 0.5) / VISIBILITY_RAYS * 2 - 1) * tan_half
         self._visibility_offset = ray_offsets
-        self._column_base = (np.arange(width, dtype=np.int32) * TEXTURE_SIZE)[None, None, :]
-        self._background_base = (width * TEXTURE_SIZE + np.arange(height, dtype=np.int32))[None, :, None]
 
     def background(self, floor_rgb: np.ndarray, ceiling_rgb: np.ndarray) -> np.ndarray:
         """(H, 3) float32 ceiling-then-floor column, dimmed toward the horizon like the walls."""
@@ -172,13 +168,7 @@ class MazeRenderer:
         grid = walls.shape[-1]
         ray_origin, ray_dir, origin, forward, right = self._rays(cells, headings, self.column_offset, grid)
         scene = np.repeat(np.arange(n), w)
-        if self.reference:
-            hits = cast_rays(walls, scene, ray_origin, ray_dir)
-            ray_depth, ray_side, ray_frac = hits.depth, hits.side, hits.frac
-        else:
-            ray_depth, ray_side, ray_frac = np.empty(n * w), np.empty(n * w, dtype=np.int64), np.empty(n * w)
-            flat_walls = np.ascontiguousarray(walls, dtype=np.bool_).reshape(len(walls), -1)
-            _march(flat_walls, grid, scene, ray_origin, np.ascontiguousarray(ray_dir), ray_depth, ray_side, ray_frac)
+        ray_depth, ray_side, ray_frac = self.march_rays(walls, scene, ray_origin, ray_dir)
         depth = ray_depth.reshape(n, w)
 
         # Walls: each column is one textured vertical strip centred on the horizon, whose texel row
@@ -188,42 +178,32 @@ class MazeRenderer:
         texels_per_pixel = TEXTURE_SIZE / (2 * half_height)
         tex_col = np.minimum((ray_frac * TEXTURE_SIZE).astype(np.int64), TEXTURE_SIZE - 1).reshape(n, w)
         shade = (wall_brightness(depth) * np.where(ray_side.reshape(n, w) == 1, SIDE_SHADE, 1.0)).astype(np.float32)
-        if self.reference:
-            image = self._compose_reference(top, texels_per_pixel, textures, tex_col, shade, backgrounds)
-        else:
-            image = np.empty((n, h, w, 3), dtype=np.uint8)
-            _compose(
-                top,
-                texels_per_pixel,
-                self.row_centre,
-                np.ascontiguousarray(textures, dtype=np.uint8),
-                tex_col,
-                shade,
-                backgrounds.astype(np.uint8),
-                image,
-            )
+        image = self.compose(top, texels_per_pixel, textures, tex_col, shade, backgrounds)
         self._draw_landmarks(image, landmark_ids, landmark_cells, origin, forward, right, depth, grid)
         return image
 
-    def _compose_reference(self, top, texels_per_pixel, textures, tex_col, shade, backgrounds) -> np.ndarray:
-        # Every pixel is looked up in a per-view palette holding each column's shaded texture strip
-        # followed by the background column: one integer index pass and one gather.
-        n, w, h = len(top), self.width, self.height
-        strips = textures[np.arange(n)[:, None], :, tex_col]  # (N, W, T, 3), small: W * T per view
-        strips = (strips * shade[:, :, None, None]).astype(np.uint8)
-        tex_row = (self.row_centre[None, :, None] - top[:, None, :]) * texels_per_pixel[:, None, :]  # (N, H, W)
-        inside = (tex_row >= 0) & (tex_row < TEXTURE_SIZE)
-        palette_size = w * TEXTURE_SIZE + h
-        pixel = np.where(
-            inside,
-            self._column_base + tex_row.astype(np.int32),
-            self._background_base,
+    def march_rays(self, walls, scene, ray_origin, ray_dir) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each ray's wall hit: depth, side (0: a row face) and position along the face, flat over all views."""
+        n = len(ray_origin)
+        depth, side, frac = np.empty(n), np.empty(n, dtype=np.int64), np.empty(n)
+        flat_walls = np.ascontiguousarray(walls, dtype=np.bool_).reshape(len(walls), -1)
+        _march(flat_walls, walls.shape[-1], scene, ray_origin, np.ascontiguousarray(ray_dir), depth, side, frac)
+        return depth, side, frac
+
+    def compose(self, top, texels_per_pixel, textures, tex_col, shade, backgrounds) -> np.ndarray:
+        """(N, H, W, 3) uint8 views: each column's shaded wall strip over the background."""
+        image = np.empty((len(top), self.height, self.width, 3), dtype=np.uint8)
+        _compose(
+            top,
+            texels_per_pixel,
+            self.row_centre,
+            np.ascontiguousarray(textures, dtype=np.uint8),
+            tex_col,
+            shade,
+            backgrounds.astype(np.uint8),
+            image,
         )
-        pixel += (np.arange(n, dtype=np.int32) * palette_size)[:, None, None]
-        palette = np.concatenate([strips.reshape(n, w * TEXTURE_SIZE, 3), backgrounds.astype(np.uint8)], axis=1)
-        # Gathering 3-byte items as one opaque dtype is ~7x faster than fancy-indexing (M, 3) rows.
-        rgb_items = palette.reshape(-1, 3).view(np.dtype((np.void, 3))).ravel()
-        return np.take(rgb_items, pixel).view(np.uint8).reshape(n, h, w, 3)
+        return image
 
     def _draw_landmarks(self, image, landmark_ids, landmark_cells, origin, forward, right, column_depth, grid):
         n, h, w = image.shape[:3]

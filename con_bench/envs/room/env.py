@@ -171,8 +171,8 @@ class ConRoomEnv(gym.Env):
 
     @property
     def rasteriser(self) -> Rasteriser:
-        """The renderer of every house of this env (``rasteriser.reference = True`` switches it to
-        the reference kernels, which render the same frames: for equivalence tests and benchmarks)."""
+        """The renderer of every house of this env (one object, so the equivalence tests and
+        benchmarks can swap in the reference kernels for all of them)."""
         return self._rasteriser
 
     @property

@@ -39,7 +39,7 @@ from con_bench.envs.room.navigation import (
     heading_yaw,
     move_target,
 )
-from con_bench.envs.room.raster import Camera, Rasteriser, id_counts
+from con_bench.envs.room.raster import Camera, Rasteriser
 from con_bench.envs.room.scene import HouseScene, floor_texture, raster_scene
 
 RENDERERS = ("raster", "tiny", "egl")
@@ -313,7 +313,7 @@ class House:
 
     def instance_pixels(self, ids: np.ndarray) -> np.ndarray:
         """(num_items,) pixels of each instance in an id image."""
-        return id_counts(ids, len(self.layout.items) + 1, self._rasteriser.reference)[1:]
+        return self._rasteriser.id_counts(ids, len(self.layout.items) + 1)[1:]
 
     def instances_found(self, x: float, y: float, ids: np.ndarray) -> np.ndarray:
         """(num_items,) bool: each instance is near enough to (x, y) and covers enough of the view

@@ -101,33 +101,52 @@ def build_raster_scene(groups, floor_texture, texel, ceiling_height, ceiling_rgb
 class Rasteriser:
     """Renders RGB, depth and instance ids of one RasterScene from any camera pose.
 
-    ``reference=True`` renders with the first version of the kernels, kept as the specification
-    that the faster ones must equal bit for bit (tests/test_speed_equivalence.py compares them;
-    benchmarks/room_throughput.py times one against the other)."""
+    A frame is three steps, each one method: the floor/ceiling background, the near-plane clipping
+    of the triangles in view into a list (in drawing order), and their rasterisation. The first
+    kernels, kept as the specification that these must equal bit for bit, override the first and
+    last in a subclass beside the equivalence tests and benchmarks (benchmarks/reference_renderers.py)."""
 
-    def __init__(self, camera: Camera, reference: bool = False):
+    def __init__(self, camera: Camera):
         self.camera = camera
-        self.reference = reference
         h, w = camera.height, camera.width
         self.rgb = np.zeros((h, w, 3), dtype=np.uint8)
         self.depth = np.zeros((h, w), dtype=np.float32)
         self.ids = np.zeros((h, w), dtype=np.int32)
+        self._clipped = np.empty((0, 3, 3))  # camera-space triangles in view; a clipped one may make two
+        self._clipped_source = np.empty(0, dtype=np.int64)  # (its scene triangle, its group)
+        self._clipped_group = np.empty(0, dtype=np.int64)
 
     def render(self, scene: RasterScene, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fill and return (rgb, depth, ids); the arrays are reused by the next call."""
         cam = self.camera
         forward, right, up = cam.basis(yaw)
         eye = np.array([x, y, cam.height_m])
-        tan_x = (cam.width / 2) / cam.focal
-        tan_y = (cam.height / 2) / cam.focal
-        _render(
+        self.draw_background(scene, eye, forward, right, up)
+        if len(self._clipped) < 2 * len(scene.triangles):
+            self._clipped = np.empty((2 * len(scene.triangles), 3, 3))
+            self._clipped_source = np.empty(2 * len(scene.triangles), dtype=np.int64)
+            self._clipped_group = np.empty(2 * len(scene.triangles), dtype=np.int64)
+        n = _clip_triangles_in_view(
             scene.triangles,
-            scene.colours,
             scene.normals,
             scene.one_sided,
             scene.group_start,
-            scene.group_id,
             scene.group_sphere,
+            eye,
+            forward,
+            right,
+            up,
+            (cam.width / 2) / cam.focal,
+            (cam.height / 2) / cam.focal,
+            self._clipped,
+            self._clipped_source,
+            self._clipped_group,
+        )
+        self.draw_triangles(scene, self._clipped[:n], self._clipped_source[:n], self._clipped_group[:n])
+        return self.rgb, self.depth, self.ids
+
+    def draw_background(self, scene: RasterScene, eye, forward, right, up) -> None:
+        _background(
             scene.floor_texture,
             scene.texel,
             scene.ceiling_height,
@@ -137,27 +156,27 @@ class Rasteriser:
             forward,
             right,
             up,
-            cam.focal,
-            tan_x,
-            tan_y,
+            self.camera.focal,
             self.rgb,
             self.depth,
             self.ids,
-            not self.reference,
         )
-        return self.rgb, self.depth, self.ids
+
+    def draw_triangles(self, scene: RasterScene, triangles, sources, groups) -> None:
+        _draw_triangles(
+            triangles, sources, groups, scene.colours, scene.group_id, self.camera.focal, self.rgb, self.depth, self.ids
+        )
+
+    def id_counts(self, ids: np.ndarray, n: int) -> np.ndarray:
+        """(n,) pixels of each id 0..n-1 in an id image."""
+        return id_counts(ids, n)
 
 
 @numba.njit(cache=True)
-def id_counts(ids: np.ndarray, n: int, reference: bool = False) -> np.ndarray:
-    """(n,) pixels of each id 0..n-1 in an id image (np.bincount converts the image to intp first: half the speed).
-    ``reference`` counts as the first version did (the benchmark's "before" path); the counts are the same."""
+def id_counts(ids: np.ndarray, n: int) -> np.ndarray:
+    """(n,) pixels of each id 0..n-1 in an id image (np.bincount converts the image to intp first: half the speed)."""
     counts = np.zeros(n, dtype=np.int64)
     flat = ids.ravel()
-    if reference:
-        for k in range(flat.size):
-            counts[flat[k]] += 1
-        return counts
     # Most pixels are structure (id 0): counting them one by one is a chain of dependent increments.
     others = 0
     for k in range(flat.size):
@@ -203,45 +222,6 @@ def _background_reference(
                 depth[i, j] = 1e9
                 for c in range(3):
                     rgb[i, j, c] = np.uint8(outside_rgb[c])
-
-
-@numba.njit(cache=True)
-def _draw_triangle_reference(p, colour, tri_id, focal, rgb, depth, ids):
-    """Rasterise one camera-space triangle p (3, 3), already in front of the near plane."""
-    height, width = depth.shape
-    cx, cy = width / 2.0, height / 2.0
-    sx0 = cx + focal * p[0, 0] / p[0, 2]
-    sy0 = cy - focal * p[0, 1] / p[0, 2]
-    sx1 = cx + focal * p[1, 0] / p[1, 2]
-    sy1 = cy - focal * p[1, 1] / p[1, 2]
-    sx2 = cx + focal * p[2, 0] / p[2, 2]
-    sy2 = cy - focal * p[2, 1] / p[2, 2]
-    area = (sx1 - sx0) * (sy2 - sy0) - (sx2 - sx0) * (sy1 - sy0)
-    if abs(area) < 1e-12:
-        return
-    iz0, iz1, iz2 = 1.0 / p[0, 2], 1.0 / p[1, 2], 1.0 / p[2, 2]
-    x_lo = max(int(math.floor(min(sx0, min(sx1, sx2)) - 0.5)), 0)
-    x_hi = min(int(math.ceil(max(sx0, max(sx1, sx2)) - 0.5)), width - 1)
-    y_lo = max(int(math.floor(min(sy0, min(sy1, sy2)) - 0.5)), 0)
-    y_hi = min(int(math.ceil(max(sy0, max(sy1, sy2)) - 0.5)), height - 1)
-    inv_area = 1.0 / area
-    r, g, b = np.uint8(colour[0]), np.uint8(colour[1]), np.uint8(colour[2])
-    for i in range(y_lo, y_hi + 1):
-        py = i + 0.5
-        for j in range(x_lo, x_hi + 1):
-            px = j + 0.5
-            w0 = ((sx1 - px) * (sy2 - py) - (sx2 - px) * (sy1 - py)) * inv_area
-            w1 = ((sx2 - px) * (sy0 - py) - (sx0 - px) * (sy2 - py)) * inv_area
-            w2 = 1.0 - w0 - w1
-            if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
-                continue
-            z = 1.0 / (w0 * iz0 + w1 * iz1 + w2 * iz2)
-            if z < depth[i, j]:
-                depth[i, j] = z
-                ids[i, j] = tri_id
-                rgb[i, j, 0] = r
-                rgb[i, j, 1] = g
-                rgb[i, j, 2] = b
 
 
 # The fast kernels below compute every pixel with exactly the reference's floating-point operations
@@ -426,69 +406,31 @@ def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
 
 
 @numba.njit(cache=True)
-def _render(
+def _clip_triangles_in_view(
     triangles,
-    colours,
     normals,
     one_sided,
     group_start,
-    group_id,
     group_sphere,
-    floor_texture,
-    texel,
-    ceiling_height,
-    ceiling_rgb,
-    outside_rgb,
     eye,
     forward,
     right,
     up,
-    focal,
     tan_x,
     tan_y,
-    rgb,
-    depth,
-    ids,
-    fast,
+    clipped,
+    sources,
+    groups,
 ):
-    if fast:
-        _background(
-            floor_texture,
-            texel,
-            ceiling_height,
-            ceiling_rgb,
-            outside_rgb,
-            eye,
-            forward,
-            right,
-            up,
-            focal,
-            rgb,
-            depth,
-            ids,
-        )
-    else:
-        _background_reference(
-            floor_texture,
-            texel,
-            ceiling_height,
-            ceiling_rgb,
-            outside_rgb,
-            eye,
-            forward,
-            right,
-            up,
-            focal,
-            rgb,
-            depth,
-            ids,
-        )
+    """Camera-space triangles of the groups whose bounding sphere is in view, back faces of one-sided
+    triangles dropped, each cut at the near plane (Sutherland-Hodgman: one or two triangles), in the
+    scene's order; returns how many were written to ``clipped`` (their triangle and group beside)."""
     slack_x = math.sqrt(1.0 + tan_x * tan_x)
     slack_y = math.sqrt(1.0 + tan_y * tan_y)
     cam = np.empty((3, 3))
     poly = np.empty((4, 3))
-    tri = np.empty((3, 3))
-    for g in range(len(group_id)):
+    count = 0
+    for g in range(len(group_start) - 1):
         dx = group_sphere[g, 0] - eye[0]
         dy = group_sphere[g, 1] - eye[1]
         dz = group_sphere[g, 2] - eye[2]
@@ -518,12 +460,10 @@ def _render(
             if n_front == 0:
                 continue
             if n_front == 3:
-                if fast:
-                    _draw_triangle(cam, colours[t], group_id[g], focal, rgb, depth, ids)
-                else:
-                    _draw_triangle_reference(cam, colours[t], group_id[g], focal, rgb, depth, ids)
+                clipped[count] = cam
+                sources[count], groups[count] = t, g
+                count += 1
                 continue
-            # Clip against the near plane (Sutherland-Hodgman): the polygon has 3 or 4 corners.
             n = 0
             for v in range(3):
                 a, b = cam[v], cam[(v + 1) % 3]
@@ -537,10 +477,15 @@ def _render(
                         poly[n, c] = a[c] + s * (b[c] - a[c])
                     n += 1
             for k in range(1, n - 1):
-                tri[0] = poly[0]
-                tri[1] = poly[k]
-                tri[2] = poly[k + 1]
-                if fast:
-                    _draw_triangle(tri, colours[t], group_id[g], focal, rgb, depth, ids)
-                else:
-                    _draw_triangle_reference(tri, colours[t], group_id[g], focal, rgb, depth, ids)
+                clipped[count, 0] = poly[0]
+                clipped[count, 1] = poly[k]
+                clipped[count, 2] = poly[k + 1]
+                sources[count], groups[count] = t, g
+                count += 1
+    return count
+
+
+@numba.njit(cache=True)
+def _draw_triangles(triangles, sources, groups, colours, group_id, focal, rgb, depth, ids):
+    for k in range(len(triangles)):
+        _draw_triangle(triangles[k], colours[sources[k]], group_id[groups[k]], focal, rgb, depth, ids)

@@ -1,4 +1,4 @@
-"""The agent interface of ``con-bench evaluate``: loading and checking an agent file.
+"""The agent contract: what an agent is, what it is told, and how the evaluator calls it.
 
 An agent file is a Python file defining ``make_agent(spec)``. It returns an object with
 
@@ -22,20 +22,33 @@ Agents see the observation and the public info keys only. See docs/agents.md.
 
 from __future__ import annotations
 
-import importlib.util
 import inspect
-import sys
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 
-from con_bench.envs.splits import Protocol
+from con_bench.agent.seeding import agent_seed
+from con_bench.envs.splits import Protocol as StreamProtocol
 from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
-from con_bench.evaluation.seeding import agent_seed
-from con_bench.io import file_sha256
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """The two methods every agent has (``reset`` may take ``seed`` or, batched, ``seeds``)."""
+
+    def reset(self) -> None: ...
+
+    def act(self, observation: dict, info: dict) -> int: ...
+
+
+@runtime_checkable
+class BatchedAgent(Agent, Protocol):
+    """An agent that steps B streams at once; ``forget`` is optional and wipes the named streams."""
+
+    def act_batch(self, observations: dict, infos: list[dict]) -> Any: ...
 
 
 class AgentError(RuntimeError):
@@ -50,7 +63,7 @@ class AgentSpec:
     observation_space: gym.Space
     action_space: gym.Space
     action_names: tuple[str, ...]
-    protocol: Protocol
+    protocol: StreamProtocol
     public_info_keys: tuple[str, ...] = PUBLIC_INFO_KEYS
 
 
@@ -95,76 +108,6 @@ def describe_failure(error: BaseException, agent_file: Path | None) -> str:
         frames = [f for f in traceback.extract_tb(error.__traceback__) if Path(f.filename).resolve() == agent_file]
     where = f" ({agent_file.name}:{frames[-1].lineno} in {frames[-1].name})" if frames else ""
     return f"{type(error).__name__}: {error}{where}"
-
-
-def check_checkpoint_sha256(path: str | Path, sha256: str) -> None:
-    """Refuse a checkpoint whose bytes are not the ones an agent file pins (a results file's agent
-    hash then identifies the weights too)."""
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    actual = file_sha256(path)
-    if actual != sha256:
-        raise ValueError(f"checkpoint {path} has SHA-256 {actual[:12]}…, the agent file expects {sha256[:12]}…")
-
-
-def check_checkpoint_fits(
-    checkpoint: str | Path,
-    spec: AgentSpec,
-    actions: int,
-    goals: int,
-    image_shape: tuple[int, ...] | None = None,
-    image_dtype=None,
-) -> None:
-    """Refuse, before any step, a checkpoint trained on another env's spaces than ``spec``'s: ``actions``
-    and ``goals`` are the sizes it was trained with, ``image_shape`` (height, width, channels, or
-    channels first) and ``image_dtype`` its image input where it fixes one."""
-    env = spec.observation_space
-    mismatches = []
-    if actions != spec.action_space.n:
-        mismatches.append(f"{actions} actions vs {spec.action_space.n}")
-    if goals != env["goal"].n:
-        mismatches.append(f"{goals} goals vs {env['goal'].n}")
-    if image_shape is not None:
-        h, w, c = env["image"].shape
-        if tuple(image_shape) not in ((h, w, c), (c, h, w)) or (
-            image_dtype is not None and image_dtype != env["image"].dtype
-        ):
-            mismatches.append(f"image {tuple(image_shape)} {image_dtype} vs {env['image'].shape} {env['image'].dtype}")
-    if mismatches:
-        raise ValueError(
-            f"checkpoint {checkpoint} was trained on other spaces than {spec.env_id}'s: {'; '.join(mismatches)}"
-        )
-
-
-def agent_file(path: str | Path) -> tuple[Path, str]:
-    """An agent file's resolved path and SHA-256; a missing or non-Python file is refused."""
-    path = Path(path).resolve()
-    if not path.is_file():
-        raise AgentError(f"agent file {path} does not exist")
-    if path.suffix != ".py":
-        raise AgentError(f"agent file {path} is not a Python file (.py)")
-    return path, file_sha256(path)
-
-
-def load_agent(path: str | Path, spec: AgentSpec) -> LoadedAgent:
-    path, digest = agent_file(path)
-    module_name = f"con_bench_agent_{digest[:16]}"
-    try:
-        module_spec = importlib.util.spec_from_file_location(module_name, path)
-        module = importlib.util.module_from_spec(module_spec)
-        sys.modules[module_name] = module  # dataclasses and pickling look modules up by name
-        module_spec.loader.exec_module(module)
-    except Exception as error:  # noqa: BLE001 - any import failure is the agent file's
-        sys.modules.pop(module_name, None)
-        raise AgentError(f"agent file {path} failed to import: {type(error).__name__}: {error}") from error
-    make_agent = getattr(module, "make_agent", None)
-    if not callable(make_agent):
-        raise AgentError(f"agent file {path} defines no make_agent(spec) function")
-    try:
-        agent = make_agent(spec)
-    except Exception as error:  # noqa: BLE001
-        raise AgentError(f"agent file {path}: make_agent(spec) raised {type(error).__name__}: {error}") from error
-    return wrap_agent(agent, path, digest, f"agent file {path}: the object make_agent returned", path.stem)
 
 
 def wrap_agent(agent: Any, path: Path, sha256: str | None, what: str, default_name: str) -> LoadedAgent:

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from con_bench.agent import AgentError, LoadedAgent, load_agent
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import public_info
-from con_bench.evaluation.agent_api import AgentError, LoadedAgent, load_agent
-from con_bench.evaluation.evaluate import agent_spec, make_eval_env
-from con_bench.evaluation.runner import run_streams
-from con_bench.io import write_bytes_atomic
+from con_bench.evaluation.evaluator import agent_spec, make_eval_env
+from con_bench.files import write_bytes_atomic
+from con_bench.streams.runner import run_streams
 
 
 @dataclass

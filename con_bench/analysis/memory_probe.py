@@ -32,7 +32,7 @@ import numpy as np
 from con_bench.envs.experts import UNKNOWN, ExploringExpert, OracleExpert
 from con_bench.envs.maze.layout import GRID_SIZE, HEADING_DELTAS
 from con_bench.envs.task_stream import public_info
-from con_bench.evaluation.runner import run_streams
+from con_bench.streams.runner import run_streams
 
 DIRECTIONS = ("ahead", "right", "behind", "left")
 SPLIT_PROBE_SEEDS = 2  # streams alternate between the probe's training and test halves

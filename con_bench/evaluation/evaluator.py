@@ -24,9 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import con_bench
-from con_bench.envs.splits import OFFICIAL, Protocol
-from con_bench.envs.task_stream import public_info
-from con_bench.evaluation.agent_api import (
+from con_bench.agent import (
     AgentError,
     AgentSpec,
     LoadedAgent,
@@ -34,6 +32,8 @@ from con_bench.evaluation.agent_api import (
     load_agent,
     wrap_agent,
 )
+from con_bench.envs.splits import OFFICIAL, Protocol
+from con_bench.envs.task_stream import public_info
 from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
 from con_bench.evaluation.isolation import AgentRaised, Isolation, load_isolated_agent
 from con_bench.evaluation.results import (
@@ -42,12 +42,11 @@ from con_bench.evaluation.results import (
     Journal,
     ResultsError,
 )
-from con_bench.evaluation.runner import run_streams
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
-from con_bench.io import claim_output_folder, holding_output_folder, write_json_atomic
+from con_bench.files import claim_output_folder, holding_output_folder, write_json_atomic
 from con_bench.parallel.backends import make_backend
 from con_bench.parallel.base import BACKENDS, BackendError, location
-from con_bench.parallel.local import fault_point
+from con_bench.streams.runner import run_streams
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
 PROGRESS_EVERY = 50  # steps between progress reports from worker processes
@@ -294,7 +293,7 @@ class AgentRunner:
         """A recorder for each stream of ``group`` that is to be filmed, by its index in the group."""
         if not set(self.videos).intersection(group):
             return {}
-        from con_bench.evaluation.video import StreamVideo
+        from con_bench.streams.video import StreamVideo
 
         return {b: StreamVideo(self.videos[seed], env, b) for b, seed in enumerate(group) if seed in self.videos}
 
@@ -354,7 +353,6 @@ def _run_in_worker(seeds: list[int]) -> tuple[dict[int, list[dict]], str | None]
             done[0] += pending[0]
             pending[0] = 0
             counter.report(seeds[0], done[0])
-            fault_point(seeds[0], done[0] // len(seeds))
 
     try:
         return _worker["runner"].run(seeds, progress), None
