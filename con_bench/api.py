@@ -18,6 +18,7 @@ from typing import Any
 
 from con_bench.agent import AgentError, AgentSpec
 from con_bench.envs.splits import Protocol
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.evaluator import EvalSettings, EvaluationError, agent_spec, evaluate
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.results import ResultsError
@@ -36,13 +37,8 @@ def make_protocol(
     seed_offset: int | None = None,
 ) -> Protocol:
     """The env's official protocol with the fields given replaced; raises ValueError for an env
-    without one, or for seeds the split does not have."""
-    protocol = Protocol(env_id, split, n_envs, steps, task_max_steps, seed_offset)
-    for name in ("n_envs", "steps", "task_max_steps"):
-        if getattr(protocol, name) < 1:
-            raise ValueError(f"{name} must be >= 1, got {getattr(protocol, name)}")
-    protocol.seeds()  # a split too small for n_envs and seed_offset: the error names it now
-    return protocol
+    without one, a field out of range, or seeds the split does not have (``Protocol`` checks itself)."""
+    return Protocol(env_id, split, n_envs, steps, task_max_steps, seed_offset)
 
 
 def make_spec(env_id: str, **protocol_fields) -> AgentSpec:
@@ -106,9 +102,7 @@ def evaluate_agent(
     else:
         agent_path, agent_object = _object_source(agent), agent
     if video_streams and out_dir is None:
-        raise ValueError("video_streams needs an out_dir to write the videos into")
-    if step_time_limit is not None and step_time_limit <= 0:
-        raise ValueError(f"step_time_limit must be > 0 seconds or None (no limit), got {step_time_limit}")
+        raise InvalidInput("video_streams needs an out_dir to write the videos into")
     forget = ForgetSchedule(forget_every, forget_at_task_start)
     with tempfile.TemporaryDirectory(prefix="con-bench-eval-") as scratch:
         folder = Path(out_dir) if out_dir is not None else Path(scratch)

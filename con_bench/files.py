@@ -36,13 +36,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from con_bench.errors import InvalidInput
+
 if sys.platform == "win32":
     import msvcrt
 else:
     import fcntl
 
 
-class FileFormatError(ValueError):
+class FileFormatError(InvalidInput):
     """A file con-bench reads is missing, malformed or belongs to another run; the message names it."""
 
 

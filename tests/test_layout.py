@@ -14,7 +14,7 @@ import con_bench
 from con_bench.old_paths import MOVED, new_names
 
 PACKAGE = Path(con_bench.__file__).parent
-# A layer may import the layers listed for it (and itself); files and progress are for everyone.
+# A layer may import the layers listed for it (and itself); errors, files and progress are for everyone.
 ALLOWED = {
     "envs": set(),
     "parallel": set(),
@@ -26,7 +26,7 @@ ALLOWED = {
     "training": {"envs", "agent", "streams", "evaluation", "models", "parallel"},
     "leaderboard": {"envs", "agent", "streams", "evaluation", "parallel"},
 }
-SHARED = {"files", "progress"}
+SHARED = {"errors", "files", "progress"}
 
 
 def imported_layers(path: Path) -> set[str]:
@@ -234,3 +234,55 @@ def test_no_product_module_exists_for_tests_alone():
 def test_no_product_module_reads_a_test_hook_from_the_environment():
     hooks = [p for p in PACKAGE.rglob("*.py") if "KILL_ONCE" in p.read_text() or "fault_point" in p.read_text()]
     assert hooks == []
+
+
+def test_no_function_is_over_80_lines():
+    long = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 80:
+                long.append(
+                    f"{path.relative_to(PACKAGE)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1})"
+                )
+    assert long == []
+
+
+def error_family() -> set[str]:
+    """Names of ConBenchError and every class deriving from it in the package (read from the source)."""
+    bases = {}
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef):
+                bases[node.name] = {b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases}
+    family = {"ConBenchError"}
+    while True:
+        more = {name for name, parents in bases.items() if parents & family} - family
+        if not more:
+            return family
+        family |= more
+
+
+def test_the_command_line_catches_one_error_family():
+    # Handlers let the family through to main (cli/__init__.py); only rollout catches it, to say what video is kept.
+    family = error_family()
+    catching = []
+    for path in (PACKAGE / "cli").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ExceptHandler) and node.type is not None:
+                names = {n.id if isinstance(n, ast.Name) else getattr(n, "attr", "") for n in ast.walk(node.type)} - {
+                    ""
+                }
+                if names & family and not (path.name in ("__init__.py", "rollout.py") and names == {"ConBenchError"}):
+                    catching.append(f"{path.name}:{node.lineno} {sorted(names & family)}")
+    assert {"LeaderboardError", "DatasetError", "AgentError", "InvalidInput"} <= family
+    assert catching == [], "\n".join(catching)
+
+
+def test_every_error_a_user_can_put_right_is_of_the_family():
+    # An exception class of the package's own outside the family would escape main as a traceback.
+    own = set()
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and (node.name.endswith("Error") or node.name.endswith("Failure")):
+                own.add(node.name)
+    assert own - error_family() == set()

@@ -350,14 +350,10 @@ def test_resuming_a_folder_of_another_run_is_refused_naming_what_differs(dataset
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
-def test_the_old_protocol_name_still_works_with_a_deprecation_message(tmp_path, capsys):
-    (tmp_path / "c.json").write_text(json.dumps({"protocol": "stateless", "data": "d", "out": "o"}))
-    with pytest.warns(FutureWarning, match="'protocol' is deprecated"):
-        assert TrainConfig.from_file(tmp_path / "c.json").memory_mode == "stateless"
-    # The old flag: parsed into memory_mode, with a message (the run then fails on the missing data).
-    argv = ["train", "--protocol", "stateless", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")]
-    assert main(argv) == 2
-    assert "--protocol is deprecated; use --memory-mode" in capsys.readouterr().err
+def test_a_config_file_that_is_not_json_is_named(tmp_path):
+    (tmp_path / "c.json").write_text("{segment_len: 8")
+    with pytest.raises(ValueError, match=r"train config file .*c\.json"):
+        TrainConfig.from_file(tmp_path / "c.json")
 
 
 def test_bad_configs_are_refused(tmp_path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from con_bench.agent.contract import AgentSpec
+from con_bench.errors import InvalidInput, MissingFile
 from con_bench.files import file_sha256
 
 
@@ -13,10 +14,10 @@ def check_checkpoint_sha256(path: str | Path, sha256: str) -> None:
     """Refuse a checkpoint whose bytes are not the ones an agent file pins (a results file's agent
     hash then identifies the weights too)."""
     if not Path(path).is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        raise MissingFile(f"checkpoint {path} does not exist")
     actual = file_sha256(path)
     if actual != sha256:
-        raise ValueError(f"checkpoint {path} has SHA-256 {actual[:12]}…, the agent file expects {sha256[:12]}…")
+        raise InvalidInput(f"checkpoint {path} has SHA-256 {actual[:12]}…, the agent file expects {sha256[:12]}…")
 
 
 def check_checkpoint_fits(
@@ -43,6 +44,6 @@ def check_checkpoint_fits(
         ):
             mismatches.append(f"image {tuple(image_shape)} {image_dtype} vs {env['image'].shape} {env['image'].dtype}")
     if mismatches:
-        raise ValueError(
+        raise InvalidInput(
             f"checkpoint {checkpoint} was trained on other spaces than {spec.env_id}'s: {'; '.join(mismatches)}"
         )

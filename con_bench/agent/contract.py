@@ -33,6 +33,7 @@ import gymnasium as gym
 from con_bench.agent.seeding import agent_seed
 from con_bench.envs.splits import Protocol as StreamProtocol
 from con_bench.envs.task_stream import PUBLIC_INFO_KEYS
+from con_bench.errors import ConBenchError
 
 
 @runtime_checkable
@@ -51,7 +52,7 @@ class BatchedAgent(Agent, Protocol):
     def act_batch(self, observations: dict, infos: list[dict]) -> Any: ...
 
 
-class AgentError(RuntimeError):
+class AgentError(ConBenchError, RuntimeError):
     """An agent file or agent misbehaved; the message names the file and what went wrong."""
 
 

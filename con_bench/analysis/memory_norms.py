@@ -27,6 +27,7 @@ import numpy as np
 from con_bench.agent import AgentError, LoadedAgent, load_agent
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import public_info
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.evaluator import agent_spec, make_eval_env
 from con_bench.files import write_bytes_atomic
 from con_bench.streams.runner import run_streams
@@ -85,12 +86,12 @@ def analyze(settings: MemorySettings, show_progress: bool = True) -> dict:
     from con_bench.progress import progress_bar
 
     if settings.env_id not in OFFICIAL:
-        raise ValueError(f"no protocol for env {settings.env_id!r}; known: {sorted(OFFICIAL)}")
+        raise InvalidInput(f"no protocol for env {settings.env_id!r}; known: {sorted(OFFICIAL)}")
     for name in ("n_envs", "steps"):
         if getattr(settings, name) < 1:
-            raise ValueError(f"{name} must be >= 1, got {getattr(settings, name)}")
+            raise InvalidInput(f"{name} must be >= 1, got {getattr(settings, name)}")
     if settings.long_steps < 0:
-        raise ValueError(f"long_steps must be >= 0, got {settings.long_steps}")
+        raise InvalidInput(f"long_steps must be >= 0, got {settings.long_steps}")
     task_max_steps = OFFICIAL[settings.env_id].task_max_steps
     short = Protocol(settings.env_id, settings.split, settings.n_envs, settings.steps, task_max_steps)
     seeds = short.seeds()  # raises a ValueError naming the split when it has too few scenes

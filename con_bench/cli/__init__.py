@@ -6,7 +6,8 @@ import argparse
 
 import con_bench
 from con_bench.cli import evaluate, export_minari, generate, leaderboard, memory, play, rollout, train
-from con_bench.cli.common import out_of_space
+from con_bench.cli.common import fail, out_of_space
+from con_bench.errors import ConBenchError
 from con_bench.files import no_space
 
 # In the order `con-bench --help` lists their commands.
@@ -26,7 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except OSError as error:  # every command's writes: a full disk is one line, not a traceback
-        if not no_space(error):
-            raise
-        return out_of_space(args.command, error)
+    except ConBenchError as error:  # what a user can put right: one line, no traceback (con_bench/errors.py)
+        return fail(args.command, error, error.exit_code)
+    except OSError as error:  # a file that cannot be read or written, a full disk: one line naming it
+        if no_space(error):
+            return out_of_space(args.command, error)
+        return fail(args.command, error)

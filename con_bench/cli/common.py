@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import sys
 
+from con_bench.errors import missing_package
 from con_bench.parallel.base import BACKENDS, Stopped
 
 
@@ -15,9 +16,11 @@ def fail(command: str | None, error: object, code: int = 2) -> int:
     return code
 
 
-def missing_models(command: str, error: ModuleNotFoundError, what: str = "PyTorch") -> int:
-    """The one message of a command whose optional model packages are not installed (exit status 2)."""
-    return fail(command, f"needs {what} ({error}): pip install -e '.[models]'", 2)
+def missing_models(command: str, error: ModuleNotFoundError, what: str = "PyTorch", extra: str = "models") -> int:
+    """A command whose optional packages are not installed: the one message (``errors.missing_package``)
+    without the command's name twice, exit status 2."""
+    message = str(missing_package("", what, extra, error)).lstrip()
+    return fail(command, message, 2)
 
 
 # What each command keeps when the disk fills up, and how to go on: the end of its one-line error.

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
-from con_bench.agent import AgentError
 from con_bench.cli.common import count, default, fail, isolation_arguments, parallel_arguments, stopped, workers
-from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol
+from con_bench.envs.splits import SPLITS, Protocol
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.report import context_table, results_table, revisit_table
 from con_bench.evaluation.results import load_results
-from con_bench.files import FileFormatError
 from con_bench.parallel.base import Stopped
 from con_bench.parallel.local import stop_on_signals
 
@@ -75,20 +72,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.evaluator import EvalSettings, EvaluationError, evaluate
+    from con_bench.evaluation.evaluator import EvalSettings, evaluate
     from con_bench.evaluation.isolation import Isolation
 
-    official = OFFICIAL.get(args.env)
-    if official is None:
-        return fail(None, f"no protocol for env {args.env!r}; known: {', '.join(sorted(OFFICIAL))}")
-    protocol = Protocol(
-        env_id=args.env,
-        split=args.split,
-        n_envs=official.n_envs if args.n_envs is None else args.n_envs,
-        steps=official.steps if args.steps is None else args.steps,
-        task_max_steps=official.task_max_steps if args.task_max_steps is None else args.task_max_steps,
-        seed_offset=args.seed_offset,
-    )
+    # Flags left out (None) take the env's official values: Protocol fills them in.
+    protocol = Protocol(args.env, args.split, args.n_envs, args.steps, args.task_max_steps, args.seed_offset)
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.agent).stem}-{args.env}"
     try:
         forget = ForgetSchedule(args.forget_every, args.forget_at_task_start)
@@ -106,20 +94,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         backend=args.backend,
         ray_address=args.ray_address,
         forget=forget if forget.active else None,
-        isolation=None,
+        isolation=Isolation(args.agent_memory_limit) if args.isolate else None,
     )
     try:
-        if args.isolate:
-            settings = dataclasses.replace(settings, isolation=Isolation(args.agent_memory_limit))
-        protocol.seeds()
         with stop_on_signals():
             results = evaluate(settings)
     except Stopped as stop:
         return stopped("evaluate", stop, f"the finished streams are kept in {out / 'journal.jsonl'}")
-    except (AgentError, FileFormatError, ValueError) as error:
-        return fail("evaluate", error)
-    except EvaluationError as error:
-        return fail("evaluate", error, 1)
     print(results_table([results]))
     print(context_table(results))
     print(revisit_table(results))
@@ -133,11 +114,8 @@ def _compare(args: argparse.Namespace) -> int:
     from con_bench.evaluation.plots import plot_runs
     from con_bench.evaluation.report import check_comparable, paired_table
 
-    try:
-        runs = [load_results(path) for path in args.results]
-        check_comparable(runs, args.results)
-    except (FileFormatError, ValueError) as error:
-        return fail("compare", error)
+    runs = [load_results(path) for path in args.results]
+    check_comparable(runs, args.results)
     print(results_table(runs, args.results))
     if len(runs) > 1:
         print(paired_table(runs, args.results))

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from con_bench.cli.common import fail
-
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     from con_bench.training.minari_export import MINARI_ID_HELP
@@ -18,11 +16,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _export_minari(args: argparse.Namespace) -> int:
-    from con_bench.training.minari_export import ExportError, export_minari
+    from con_bench.training.minari_export import export_minari
 
-    try:
-        path = export_minari(args.data, args.dataset_id, args.minari_dir)
-    except ExportError as error:
-        return fail("export-minari", error)
+    path = export_minari(args.data, args.dataset_id, args.minari_dir)
     print(f"wrote Minari dataset {args.dataset_id!r} at {path}; load it with minari.load_dataset({args.dataset_id!r})")
     return 0

@@ -9,15 +9,13 @@ from pathlib import Path
 from con_bench.cli.common import (
     count,
     default,
-    fail,
     image_size_arg,
     missing_models,
     parallel_arguments,
     stopped,
     workers,
 )
-from con_bench.files import FileFormatError
-from con_bench.parallel.base import BackendError, Stopped
+from con_bench.parallel.base import Stopped
 from con_bench.parallel.local import stop_on_signals
 
 
@@ -105,8 +103,6 @@ def _generate(args: argparse.Namespace) -> int:
             manifest = generate(settings)
     except Stopped as stop:
         return stopped("generate", stop, f"the finished trajectories are kept in {args.out}")
-    except (FileFormatError, ValueError, BackendError) as error:
-        return fail("generate", error)
     records = manifest["trajectories"]
     frames = sum(r["length"] for r in records)
     tasks = sum(r["tasks"] for r in records)
@@ -133,8 +129,6 @@ def _encode(args: argparse.Namespace) -> int:
             manifest = encode(settings)
     except Stopped as stop:
         return stopped("encode", stop, f"the encoded trajectories are kept in {args.out}")
-    except (FileFormatError, ValueError, ImportError) as error:
-        return fail("encode", error)
     shards = manifest["shards"]
     frames, distinct = sum(r["frames"] for r in shards), sum(r["distinct_frames"] for r in shards)
     size_mib = sum((Path(args.out) / r["file"]).stat().st_size for r in shards) / 2**20

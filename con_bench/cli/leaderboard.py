@@ -6,10 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from con_bench.agent import AgentError
-from con_bench.cli.common import fail, isolation_arguments, parallel_arguments, stopped, workers
-from con_bench.files import FileFormatError, read_json, write_json_atomic
-from con_bench.parallel.base import BackendError, Stopped
+from con_bench.cli.common import isolation_arguments, parallel_arguments, stopped, workers
+from con_bench.files import read_json, write_json_atomic
+from con_bench.parallel.base import Stopped
 from con_bench.parallel.local import stop_on_signals
 
 
@@ -105,13 +104,10 @@ def _board_arguments(command: argparse.ArgumentParser, default) -> None:
 
 
 def _submit(args: argparse.Namespace) -> int:
-    from con_bench.leaderboard.board import Leaderboard, LeaderboardError, leaderboard_table
+    from con_bench.leaderboard.board import Leaderboard, leaderboard_table
 
     board = Leaderboard(args.leaderboard)
-    try:
-        entry = board.submit(args.results, args.name, args.authors, args.url)
-    except (LeaderboardError, FileFormatError) as error:
-        return fail("submit", error)
+    entry = board.submit(args.results, args.name, args.authors, args.url)
     print(f"added {entry['name']!r} to {board.path} (results stored as {board.directory / entry['results_file']})")
     print(leaderboard_table(board.load(), entry["env_id"], board.ranking_key_id))
     print("the entry is listed as awaiting verification until the maintainers verify it (docs/leaderboard.md)")
@@ -138,13 +134,8 @@ def _handled(mode):
     """Run one leaderboard mode; the board's errors end it with their message."""
 
     def run(args: argparse.Namespace) -> int:
-        from con_bench.leaderboard.board import LeaderboardError
-        from con_bench.leaderboard.integrity import IntegrityError
 
-        try:
-            return mode(args)
-        except (LeaderboardError, FileFormatError, IntegrityError) as error:
-            return fail("leaderboard", error)
+        return mode(args)
 
     return run
 
@@ -278,9 +269,8 @@ def _serve(directory: Path, port: int) -> None:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.evaluator import EvaluationError
     from con_bench.evaluation.isolation import Isolation
-    from con_bench.leaderboard.board import Leaderboard, LeaderboardError
+    from con_bench.leaderboard.board import Leaderboard
     from con_bench.leaderboard.integrity import IntegrityError, load_key
     from con_bench.leaderboard.verify import VerifySettings, verification_table, verify
 
@@ -295,11 +285,11 @@ def _verify(args: argparse.Namespace) -> int:
             Path(args.agent),
             key,
             args.streams,
-            workers(args, VerifySettings),
-            args.backend,
-            args.ray_address,
-            args.step_time_limit or None,
-            Isolation(args.agent_memory_limit),
+            step_time_limit=args.step_time_limit or None,
+            isolation=Isolation(args.agent_memory_limit),
+            workers=workers(args, VerifySettings),
+            backend=args.backend,
+            ray_address=args.ray_address,
         )
         with stop_on_signals():
             record = verify(settings, show_progress=True)
@@ -310,16 +300,6 @@ def _verify(args: argparse.Namespace) -> int:
             print(f"stored the record in entry {entry['name']!r} of {args.leaderboard}")
     except Stopped as stop:
         return stopped("verify", stop, "nothing was written before a verdict", "to verify from the start")
-    except (
-        IntegrityError,
-        FileFormatError,
-        LeaderboardError,
-        AgentError,
-        EvaluationError,
-        BackendError,
-        ValueError,
-    ) as error:
-        return fail("verify", error)
     print(verification_table(record))
     print(f"verification record: {out}")
     return 1 if record["verdict"] == "failed" else 0

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from con_bench.agent import AgentError
-from con_bench.cli.common import count, default, fail, missing_models
+from con_bench.cli.common import count, default, missing_models
 from con_bench.envs.splits import SPLITS
 
 
@@ -46,10 +45,7 @@ def _analyze_memory(args: argparse.Namespace) -> int:
         long_steps=args.long_steps,
         split=args.split,
     )
-    try:
-        report = analyze(settings)
-    except (AgentError, ValueError) as error:
-        return fail("analyze-memory", error)
+    report = analyze(settings)
     print(memory_table(report))
     print(f"report: {out / 'memory.json'}  norms: {out / 'memory_norms.npz'}  plot: {out / 'memory_norms.png'}")
     return 0

@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from con_bench.cli.common import count, default, fail
+from con_bench.cli.common import count, default
 from con_bench.evaluation.report import results_table
-from con_bench.files import FileFormatError
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -24,14 +23,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _play(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.play import PlayError, PlaySettings, play
+    from con_bench.evaluation.play import PlaySettings, play
 
     out = Path(args.out) if args.out else Path("runs") / f"human-{args.player}-{args.env}"
     settings = PlaySettings(args.env, out, args.player, args.seed, args.steps, args.map)
-    try:
-        results = play(settings)
-    except (PlayError, FileFormatError) as error:
-        return fail("play", error)
+    results = play(settings)
     print(results_table([results]))
     print(f"results: {out / 'results.json'} ({len(results['seeds'])} streams played)")
     return 0

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from con_bench.agent import AgentError
 from con_bench.cli.common import count, fail, image_size_arg
+from con_bench.errors import ConBenchError, InvalidInput
 from con_bench.evaluation.report import rollout_summary, task_table
 from con_bench.evaluation.rollout import EXPERTS
 from con_bench.progress import progress_bar
@@ -28,16 +28,15 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    from con_bench.evaluation.evaluator import AgentFailure
     from con_bench.evaluation.rollout import rollout_agent, rollout_expert
-    from con_bench.streams.video import VideoError, check_video_path
+    from con_bench.streams.video import check_video_path
 
     who = Path(args.agent_file).name if args.agent_file else args.agent
     try:
         if args.steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {args.steps}")
+            raise InvalidInput(f"--steps must be >= 1, got {args.steps}")
         if args.agent_file and args.image_size is not None:
-            raise ValueError("--image-size is for the experts; an agent file gets the env's own view")
+            raise InvalidInput("--image-size is for the experts; an agent file gets the env's own view")
         video = check_video_path(args.video) if args.video else None
         with progress_bar(
             total=args.steps, desc=f"{who} on {args.env} seed {args.seed}", unit="step", file=sys.stderr
@@ -47,7 +46,7 @@ def _rollout(args: argparse.Namespace) -> int:
             else:
                 image = {} if args.image_size is None else {"image_size": args.image_size}
                 records = rollout_expert(args.agent, args.env, args.seed, args.steps, video, bar.update, image)
-    except (AgentError, AgentFailure, VideoError, ValueError) as error:
+    except ConBenchError as error:  # the family main catches, here to say what video was kept
         fail("rollout", error)
         if args.video and Path(args.video).exists():
             print(f"video of the steps so far: {args.video}", file=sys.stderr)

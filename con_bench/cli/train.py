@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 from pathlib import Path
 
 from con_bench.cli.common import count, fail, missing_models, stopped
-from con_bench.files import FileFormatError, read_json
+from con_bench.errors import InvalidInput
+from con_bench.files import read_json
 from con_bench.models import MODEL_KINDS
 from con_bench.parallel.base import Stopped
 from con_bench.parallel.local import stop_on_signals
@@ -115,7 +115,6 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         choices=("stateful", "stateless"),
         help="stateful: a segment starts from the previous segment's memory; stateless: from zero",
     )
-    tr.add_argument("--protocol", dest="old_protocol", choices=("stateful", "stateless"), help=argparse.SUPPRESS)
     tr.add_argument("--preset", choices=("small", "paper"))
     tr.add_argument("--segment-len", type=count, help="steps per training segment (SPOC: window length, at most 100)")
     tr.add_argument("--batch-size", type=count)
@@ -150,9 +149,6 @@ def _recipe(args: argparse.Namespace):
     """The TrainConfig the flags and --config name."""
     from con_bench.training.imitation import TrainConfig
 
-    if args.old_protocol is not None:
-        print(f"con-bench {args.command}: --protocol is deprecated; use --memory-mode", file=sys.stderr)
-        args.memory_mode = args.memory_mode or args.old_protocol
     # Every TrainConfig field that has a flag; flags left out (None) keep the config file's value or the default.
     given = vars(args)
     flags = {f.name: given[f.name] for f in dataclasses.fields(TrainConfig) if f.name in given}
@@ -167,7 +163,7 @@ def _recipe(args: argparse.Namespace):
         else TrainConfig(**{k: v for k, v in flags.items() if v is not None})
     )
     if not config.data or not config.out:
-        raise ValueError("--data and --out are required (flags or config file)")
+        raise InvalidInput("--data and --out are required (flags or config file)")
     return config
 
 
@@ -184,8 +180,6 @@ def _pretrain_encoder(args: argparse.Namespace) -> int:
             val = pretrain(config)
     except Stopped as stop:
         return stopped("pretrain-encoder", stop, f"run it again to resume from {args.out}/latest.pt")
-    except (FileFormatError, ValueError) as error:
-        return fail("pretrain-encoder", error)
     print(
         f"encoder written to {Path(args.out) / 'encoder.pt'}; on {val['frames']} held-out frames:\n"
         f"  goals in view: balanced accuracy {val['visible_balanced_accuracy']:.3f} "
@@ -209,8 +203,6 @@ def _sweep(args: argparse.Namespace) -> int:
             sweep(args.spec, args.out)
     except Stopped as stop:
         return stopped("sweep", stop, f"run the same command again to resume {args.out}")
-    except (FileFormatError, ValueError, OSError) as error:
-        return fail("sweep", error)
     print((Path(args.out) / "sweep.md").read_text(), end="")
     return 0
 
@@ -220,10 +212,7 @@ def _card(args: argparse.Namespace) -> int:
         from con_bench.training.cards import write_card
     except ModuleNotFoundError as error:
         return missing_models("card", error)
-    try:
-        card = write_card(args.run_dir, args.name, args.agents_dir, args.title, args.notes)
-    except (FileFormatError, ValueError, OSError) as error:
-        return fail("card", error)
+    card = write_card(args.run_dir, args.name, args.agents_dir, args.title, args.notes)
     print(
         f"{card['agent_file']}: {card['kind']} ({card['memory_mode']}) on {card['env_id']}, {card['parameters']:,} "
         f"parameters, {card['frames']:,} frames in {card['optimizer_steps']:,} steps, last 100 steps: loss "
@@ -239,11 +228,8 @@ def _train(args: argparse.Namespace) -> int:
     except ModuleNotFoundError as error:
         return missing_models("train", error)
 
-    try:
-        config = _recipe(args)
-        summary = train(config, resume=args.resume)
-    except (FileFormatError, ValueError, FileNotFoundError) as error:
-        return fail("train", error)
+    config = _recipe(args)
+    summary = train(config, resume=args.resume)
     if summary.get("in_sync") is False:
         return fail("train", "the processes ended with different weights", 1)
     out = Path(config.out)
@@ -271,8 +257,6 @@ def _dagger(args: argparse.Namespace) -> int:
             log = dagger(settings)
     except Stopped as stop:
         return stopped("dagger", stop, f"every finished stage is kept in {out}")
-    except (FileFormatError, ValueError, FileNotFoundError) as error:
-        return fail("dagger", error)
     for r in log["rounds"]:
         agreement = f", the model's actions agreed with the labels on {r['label_agreement']:.3f}" if r["round"] else ""
         print(f"round {r['round']}: trained on {r['frames']} frames{agreement}; agent: {r['model']}/agent.py")
@@ -284,14 +268,10 @@ def _train_rl(args: argparse.Namespace) -> int:
     try:
         from con_bench.training.rl import RLSettings, train_rl
     except ModuleNotFoundError as error:
-        print(f"con-bench train-rl needs stable-baselines3 ({error}): pip install -e '.[rl]'", file=sys.stderr)
-        return 2
+        return missing_models("train-rl", error, "stable-baselines3", "rl")
     fields = {f.name for f in dataclasses.fields(RLSettings)}
     given = {k: v for k, v in vars(args).items() if k in fields and v is not None}
-    try:
-        summary = train_rl(RLSettings(**given), resume=args.resume)
-    except ValueError as error:
-        return fail("train-rl", error)
+    summary = train_rl(RLSettings(**given), resume=args.resume)
     print(
         f"trained {summary['timesteps']} timesteps; model: {summary['model']} (resume from it); "
         f"policy: {summary['policy']}; agent: {summary['agent']}; curve: {summary['curve']}"

@@ -9,12 +9,14 @@ from typing import Any
 
 import numpy as np
 
+from con_bench.errors import InvalidInput
+
 RENDER_MODES = ("rgb_array",)
 
 
 def check_render_mode(render_mode: str | None) -> None:
     if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        raise InvalidInput(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
 
 
 def image_shape(image_size: int | Sequence[int]) -> tuple[int, int]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from con_bench.envs.planning import CellSteering, NavGraph, PrivilegedScene, distances_to, greedy_action
+from con_bench.errors import InvalidInput
 
 UNKNOWN, FREE, WALL = 0, 1, 2
 
@@ -149,9 +150,9 @@ class ExploringExpert:
         seed: int | None = None,
     ):
         if not 0.0 <= keep_ratio <= 1.0:
-            raise ValueError(f"keep_ratio must be in [0, 1], got {keep_ratio}")
+            raise InvalidInput(f"keep_ratio must be in [0, 1], got {keep_ratio}")
         if unknown_cost < 1.0:
-            raise ValueError(f"unknown_cost must be >= 1, got {unknown_cost}")
+            raise InvalidInput(f"unknown_cost must be >= 1, got {unknown_cost}")
         self.keep_ratio = keep_ratio
         self.noise_start, self.noise_end = noise_start, noise_end
         self.noise_decay_steps = max(1, noise_decay_steps)

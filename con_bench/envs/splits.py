@@ -21,6 +21,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from numbers import Integral
 
+from con_bench.errors import InvalidInput
+
 SPLITS: dict[str, range] = {
     "train": range(0, 1_000_000),
     "val": range(1_000_000, 1_001_000),
@@ -52,15 +54,16 @@ class Protocol:
         if missing:
             self._take_official(missing)
         if self.split not in SPLITS:
-            raise ValueError(f"unknown split {self.split!r}; choose from {sorted(SPLITS)}")
+            raise InvalidInput(f"unknown split {self.split!r}; choose from {sorted(SPLITS)}")
         for name, least in (("n_envs", 1), ("steps", 1), ("task_max_steps", 1), ("seed_offset", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, Integral) or value < least:
-                raise ValueError(f"protocol {name} must be a whole number >= {least}, got {getattr(self, name)!r}")
+                raise InvalidInput(f"protocol {name} must be a whole number >= {least}, got {getattr(self, name)!r}")
+        split_seeds(self.split, self.n_envs, self.seed_offset)  # a split too small for them: named now
 
     def _take_official(self, missing: list[str]) -> None:
         if self.env_id not in _OFFICIAL_FIELDS:
-            raise ValueError(
+            raise InvalidInput(
                 f"env {self.env_id!r} has no official protocol to take {', '.join(missing)} from: give them "
                 f"(known envs: {sorted(_OFFICIAL_FIELDS)})"
             )
@@ -74,16 +77,17 @@ class Protocol:
         return asdict(self)
 
 
-OFFICIAL: dict[str, Protocol] = {env_id: Protocol(env_id) for env_id in _OFFICIAL_FIELDS}
-
-
 def split_seeds(split: str, n: int, offset: int = 0) -> list[int]:
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose from {sorted(SPLITS)}")
+        raise InvalidInput(f"unknown split {split!r}; choose from {sorted(SPLITS)}")
     seeds = SPLITS[split]
     if n < 1 or offset < 0 or offset + n > len(seeds):
-        raise ValueError(f"split {split!r} has {len(seeds)} seeds; cannot take {n} from offset {offset}")
+        raise InvalidInput(f"split {split!r} has {len(seeds)} seeds; cannot take {n} from offset {offset}")
     return list(seeds[offset : offset + n])
+
+
+# Made after split_seeds is defined: a Protocol checks its seeds when made.
+OFFICIAL: dict[str, Protocol] = {env_id: Protocol(env_id) for env_id in _OFFICIAL_FIELDS}
 
 
 def split_of(seed: int) -> str | None:
@@ -92,5 +96,5 @@ def split_of(seed: int) -> str | None:
 
 def official_protocol(env_id: str) -> Protocol:
     if env_id not in OFFICIAL:
-        raise ValueError(f"no official protocol for env {env_id!r}; known: {sorted(OFFICIAL)}")
+        raise InvalidInput(f"no official protocol for env {env_id!r}; known: {sorted(OFFICIAL)}")
     return OFFICIAL[env_id]

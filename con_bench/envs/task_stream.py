@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from con_bench.errors import InvalidInput
+
 # The info keys every env returns on every reset and step (docs/envs.md); agents see only these.
 PUBLIC_INFO_KEYS = (
     "goal_text",
@@ -54,9 +56,9 @@ class StreamStep:
 class TaskStreams:
     def __init__(self, num_streams: int, task_max_steps: int, max_steps: int | None):
         if task_max_steps < 1:
-            raise ValueError(f"task_max_steps must be >= 1, got {task_max_steps}")
+            raise InvalidInput(f"task_max_steps must be >= 1, got {task_max_steps}")
         if max_steps is not None and max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1 or None, got {max_steps}")
+            raise InvalidInput(f"max_steps must be >= 1 or None, got {max_steps}")
         self.task_max_steps = task_max_steps
         self.max_steps = max_steps
         self.goal = np.full(num_streams, -1, dtype=np.int64)

@@ -16,6 +16,8 @@ import pickle
 import sys
 from multiprocessing.connection import Connection
 
+from con_bench.errors import InvalidInput
+
 MAX_REQUEST_BYTES = 1 << 30
 
 
@@ -125,7 +127,7 @@ def serve(requests: Connection, answers: Connection) -> None:
                 loaded.agent.forget(args[0])
                 value = None
             else:
-                raise ValueError(f"unknown request {op!r}")
+                raise InvalidInput(f"unknown request {op!r}")
         except Exception as error:  # noqa: BLE001 - every agent failure is answered, not fatal here
             answers.send_bytes(
                 json.dumps(["raised", describe_failure(error, loaded.path if loaded else None)]).encode()

@@ -34,6 +34,7 @@ from con_bench.agent import (
 )
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import public_info
+from con_bench.errors import ConBenchError, InvalidInput
 from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
 from con_bench.evaluation.isolation import AgentRaised, Isolation, load_isolated_agent
 from con_bench.evaluation.results import (
@@ -45,7 +46,7 @@ from con_bench.evaluation.results import (
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, score
 from con_bench.files import claim_output_folder, holding_output_folder, write_json_atomic
 from con_bench.parallel.backends import make_backend
-from con_bench.parallel.base import BACKENDS, BackendError, location
+from con_bench.parallel.base import BackendError, ParallelFields, location
 from con_bench.streams.runner import run_streams
 
 DEFAULT_STEP_TIME_LIMIT = 10.0  # seconds per act() / act_batch() call
@@ -53,16 +54,20 @@ PROGRESS_EVERY = 50  # steps between progress reports from worker processes
 DEFAULT_BATCH_SIZE = 16  # streams per act_batch call when the results file or user names none
 
 
-class EvaluationError(RuntimeError):
+class EvaluationError(ConBenchError, RuntimeError):
     """The run could not finish; results so far are in the output folder."""
+
+    exit_code = 1  # the run failed, as a failed verification does; bad input is 2
 
 
 @dataclass(frozen=True)
-class EvalSettings:
+class EvalSettings(ParallelFields):
+    """One evaluation run; checked when made. ``workers``, ``backend`` and ``ray_address`` (keywords)
+    say where its streams run (``ParallelFields``; one Ray task per stream or lockstep group)."""
+
     agent_path: Path
     protocol: Protocol
     out_dir: Path
-    workers: int = 1
     step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
     context_bin: int = DEFAULT_CONTEXT_BIN
     batch_size: int = DEFAULT_BATCH_SIZE  # streams per act_batch call, for agents that have one
@@ -73,19 +78,31 @@ class EvalSettings:
     # The Python API's agent object, run in place of agent_path's make_agent(spec) and in this process
     # only (workers cannot rebuild it); agent_path is then the file defining its class.
     agent_object: Any = None
-    # Where the streams run: "local" (this machine's process pool) or "ray" (one Ray task per stream or
-    # lockstep group, on the cluster at ray_address / RAY_ADDRESS, else a new local one; workers then
-    # caps the tasks at once, 0: no cap). See docs/cluster.md.
-    backend: str = "local"
-    ray_address: str | None = None
     # Forced forgetting (con_bench.evaluation.forgetting): an analysis of the agent's memory horizon, not an entry.
     forget: ForgetSchedule | None = None
     # Run the agent file in a confined process of its own (con_bench.evaluation.isolation); None: in
     # the evaluator's process. verify always isolates.
     isolation: Isolation | None = None
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        on_ray = self.backend == "ray"
+        if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
+            raise InvalidInput(f"batch_size must be >= 1, got {self.batch_size!r}")
+        if self.video_streams < 0:
+            raise InvalidInput(f"video_streams must be >= 0, got {self.video_streams}")
+        if self.step_time_limit is not None and not self.step_time_limit > 0:
+            raise InvalidInput(f"step_time_limit must be > 0 seconds or None (no limit), got {self.step_time_limit}")
+        if self.agent_object is not None and (self.workers != 1 or on_ray):
+            raise InvalidInput(
+                f"an agent object runs in this process only: workers must be 1, got {self.workers} "
+                f"with backend {self.backend!r} (pass an agent file to spread streams over worker processes)"
+            )
+        if on_ray and self.video_streams:
+            raise InvalidInput("video_streams needs the local backend: a Ray worker writes videos on its own node")
 
-class AgentFailure(Exception):
+
+class AgentFailure(ConBenchError):
     """The agent raised, hung or returned a bad action; the message names the file, stream and step."""
 
 
@@ -397,26 +414,8 @@ def evaluate(settings: EvalSettings, show_progress: bool = True) -> dict:
     return the results. Raises EvaluationError, after writing partial results, if the agent fails."""
     protocol, out_dir = settings.protocol, Path(settings.out_dir)
     env_id = protocol.env_id
-    if settings.backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
-    on_ray = settings.backend == "ray"
-    if settings.ray_address is not None and not on_ray:
-        raise ValueError(f"a Ray address ({settings.ray_address!r}) needs backend 'ray', not {settings.backend!r}")
-    for name in ("workers", "batch_size"):
-        least = 0 if on_ray and name == "workers" else 1  # Ray's workers=0: no cap on the tasks at once
-        if getattr(settings, name) < least:
-            raise ValueError(f"{name} must be >= {least}, got {getattr(settings, name)}")
     seeds = protocol.seeds() if settings.scene_seeds is None else [int(s) for s in settings.scene_seeds]
-    if settings.video_streams < 0:
-        raise ValueError(f"video_streams must be >= 0, got {settings.video_streams}")
     videos = {seed: out_dir / "videos" / f"{seed}.mp4" for seed in seeds[: settings.video_streams]}
-    if settings.agent_object is not None and (settings.workers != 1 or on_ray):
-        raise ValueError(
-            f"an agent object runs in this process only: workers must be 1, got {settings.workers} "
-            f"with backend {settings.backend!r} (pass an agent file to spread streams over worker processes)"
-        )
-    if on_ray and videos:
-        raise ValueError("video_streams needs the local backend: a Ray worker would write the videos on its own node")
     local = AgentRunner(
         Path(settings.agent_path),
         env_id,
@@ -519,7 +518,7 @@ def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
     share of the cores and ends them on SIGTERM or Ctrl-C, which raise ``Stopped`` here once the
     streams that finished are recorded; con_bench.parallel.ray_cluster: Ray tasks, the same job functions)."""
     agent_path = Path(settings.agent_path).resolve()
-    backend = make_backend(settings.backend, settings.workers, settings.ray_address, files=agent_path.parent)
+    backend = make_backend(settings, files=agent_path.parent)
     counter = backend.progress_counter()
     error = None
     initargs = (

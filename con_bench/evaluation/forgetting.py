@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from con_bench.errors import InvalidInput
+
 
 @dataclass(frozen=True)
 class ForgetSchedule:
@@ -26,7 +28,7 @@ class ForgetSchedule:
 
     def __post_init__(self):
         if self.every is not None and (not isinstance(self.every, int) or self.every < 1):
-            raise ValueError(f"forget every must be a whole number of steps >= 1, got {self.every!r}")
+            raise InvalidInput(f"forget every must be a whole number of steps >= 1, got {self.every!r}")
 
     @property
     def active(self) -> bool:

@@ -37,6 +37,7 @@ import numpy as np
 
 import con_bench
 from con_bench.agent import AgentError, AgentSpec, LoadedAgent, agent_file, wrap_agent
+from con_bench.errors import InvalidInput
 
 DEFAULT_MEMORY_LIMIT_GIB = 16.0  # address space; torch alone maps a few GiB it never touches
 LOAD_TIME_LIMIT = 300.0  # seconds for the agent file to import and make_agent to return
@@ -76,7 +77,7 @@ class Isolation:
 
     def __post_init__(self):
         if not self.memory_limit_gib > 0:
-            raise ValueError(f"the agent memory limit must be > 0 GiB, got {self.memory_limit_gib}")
+            raise InvalidInput(f"the agent memory limit must be > 0 GiB, got {self.memory_limit_gib}")
 
 
 def _as_root() -> bool:

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from con_bench.envs.splits import OFFICIAL, Protocol, split_seeds
+from con_bench.errors import ConBenchError, missing_package
 from con_bench.evaluation.evaluator import build_results
 from con_bench.evaluation.results import Journal, ResultsError
 from con_bench.files import claim_output_folder, holding_output_folder, write_json_atomic
@@ -36,7 +37,7 @@ VIEW_PIXELS = 448  # height of the view on screen
 FRAME_RATE = 30
 
 
-class PlayError(RuntimeError):
+class PlayError(ConBenchError, RuntimeError):
     """Play cannot start (no display, no pygame, a bad option); the message says what to do."""
 
 
@@ -73,7 +74,7 @@ def _pygame():
     try:
         import pygame
     except ModuleNotFoundError:
-        raise PlayError("con-bench play needs pygame: pip install 'con-bench[play]'") from None
+        raise missing_package("con-bench play", "pygame", "play") from None
     return pygame
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.results import with_current_scores
 from con_bench.evaluation.scoring import GOALS_RATE, METRICS, paired_comparison, task_spl
@@ -112,7 +113,7 @@ def check_comparable(runs: list[dict], sources: Sequence[str | Path] | None = No
     if len(envs) > 1:
         names = [str(s) for s in sources] if sources is not None else [f"run {i + 1}" for i in range(len(runs))]
         which = ", ".join(f"{name}: {r['env']['id']}" for name, r in zip(names, runs))
-        raise ValueError(f"runs of different envs cannot be compared in one table ({which}); compare each env apart")
+        raise InvalidInput(f"runs of different envs cannot be compared in one table ({which}); compare each env apart")
 
 
 def results_table(runs: list[dict], sources: Sequence[str | Path] | None = None) -> str:

@@ -111,7 +111,7 @@ def load_results(path: str | Path) -> dict:
 
 def with_current_scores(results: dict) -> dict:
     """The results, with summary and curves rescored from the task records if the file predates a
-    figure of today's scorer (``scoring.LATER_FIGURES``); the same dict if it does not."""
+    figure of the current scorer (``scoring.LATER_FIGURES``); the same dict if it does not."""
     if all(figure in results["summary"] for figure in LATER_FIGURES):
         return results
     context_bin = results["curves"].get("context_bin", DEFAULT_CONTEXT_BIN)

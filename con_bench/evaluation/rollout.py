@@ -15,6 +15,7 @@ import gymnasium as gym
 
 from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.splits import OFFICIAL, SPLITS, Protocol, split_of
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.evaluator import DEFAULT_STEP_TIME_LIMIT, AgentRunner
 from con_bench.streams.runner import TaskRecord, run_streams
 
@@ -24,7 +25,7 @@ EXPERTS = {"exploring": ExploringExpert, "oracle": OracleExpert}
 def stream_protocol(env_id: str, seed: int, steps: int) -> Protocol:
     """The one-stream protocol an agent's spec names for scene ``seed``."""
     if env_id not in OFFICIAL:
-        raise ValueError(f"no protocol for env {env_id!r}; known: {sorted(OFFICIAL)}")
+        raise InvalidInput(f"no protocol for env {env_id!r}; known: {sorted(OFFICIAL)}")
     split = split_of(seed) or "test"
     offset = seed - SPLITS[split].start if seed in SPLITS[split] else 0
     return Protocol(env_id, split, n_envs=1, steps=steps, seed_offset=offset)  # the official task cap

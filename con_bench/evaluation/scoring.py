@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from con_bench.errors import InvalidInput
+
 METRICS = ("success_rate", "steps_to_goal", "spl")
 GOALS_RATE = "goals_per_1000_steps"
 # Figures added to the scorer after results files were first written: a file made before a figure
@@ -63,11 +65,11 @@ def score(
 ) -> dict:
     """Summary and curves of a list of task records from streams over ``env_seeds``."""
     if context_bin < 1:
-        raise ValueError(f"context_bin must be >= 1, got {context_bin}")
+        raise InvalidInput(f"context_bin must be >= 1, got {context_bin}")
     env_index = {seed: i for i, seed in enumerate(env_seeds)}
     unknown = {t["env_seed"] for t in tasks} - set(env_index)
     if unknown:
-        raise ValueError(f"task records name env seeds not in the run: {sorted(unknown)[:5]}")
+        raise InvalidInput(f"task records name env seeds not in the run: {sorted(unknown)[:5]}")
     visits = prior_visits(tasks)
     done = [i for i, t in enumerate(tasks) if not t["cut_off"]]
     arrays = {
@@ -170,10 +172,10 @@ def paired_comparison(
     for name, tasks in (("reference", reference), ("other", other)):
         unknown = {t["env_seed"] for t in tasks} - set(env_seeds)
         if unknown:
-            raise ValueError(f"the {name} run's task records name env seeds not in the run: {sorted(unknown)[:5]}")
+            raise InvalidInput(f"the {name} run's task records name env seeds not in the run: {sorted(unknown)[:5]}")
     n_envs = len(env_seeds)
     if n_envs == 0:
-        raise ValueError("a paired comparison needs at least one environment")
+        raise InvalidInput("a paired comparison needs at least one environment")
     per_env = [_per_env_sums(tasks, env_seeds, stream_steps) for tasks in (reference, other)]
     resample = _resample(n_envs)
     out = {"environments": n_envs}

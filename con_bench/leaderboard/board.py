@@ -37,6 +37,7 @@ from pathlib import Path
 import jsonschema
 
 from con_bench.envs.splits import OFFICIAL, Protocol, official_protocol
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.report import aligned, figure
 from con_bench.evaluation.results import load_results, with_current_scores
 from con_bench.evaluation.scoring import DEFAULT_CONTEXT_BIN, GOALS_RATE, LATER_FIGURES, PAIRED_FIGURES, score
@@ -49,7 +50,7 @@ LOCK_FILE = ".leaderboard.lock"
 LOCK_TIMEOUT_SECONDS = 120.0  # a change holds the lock for well under a second; a queue of them clears in this
 
 
-class LeaderboardError(ValueError):
+class LeaderboardError(InvalidInput):
     """A leaderboard file or a submission is not acceptable; the message says which part and why."""
 
 
@@ -366,7 +367,7 @@ class Leaderboard:
 
     def _rescored(self, data: dict) -> dict:
         """A version-3 file as version 4: each entry's summary and curve as its results file scores
-        to today (they gain goals reached per 1000 steps; every other figure is unchanged)."""
+        to the current format (they gain goals reached per 1000 steps; every other figure is unchanged)."""
         entries = []
         for i, entry in enumerate(data["entries"]):
             scored_already = isinstance(entry, dict) and GOALS_RATE in (entry.get("summary") or {})

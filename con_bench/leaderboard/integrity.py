@@ -28,6 +28,7 @@ import os
 from pathlib import Path
 
 from con_bench.agent.seeding import SEED_BITS, hash63
+from con_bench.errors import InvalidInput
 
 HIDDEN_SCENE_TAG = b"con-bench hidden scene v1:"
 SIGNATURE_TAG = b"con-bench verification signature v1"
@@ -43,7 +44,7 @@ RULE_TEXT = (
 )
 
 
-class IntegrityError(ValueError):
+class IntegrityError(InvalidInput):
     """A key, an agent file or a results file cannot be used for verification; the message says why."""
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import con_bench
 from con_bench.envs.splits import Protocol
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.evaluator import (
     DEFAULT_BATCH_SIZE,
     DEFAULT_STEP_TIME_LIMIT,
@@ -57,6 +58,7 @@ from con_bench.leaderboard.integrity import (
     key_id,
     sign,
 )
+from con_bench.parallel.base import ParallelFields
 
 VERIFICATION_FORMAT = "con-bench-verification"
 # 2: public_rerun.judged says whether the re-run could be judged; 3: isolation says how the agent ran;
@@ -67,14 +69,14 @@ DEFAULT_RERUN_STREAMS = 2
 
 
 @dataclass(frozen=True)
-class VerifySettings:
+class VerifySettings(ParallelFields):
+    """One verification; ``workers``, ``backend`` and ``ray_address`` (keywords) say where the re-runs run
+    (``ParallelFields``; on Ray as Ray tasks)."""
+
     results_path: Path
     agent_path: Path
     key: bytes | None  # None: steps 1 and 2 only (no verdict on the hidden scenes)
     rerun_streams: int = DEFAULT_RERUN_STREAMS
-    workers: int = 1
-    backend: str = "local"  # or "ray": the re-runs as Ray tasks (con_bench.evaluation.evaluator.EvalSettings.backend)
-    ray_address: str | None = None
     # The agent always runs in a confined process of its own (con_bench.evaluation.isolation); these
     # are its limits. A call over the time limit, or an agent over the memory limit, fails the run.
     step_time_limit: float | None = DEFAULT_STEP_TIME_LIMIT
@@ -138,7 +140,7 @@ def memory_dividend(kept: dict, wiped: dict, stream_steps: int) -> dict:
     and the paired comparison, wiped against kept (difference = wiped - kept, ratio = wiped / kept)."""
     seeds = kept["seeds"]
     if wiped["seeds"] != seeds:
-        raise ValueError("the wiped run is not on the kept run's scenes")
+        raise InvalidInput("the wiped run is not on the kept run's scenes")
     summary = wiped["summary"]
     return {
         "measured": True,

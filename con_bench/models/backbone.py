@@ -18,6 +18,7 @@ import math
 import numpy as np
 import torch
 
+from con_bench.errors import InvalidInput
 from con_bench.models.efficientnet_lite import load_pretrained, weights_sha256
 from con_bench.models.frames import prepare_images
 
@@ -39,7 +40,7 @@ def feature_dim(input_size: tuple[int, int]) -> int:
 
 def check_backbone(name: str) -> None:
     if name not in BACKBONES:
-        raise ValueError(f"unknown image backbone {name!r}; choose from {', '.join(BACKBONES)}")
+        raise InvalidInput(f"unknown image backbone {name!r}; choose from {', '.join(BACKBONES)}")
 
 
 class FrozenBackbone:
@@ -75,7 +76,7 @@ class FrozenBackbone:
         """uint8 (N, H, W, 3) -> float16 (N, dim) on the backbone's device."""
         frames = torch.as_tensor(frames)
         if frames.dtype != torch.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
-            raise ValueError(f"frames must be uint8 (N, H, W, 3), got {tuple(frames.shape)} {frames.dtype}")
+            raise InvalidInput(f"frames must be uint8 (N, H, W, 3), got {tuple(frames.shape)} {frames.dtype}")
         out = torch.empty((len(frames), self.dim), dtype=torch.float16, device=self.device)
         for start in range(0, len(frames), CHUNK):
             chunk = frames[start : start + CHUNK]

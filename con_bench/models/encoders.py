@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from con_bench.errors import InvalidInput
 from con_bench.models.backbone import CHANNELS, FrozenBackbone, check_backbone, feature_dim, feature_grid
 from con_bench.models.frames import prepare_images
 
@@ -55,7 +56,7 @@ def resolve_preset(presets: dict, name: str, family: str, encoder: EncoderConfig
     """A preset's settings with overrides; ``encoder`` brings the env's goals, actions and frame size
     while the preset keeps its own CNN (widths and patch size)."""
     if name not in presets:
-        raise ValueError(f"unknown {family} preset {name!r}; choose from {sorted(presets)}")
+        raise InvalidInput(f"unknown {family} preset {name!r}; choose from {sorted(presets)}")
     settings = {**presets[name], **overrides}
     if encoder is not None:
         base = asdict(settings.get("encoder", EncoderConfig()))
@@ -97,7 +98,7 @@ class ImageEncoder(nn.Module):
         if not images.is_floating_point():
             images = prepare_images(images, self.input_size)
         elif self.input_size is not None and tuple(images.shape[-3:-1]) != tuple(self.input_size):
-            raise ValueError(
+            raise InvalidInput(
                 f"prepared frames are {tuple(images.shape[-3:-1])}; this encoder takes {tuple(self.input_size)}"
             )
         x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2)  # a channels-last view of NHWC
@@ -115,7 +116,7 @@ class BackboneHead(nn.Module):
         super().__init__()
         check_backbone(config.backbone)
         if config.input_size is None:
-            raise ValueError("a backbone encoder needs input_size: the frame size the backbone sees")
+            raise InvalidInput("a backbone encoder needs input_size: the frame size the backbone sees")
         self.config = config
         self.grid = feature_grid(config.input_size)
         self.feature_dim = feature_dim(config.input_size)
@@ -140,7 +141,7 @@ class BackboneHead(nn.Module):
         else:
             features = images
         if features.shape[-1] != self.feature_dim:
-            raise ValueError(
+            raise InvalidInput(
                 f"features have {features.shape[-1]} values; this encoder's backbone gives {self.feature_dim}"
             )
         lead = features.shape[:-1]

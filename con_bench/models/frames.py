@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from con_bench.errors import InvalidInput
+
 
 def prepare_images(images: torch.Tensor, input_size: tuple[int, int] | None) -> torch.Tensor:
     """uint8 (..., H, W, 3) -> float32 (..., h, w, 3) in [0, 1]: what the CNN sees. One function for
@@ -32,7 +34,7 @@ def area_downscale(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     row_bins, column_bins = _bins(frames.shape[1], size[0]), _bins(frames.shape[2], size[1])
     row_widths, column_widths = row_bins[1] - row_bins[0], column_bins[1] - column_bins[0]
     if int(row_widths.max()) * int(column_widths.max()) * 255 >= 1 << 16:  # sums are uint16
-        raise ValueError(f"area_downscale: {frames.shape[1:3]} -> {tuple(size)} is too large a downscale")
+        raise InvalidInput(f"area_downscale: {frames.shape[1:3]} -> {tuple(size)} is too large a downscale")
     sums = _bin_sums(_bin_sums(frames, 1, *row_bins), 2, *column_bins)
     counts = (row_widths[:, None] * column_widths[None, :] * 255).astype(np.float32)
     return sums.astype(np.float32) / counts[None, :, :, None]

@@ -17,6 +17,7 @@ import torch
 
 from con_bench.agent import check_checkpoint_fits, check_checkpoint_sha256
 from con_bench.agent.sampling import StreamSampler, stream_seeds
+from con_bench.errors import InvalidInput, MissingFile
 from con_bench.models import gru, spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
 
@@ -29,7 +30,7 @@ MODELS = {
 
 def build_model(kind: str, preset_name: str, encoder: EncoderConfig, **overrides) -> torch.nn.Module:
     if kind not in MODELS:
-        raise ValueError(f"unknown model {kind!r}; choose from {sorted(MODELS)}")
+        raise InvalidInput(f"unknown model {kind!r}; choose from {sorted(MODELS)}")
     model_class, _, make_preset = MODELS[kind]
     return model_class(make_preset(preset_name, encoder=encoder, **overrides))
 
@@ -41,7 +42,7 @@ def checkpoint_payload(model: torch.nn.Module, **metadata) -> dict:
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict]:
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        raise MissingFile(f"checkpoint {path} does not exist")
     try:
         payload = torch.load(path, map_location=device, weights_only=True)
         model_class, config_class, _ = MODELS[payload["kind"]]
@@ -49,7 +50,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[to
         model.load_state_dict(payload["state_dict"])
     except Exception as error:  # noqa: BLE001 - a damaged file makes torch.load raise any of many kinds
         what = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise ValueError(f"checkpoint {path} is damaged or not a con-bench model checkpoint: {what}") from error
+        raise InvalidInput(f"checkpoint {path} is damaged or not a con-bench model checkpoint: {what}") from error
     return model.to(device).eval(), payload
 
 

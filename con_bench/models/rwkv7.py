@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from con_bench.errors import InvalidInput, missing_package
+
 try:  # optional CUDA kernels
     from fla.ops.rwkv7 import chunk_rwkv7 as _fla_chunk_rwkv7
 except Exception:  # noqa: BLE001 - any import problem means: not available
@@ -44,7 +46,7 @@ class RWKV7Config:
 
     def __post_init__(self):
         if self.d_model % self.head_size:
-            raise ValueError(f"d_model {self.d_model} is not a multiple of head_size {self.head_size}")
+            raise InvalidInput(f"d_model {self.d_model} is not a multiple of head_size {self.head_size}")
 
     @property
     def n_head(self) -> int:
@@ -169,12 +171,12 @@ def wkv(r, log_decay, k, v, a, b, state, chunk_len: int = 16, mode: str = "auto"
         return wkv_chunked(r, log_decay, k, v, a, b, state, chunk_len)
     if mode == "fla":
         if _fla_chunk_rwkv7 is None:
-            raise RuntimeError("mode='fla' needs flash-linear-attention (pip install flash-linear-attention)")
+            raise missing_package("mode='fla'", "flash-linear-attention", None)
         y, final = _fla_chunk_rwkv7(
             r=r, w=log_decay, k=k, v=v, a=a, b=b, scale=1.0, initial_state=state, output_final_state=True
         )
         return y, final
-    raise ValueError(f"unknown wkv mode {mode!r}")
+    raise InvalidInput(f"unknown wkv mode {mode!r}")
 
 
 class TimeMix(nn.Module):

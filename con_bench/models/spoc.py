@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from con_bench.errors import InvalidInput
 from con_bench.models.encoders import EncoderConfig, StepEncoder, encoder_from_dict, resolve_preset
 
 
@@ -182,7 +183,7 @@ class SpocPolicy(nn.Module):
     def forward(self, images, goals, previous_actions, task_steps, valid=None):
         """Windows (B, T <= window, ...) -> logits (B, T, A); ``valid`` (B, T) masks padding."""
         if images.shape[1] > self.config.window:
-            raise ValueError(f"window of {images.shape[1]} steps exceeds the context of {self.config.window}")
+            raise InvalidInput(f"window of {images.shape[1]} steps exceeds the context of {self.config.window}")
         if valid is None:
             valid = torch.ones(images.shape[:2], dtype=torch.bool, device=images.device)
         return self.decode(self.embed(images, goals, previous_actions, task_steps), valid)
@@ -217,7 +218,7 @@ class SpocPolicy(nn.Module):
         if not (self.use_cache if cache is None else cache):
             return self._act_step_recompute(context, images, goals, previous_actions, task_steps)
         if context.keys is None:
-            raise ValueError("this context was stepped without the cache; start it with initial_context(cache=True)")
+            raise InvalidInput("this context was stepped without the cache; start it with initial_context(cache=True)")
         window = self.config.window
         new_task = task_steps == 0
         held = torch.where(new_task, torch.zeros_like(context.length), context.length)  # steps before this one

@@ -222,8 +222,6 @@ class LocalBackend:
     name = "local"
 
     def __init__(self, workers: int):
-        if workers < 1:
-            raise ValueError(f"workers must be >= 1 with the local backend, got {workers}")
         self.workers = workers
 
     def progress_counter(self) -> ProgressCounter:

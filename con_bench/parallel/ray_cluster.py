@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import con_bench
+from con_bench.errors import missing_package
 from con_bench.parallel.base import THREAD_VARIABLES, BackendError, Dispatch, Stopped, set_location
 
 TASK_CPUS = 1  # each task's CPU request, and so its thread count
@@ -37,7 +38,7 @@ def _ray():
     try:
         import ray
     except ModuleNotFoundError as error:
-        raise BackendError(f"--backend ray needs Ray on this machine ({error}): pip install 'con-bench[ray]'") from None
+        raise missing_package("--backend ray", "Ray on this machine", "ray", error) from None
     return ray
 
 
@@ -238,8 +239,6 @@ class RayBackend:
     name = "ray"
 
     def __init__(self, workers: int, address: str | None = None, files: Path | None = None):
-        if workers < 0:
-            raise ValueError(f"workers must be >= 0 with the ray backend (0: no cap), got {workers}")
         self.workers, self.address = workers, address
         self.files = None if files is None else Path(files).resolve()
         self.ray = connect(address, self.files)

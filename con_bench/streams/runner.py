@@ -18,6 +18,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers.vector import DictInfoToList
 
+from con_bench.errors import InvalidInput
+
 
 @dataclass(frozen=True)
 class TaskRecord:
@@ -111,7 +113,7 @@ def run_streams(
     seeds = [int(s) for s in seeds]
     vector = isinstance(env, gym.vector.VectorEnv)
     if not vector and len(seeds) != 1:
-        raise ValueError(f"a single env runs one stream; got {len(seeds)} seeds")
+        raise InvalidInput(f"a single env runs one stream; got {len(seeds)} seeds")
     if vector:
         env = DictInfoToList(env)
         observations, infos = env.reset(seed=seeds)

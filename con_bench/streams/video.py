@@ -20,6 +20,8 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
+from con_bench.errors import ConBenchError
+
 VIEW_HEIGHT = 256  # pixels of the first-person view and of the map in a frame
 CAPTION_HEIGHT = 44
 GAP = 6  # white pixels between the view and the map
@@ -38,7 +40,7 @@ GIF_VIEW_HEIGHT = 180  # GIFs are for pages and READMEs: smaller frames, fewer c
 GIF_COLOURS = 64
 
 
-class VideoError(RuntimeError):
+class VideoError(ConBenchError, RuntimeError):
     """A video cannot be written where it was asked for; the message says why."""
 
 

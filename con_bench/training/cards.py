@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from con_bench.errors import InvalidInput
 from con_bench.files import file_sha256, read_json, write_bytes_atomic
 from con_bench.training.imitation import TrainConfig
 
@@ -52,7 +53,7 @@ def make_agent(spec):
 '''
 
 
-class CardError(ValueError):
+class CardError(InvalidInput):
     """A run folder that cannot be carded, or a card that would change a shipped agent; the message says which."""
 
 

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import con_bench
+from con_bench.errors import InvalidInput
 from con_bench.files import (
     check_output_folder,
     claim_output_folder,
@@ -50,12 +51,12 @@ class DaggerSettings:
 
     def __post_init__(self):
         if self.rounds < 0 or self.n_envs < 1 or self.traj_len < 1 or self.workers < 1:
-            raise ValueError(
+            raise InvalidInput(
                 f"rounds must be >= 0 and n_envs, traj_len and workers >= 1 "
                 f"(got {self.rounds}, {self.n_envs}, {self.traj_len}, {self.workers})"
             )
         if not isinstance(self.recipe.data, str) or not self.recipe.data:
-            raise ValueError("the recipe's data must be the one base dataset (DAgger adds the rounds' data to it)")
+            raise InvalidInput("the recipe's data must be the one base dataset (DAgger adds the rounds' data to it)")
 
 
 def _done(folder: Path) -> dict | None:

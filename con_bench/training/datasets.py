@@ -64,6 +64,7 @@ from con_bench.envs.experts import ExploringExpert, OracleExpert
 from con_bench.envs.perception import PERCEPTION_TARGETS, PerceptionLabeller
 from con_bench.envs.splits import Protocol, split_seeds
 from con_bench.envs.task_stream import public_info
+from con_bench.errors import InvalidInput
 from con_bench.files import (
     FileFormatError,
     bytes_sha256,
@@ -76,7 +77,7 @@ from con_bench.files import (
     write_json_atomic,
 )
 from con_bench.parallel.backends import make_backend
-from con_bench.parallel.base import BACKENDS
+from con_bench.parallel.base import ParallelFields
 from con_bench.streams.runner import run_streams
 
 DATASET_FORMAT = "con-bench-dataset"
@@ -101,21 +102,19 @@ class DatasetError(FileFormatError):
 
 
 @dataclass(frozen=True)
-class GenerateSettings:
+class GenerateSettings(ParallelFields):
+    """One dataset; checked when made. ``workers``, ``backend`` and ``ray_address`` (keywords) say where
+    trajectories are made (``ParallelFields``: one Ray task each; shards come back to this process, which
+    writes them)."""
+
     env_id: str
     out_dir: Path
     n_envs: int
     traj_len: int = 2000
     label_policy: str = "explorer"
     seed_offset: int = 0
-    workers: int = 1
     image_size: int | tuple[int, int] | None = None  # the env's default when None
     task_max_steps: int | None = None  # the env's default when None
-    # Where trajectories are made: "local" (this machine's process pool) or "ray" (one Ray task each, on
-    # the cluster at ray_address / RAY_ADDRESS, else a new local one; shards come back to this process,
-    # which writes them; workers then caps the tasks at once, 0: no cap). See docs/cluster.md.
-    backend: str = "local"
-    ray_address: str | None = None
     # Deflate level of the shards, 0 (stored) to 9 (smallest); None: default_compress_level(env_id).
     compress_level: int | None = None
     # DAgger: an agent file (a trained model's agent.py) that drives the env instead of the exploring
@@ -131,6 +130,18 @@ class GenerateSettings:
     # earlier tasks (train --memory-label-weight weighs those steps). Needs the explorer label policy.
     episodic_labels: bool = False
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.label_policy not in LABEL_POLICIES:
+            raise InvalidInput(f"label policy must be one of {LABEL_POLICIES}, got {self.label_policy!r}")
+        if self.episodic_labels and self.label_policy != "explorer":
+            raise InvalidInput("episodic labels compare with the explorer's labels: use label policy 'explorer'")
+        if self.traj_len < 1:
+            raise InvalidInput(f"traj_len must be >= 1, got {self.traj_len}")
+        if self.compress_level is not None:
+            check_compress_level(self.compress_level)
+        split_seeds("train", self.n_envs, self.seed_offset)  # too many for the split: named now
+
 
 def default_compress_level(env_id: str) -> int:
     return LEGACY_COMPRESS_LEVEL if env_id in LEGACY_LEVEL_ENVS else FAST_COMPRESS_LEVEL
@@ -144,7 +155,7 @@ def compress_level(settings: GenerateSettings) -> int:
 
 def check_compress_level(level) -> None:
     if type(level) is not int or not 0 <= level <= 9:
-        raise ValueError(f"compress level must be an integer from 0 (stored) to 9 (smallest), got {level!r}")
+        raise InvalidInput(f"compress level must be an integer from 0 (stored) to 9 (smallest), got {level!r}")
 
 
 def _env_kwargs(settings: GenerateSettings) -> dict:
@@ -270,7 +281,9 @@ class AgentBehaviour:
         protocol = Protocol(env_id, "train", 1, None, task_max_steps, 0)  # None: the official task cap
         self.loaded = load_agent(agent_path, agent_spec(env_id, protocol))
         if self.loaded.privileged:
-            raise ValueError(f"agent file {agent_path} reads privileged info: a DAgger round rolls out a learned agent")
+            raise InvalidInput(
+                f"agent file {agent_path} reads privileged info: a DAgger round rolls out a learned agent"
+            )
 
     def describe(self) -> dict:
         return {"agent": self.loaded.name, "agent_sha256": self.loaded.sha256}
@@ -329,7 +342,7 @@ class ShardWriter:
 
     def put(self, t: int, image: np.ndarray) -> None:
         if t != self.count:
-            raise ValueError(f"ShardWriter.put: frame {t} out of order (expected frame {self.count})")
+            raise InvalidInput(f"ShardWriter.put: frame {t} out of order (expected frame {self.count})")
         if self.current is None:
             self.current = self.free.get()  # waits while all buffers are being compressed
         self.current[self.filled] = image
@@ -364,7 +377,7 @@ class ShardWriter:
         if self.error is not None:
             raise self.error
         if self.count != self.shape[0]:
-            raise ValueError(f"ShardWriter.finish: {self.count} frames put, the header says {self.shape[0]}")
+            raise InvalidInput(f"ShardWriter.finish: {self.count} frames put, the header says {self.shape[0]}")
         self.member.close()
         for name in [*ARRAYS[1:], *(a for a in (*PERCEPTION_ARRAYS, *EPISODIC_ARRAYS) if a in arrays)]:
             with self.zip.open(f"{name}.npy", "w", force_zip64=True) as member:
@@ -497,21 +510,7 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     """Write (or complete) a dataset; returns the manifest."""
     from con_bench.progress import progress_bar
 
-    if settings.label_policy not in LABEL_POLICIES:
-        raise ValueError(f"label policy must be one of {LABEL_POLICIES}, got {settings.label_policy!r}")
-    if settings.episodic_labels and settings.label_policy != "explorer":
-        raise ValueError("episodic labels compare with the explorer's labels: use label policy 'explorer'")
-    if settings.backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {settings.backend!r}")
     on_ray = settings.backend == "ray"
-    if settings.ray_address is not None and not on_ray:
-        raise ValueError(f"a Ray address ({settings.ray_address!r}) needs backend 'ray', not {settings.backend!r}")
-    if settings.traj_len < 1 or settings.workers < (0 if on_ray else 1):
-        raise ValueError(
-            "traj_len and workers must be >= 1" + (" (workers >= 0 on Ray: 0 is no cap)" if on_ray else "")
-        )
-    if settings.compress_level is not None:
-        check_compress_level(settings.compress_level)
     seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
     out = check_output_folder(settings.out_dir)
     header = _header(settings)
@@ -561,7 +560,7 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         elif todo:
             # Each shard is written here as soon as it is done (the manifest orders them), so a stop
             # (SIGTERM, Ctrl-C: the backend ends its workers) keeps every finished one.
-            backend = make_backend(settings.backend, settings.workers, settings.ray_address)
+            backend = make_backend(settings)
             with backend.dispatch(_worker, todo) as running:
                 while running.pending:
                     for data, record in running.done():
@@ -686,7 +685,7 @@ def _frames_header(member) -> tuple[int, ...]:
     read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
     shape, fortran_order, dtype = read_header(member)
     if dtype != np.uint8 or fortran_order or len(shape) != 4 or shape[-1] != 3:
-        raise ValueError(
+        raise InvalidInput(
             f"images.npy holds {dtype} {shape}{' (Fortran order)' if fortran_order else ''}, not (T, H, W, 3) uint8"
         )
     return tuple(int(n) for n in shape)

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 import con_bench
+from con_bench.errors import InvalidInput
 from con_bench.files import (
     FileFormatError,
     bytes_sha256,
@@ -66,7 +67,7 @@ class EncodeSettings:
     def __post_init__(self):
         check_backbone(self.backbone)
         if self.input_size is not None and (len(self.input_size) != 2 or min(self.input_size) < 8):
-            raise ValueError(f"input size must be (height, width), each >= 8 pixels, got {self.input_size!r}")
+            raise InvalidInput(f"input size must be (height, width), each >= 8 pixels, got {self.input_size!r}")
 
 
 def default_input_size(data_dir: Path, manifest: dict) -> tuple[int, int]:

@@ -32,7 +32,6 @@ import json
 import math
 import os
 import time
-import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -41,12 +40,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from con_bench.errors import InvalidInput
 from con_bench.files import (
     bytes_sha256,
     claim_output_folder,
     file_sha256,
     holding_output_folder,
     naming,
+    read_json,
     save_atomic,
     write_bytes_atomic,
     write_json_atomic,
@@ -115,49 +116,39 @@ class TrainConfig:
 
     def check(self) -> None:
         if self.model not in ADAPTERS:
-            raise ValueError(f"unknown model {self.model!r}; choose from {sorted(ADAPTERS)}")
+            raise InvalidInput(f"unknown model {self.model!r}; choose from {sorted(ADAPTERS)}")
         adapter = ADAPTERS[self.model]
         if self.memory_mode not in adapter.memory_modes:
-            raise ValueError(
+            raise InvalidInput(
                 f"memory mode {self.memory_mode!r} is not available for {self.model}{adapter.memory_mode_note}; "
                 f"use {adapter.memory_modes}"
             )
         for name in ("segment_len", "batch_size", "epochs", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+                raise InvalidInput(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+            raise InvalidInput(f"lr must be > 0, got {self.lr}")
         if not self.memory_label_weight > 0:
-            raise ValueError(f"memory_label_weight must be > 0, got {self.memory_label_weight}")
+            raise InvalidInput(f"memory_label_weight must be > 0, got {self.memory_label_weight}")
         if self.image_encoder and folders(self.features):
-            raise ValueError(
+            raise InvalidInput(
                 "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
                 "give one"
             )
         if not self.task_start_weight > 0 or self.task_start_steps < 0:
-            raise ValueError(
+            raise InvalidInput(
                 f"task_start_weight must be > 0 and task_start_steps >= 0, got {self.task_start_weight} "
                 f"and {self.task_start_steps}"
             )
 
     @classmethod
     def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
-        data = upgrade_config(json.loads(Path(path).read_text()), f"config file {path}")
+        data = read_json(path, "a train config file")
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"config file {path}: unknown keys {sorted(unknown)}")
+            raise InvalidInput(f"config file {path}: unknown keys {sorted(unknown)}")
         return cls(**{**data, **{k: v for k, v in overrides.items() if v is not None}})
-
-
-def upgrade_config(data: dict, origin: str) -> dict:
-    """A config dict from before ``protocol`` was renamed ``memory_mode`` (the word "protocol" is
-    the evaluation's), with the new name and a deprecation message."""
-    if "protocol" in data and "memory_mode" not in data:
-        # FutureWarning: shown to users by default, unlike DeprecationWarning.
-        warnings.warn(f"{origin}: 'protocol' is deprecated, read as 'memory_mode'", FutureWarning, stacklevel=3)
-        data = {("memory_mode" if k == "protocol" else k): v for k, v in data.items()}
-    return data
 
 
 # -- what each row trains on ------------------------------------------------------------------------
@@ -330,7 +321,7 @@ class WindowAdapter(ModelAdapter):
 
         window = preset(config.preset).window
         if config.segment_len > window:
-            raise ValueError(f"SPOC windows hold at most {window} steps; got --segment-len {config.segment_len}")
+            raise InvalidInput(f"SPOC windows hold at most {window} steps; got --segment-len {config.segment_len}")
         self.task_indices = load_task_index()  # window boundaries need only the task index
 
     def plan(self, epoch, rank, world):
@@ -564,7 +555,7 @@ def freeze_pretrained_trunk(model: torch.nn.Module, path: str | Path) -> None:
     mine, theirs = model.encoder.config, saved["encoder"]
     shape = ("channels", "patch", "input_size")
     if any(getattr(mine, k) != getattr(theirs, k) for k in shape):
-        raise ValueError(
+        raise InvalidInput(
             f"image encoder {path} is a CNN of {', '.join(f'{k} {getattr(theirs, k)}' for k in shape)}; "
             f"this model's is {', '.join(f'{k} {getattr(mine, k)}' for k in shape)} "
             "(pretrain it with this model's widths and frames)"
@@ -585,9 +576,9 @@ def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source
     several, the SHA-256 of theirs in order): a resumed run must read the same data."""
     data_dirs, feature_dirs = folders(config.data), folders(config.features)
     if not data_dirs:
-        raise ValueError("no dataset given (--data)")
+        raise InvalidInput("no dataset given (--data)")
     if feature_dirs and len(feature_dirs) != len(data_dirs):
-        raise ValueError(
+        raise InvalidInput(
             f"--features needs one feature folder per --data dataset, in the same order "
             f"(got {len(feature_dirs)} for {len(data_dirs)})"
         )
@@ -595,14 +586,14 @@ def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source
     first = manifests[0]
     for directory, manifest in zip(data_dirs[1:], manifests[1:]):
         if (manifest["env_id"], manifest["env_kwargs"]) != (first["env_id"], first["env_kwargs"]):
-            raise ValueError(
+            raise InvalidInput(
                 f"dataset {directory} is of {manifest['env_id']} {manifest['env_kwargs']}, {data_dirs[0]} of "
                 f"{first['env_id']} {first['env_kwargs']}: one run trains on one env's frames"
             )
     if config.memory_label_weight != 1.0:
         for directory, manifest in zip(data_dirs, manifests):
             if not has_episodic_labels(manifest):
-                raise ValueError(
+                raise InvalidInput(
                     f"memory_label_weight needs the episodic explorer's labels, which dataset {directory} lacks: "
                     "make it with con-bench generate --episodic-labels"
                 )
@@ -612,12 +603,12 @@ def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source
         for source in dataset_sources(directory, manifest["trajectories"], feature_dirs[i] if feature_dirs else None)
     ]
     if not sources:
-        raise ValueError(f"dataset {data_dirs[0]} holds no trajectories")
+        raise InvalidInput(f"dataset {data_dirs[0]} holds no trajectories")
     encoder = _encoder(first, frame_shape(data_dirs[0], first["trajectories"][0]))
     if feature_dirs:
         described = [read_features_manifest(f, d)["encoder"] for f, d in zip(feature_dirs, data_dirs)]
         if any(d != described[0] for d in described):
-            raise ValueError(
+            raise InvalidInput(
                 f"the feature folders {', '.join(map(str, feature_dirs))} hold different encoders' features"
             )
         encoder = replace(encoder, backbone=described[0]["backbone"], input_size=tuple(described[0]["input_size"]))
@@ -688,17 +679,17 @@ def _read_latest(latest: Path, rank: int, world: int, device) -> dict | None:
         return None
     recover = "run again without --resume to start over in this --out (its files are replaced), or give a new --out"
     if int(length) == -2:
-        raise ValueError(f"{latest} cannot be read ({reason if rank == 0 else 'on rank 0'}); {recover}")
+        raise InvalidInput(f"{latest} cannot be read ({reason if rank == 0 else 'on rank 0'}); {recover}")
     try:
         saved = torch.load(io.BytesIO(data), map_location=device, weights_only=False)
     except Exception as error:  # noqa: BLE001 - a damaged file fails in many ways (zip, pickle, EOF, seek)
         reason = str(error).split(". ")[0]
-        raise ValueError(
+        raise InvalidInput(
             f"{latest} is damaged (truncated or not a checkpoint: {type(error).__name__}: {reason}); {recover}"
         ) from None
     missing = [k for k in _LATEST_KEYS if k not in saved] if isinstance(saved, dict) else list(_LATEST_KEYS)
     if missing:
-        raise ValueError(f"{latest} is not a con-bench train checkpoint (it lacks {', '.join(missing)}); {recover}")
+        raise InvalidInput(f"{latest} is not a con-bench train checkpoint (it lacks {', '.join(missing)}); {recover}")
     return saved
 
 
@@ -712,7 +703,7 @@ def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
     """Refuse a ``latest.pt`` of another run: config, dataset, architecture or number of processes."""
     config, world = asdict(run.config), run.world
     # A field added since the run began holds its default there, as the run trained with it.
-    saved_config = {**asdict(TrainConfig()), **upgrade_config(saved["config"], str(latest))}
+    saved_config = {**asdict(TrainConfig()), **saved["config"]}
     claim_output_folder(
         latest,
         {**saved_config, "data_manifest_sha256": saved["data_manifest_sha256"]},
@@ -721,17 +712,17 @@ def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
         advice="start a new --out",
     )
     if saved.get("model_config", run.core.config.to_dict()) != run.core.config.to_dict():
-        raise ValueError(
+        raise InvalidInput(
             f"{latest} holds a model of another architecture than this con-bench builds; start a new --out"
         )
     saved_world = saved.get("world_size")
     if saved_world is None and world > 1:
-        raise ValueError(
+        raise InvalidInput(
             f"{latest} was written before con-bench saved every process's carried memory (it holds rank 0's "
             f"only) and cannot resume a run of {_processes(world)}; start a new --out"
         )
     if saved_world is not None and saved_world != world:
-        raise ValueError(
+        raise InvalidInput(
             f"{latest} was written by a run of {_processes(saved_world)} and this run has {_processes(world)}: "
             f"each process carries the memory of its own trajectories, so resume with {_processes(saved_world)} "
             "in all (torchrun's --nnodes times --nproc-per-node) or start a new --out"
@@ -909,7 +900,7 @@ def save_checkpoints(run: Run) -> None:
         "position": run.position,
         "frames": run.frames,
         "elapsed": run.elapsed,
-        "memory": ranks[0]["memory"],  # rank 0's, as before "ranks" (the same tensors: stored once)
+        "memory": ranks[0]["memory"],  # rank 0's also under the key single-process readers take (stored once)
         "world_size": run.world,
         "ranks": ranks,  # per process: its carried memory and data position
     }

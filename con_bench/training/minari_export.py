@@ -31,13 +31,14 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from con_bench.errors import InvalidInput, missing_package
 from con_bench.files import no_space
 from con_bench.training.datasets import DatasetError, load_trajectory, manifest_sha256, read_manifest
 
 MINARI_ID_HELP = "namespace/name-vN, e.g. con-bench/maze-explorer-v0"
 
 
-class ExportError(ValueError):
+class ExportError(InvalidInput):
     """The dataset cannot be exported; nothing was written."""
 
 
@@ -90,33 +91,12 @@ def export_minari(
     data_dir: str | Path, dataset_id: str, minari_dir: str | Path | None = None, show_progress: bool = True
 ) -> Path:
     """Write the dataset in ``data_dir`` as Minari dataset ``dataset_id``; its folder."""
-    from con_bench.progress import progress_bar
-
     try:
         import minari
     except ModuleNotFoundError:
-        raise ExportError("export-minari needs minari with HDF5: pip install 'con-bench[minari]'") from None
+        raise missing_package("export-minari", "minari with HDF5", "minari") from None
     data_dir = Path(data_dir)
-    try:
-        manifest = read_manifest(data_dir)
-    except DatasetError as error:
-        raise ExportError(str(error)) from None
-    if not manifest["trajectories"]:
-        raise ExportError(f"{data_dir} holds no trajectories")
-    from minari.dataset.minari_dataset import parse_dataset_id
-
-    parts = dataset_id.split("/")
-    if not dataset_id or dataset_id.startswith("/") or ".." in parts or not dataset_id.rsplit("-v", 1)[-1].isdigit():
-        raise ExportError(f"dataset id {dataset_id!r} is not of the form {MINARI_ID_HELP}")
-    try:
-        parse_dataset_id(dataset_id)  # minari's own rule, checked before anything is written
-    except ValueError:
-        raise ExportError(f"dataset id {dataset_id!r} is not of the form {MINARI_ID_HELP}") from None
-    root = minari_root(minari_dir)
-    final = root / dataset_id
-    if final.exists():
-        raise ExportError(f"a Minari dataset {dataset_id!r} already exists at {final}; choose another --dataset-id")
-
+    manifest, root, final = _checked_export(data_dir, dataset_id, minari_dir)
     env = gym.make(manifest["env_id"], **manifest["env_kwargs"])
     created = [p for p in (root, *root.parents) if not p.exists()]  # removed again if the export fails
     root.mkdir(parents=True, exist_ok=True)
@@ -125,32 +105,7 @@ def export_minari(
     os.environ["MINARI_DATASETS_PATH"] = str(work)
     exported = False
     try:
-        dataset = None
-        records = manifest["trajectories"]
-        bar = progress_bar(records, desc=f"exporting {dataset_id}", unit="traj", disable=not show_progress)
-        for i, record in enumerate(bar):
-            where = f"{data_dir / record['file']}"
-            try:
-                arrays = load_trajectory(data_dir, record)
-            except DatasetError as error:
-                raise ExportError(str(error)) from None
-            buffer = episode_buffer(env, record, arrays, i, where)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # Minari's reminders of optional metadata
-                if dataset is None:
-                    dataset = minari.create_dataset_from_buffers(
-                        dataset_id,
-                        [buffer],
-                        env=env.spec,  # what recover_environment() makes: the env and its kwargs
-                        observation_space=env.observation_space,
-                        action_space=env.action_space,
-                        algorithm_name=f"con-bench exploring expert (labels: {manifest['label_policy']})",
-                        author="con-bench generate",
-                        description=_description(manifest, data_dir),
-                        data_format="hdf5",
-                    )
-                else:
-                    dataset.update_dataset_from_buffer([buffer])
+        _write_episodes(minari, env, manifest, data_dir, dataset_id, show_progress)
         final.parent.mkdir(parents=True, exist_ok=True)
         os.replace(work / dataset_id, final)
         exported = True
@@ -174,6 +129,63 @@ def export_minari(
                 if folder.is_dir() and not any(folder.iterdir()):
                     folder.rmdir()
     return final
+
+
+def _checked_export(data_dir: Path, dataset_id: str, minari_dir: str | Path | None) -> tuple[dict, Path, Path]:
+    """The dataset's manifest, the Minari root and the export's folder, once every check has passed
+    (before anything is written)."""
+    try:
+        manifest = read_manifest(data_dir)
+    except DatasetError as error:
+        raise ExportError(str(error)) from None
+    if not manifest["trajectories"]:
+        raise ExportError(f"{data_dir} holds no trajectories")
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    parts = dataset_id.split("/")
+    if not dataset_id or dataset_id.startswith("/") or ".." in parts or not dataset_id.rsplit("-v", 1)[-1].isdigit():
+        raise ExportError(f"dataset id {dataset_id!r} is not of the form {MINARI_ID_HELP}")
+    try:
+        parse_dataset_id(dataset_id)  # minari's own rule, checked before anything is written
+    except ValueError:
+        raise ExportError(f"dataset id {dataset_id!r} is not of the form {MINARI_ID_HELP}") from None
+    root = minari_root(minari_dir)
+    final = root / dataset_id
+    if final.exists():
+        raise ExportError(f"a Minari dataset {dataset_id!r} already exists at {final}; choose another --dataset-id")
+    return manifest, root, final
+
+
+def _write_episodes(minari, env, manifest: dict, data_dir: Path, dataset_id: str, show_progress: bool) -> None:
+    """Each trajectory as one Minari episode, into the dataset under MINARI_DATASETS_PATH."""
+    from con_bench.progress import progress_bar
+
+    dataset = None
+    records = manifest["trajectories"]
+    bar = progress_bar(records, desc=f"exporting {dataset_id}", unit="traj", disable=not show_progress)
+    for i, record in enumerate(bar):
+        where = f"{data_dir / record['file']}"
+        try:
+            arrays = load_trajectory(data_dir, record)
+        except DatasetError as error:
+            raise ExportError(str(error)) from None
+        buffer = episode_buffer(env, record, arrays, i, where)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # Minari's reminders of optional metadata
+            if dataset is None:
+                dataset = minari.create_dataset_from_buffers(
+                    dataset_id,
+                    [buffer],
+                    env=env.spec,  # what recover_environment() makes: the env and its kwargs
+                    observation_space=env.observation_space,
+                    action_space=env.action_space,
+                    algorithm_name=f"con-bench exploring expert (labels: {manifest['label_policy']})",
+                    author="con-bench generate",
+                    description=_description(manifest, data_dir),
+                    data_format="hdf5",
+                )
+            else:
+                dataset.update_dataset_from_buffer([buffer])
 
 
 def _description(manifest: dict, data_dir: Path) -> str:

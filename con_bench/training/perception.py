@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from con_bench.envs.perception import PERCEPTION_TARGETS
+from con_bench.errors import InvalidInput
 from con_bench.files import check_output_folder, holding_output_folder, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.models.encoders import EncoderConfig, ImageEncoder, encoder_for, encoder_from_dict
 from con_bench.models.frames import prepare_images
@@ -68,15 +69,15 @@ class PretrainConfig:
     def __post_init__(self) -> None:
         for name in ("patch", "feature_dim", "steps", "batch_size", "frame_stride", "max_frames", "log_every"):
             if type(getattr(self, name)) is not int or getattr(self, name) < 1:
-                raise ValueError(f"pretrain {name} must be an integer >= 1, got {getattr(self, name)!r}")
+                raise InvalidInput(f"pretrain {name} must be an integer >= 1, got {getattr(self, name)!r}")
         if type(self.val_trajectories) is not int or self.val_trajectories < 1:
-            raise ValueError(f"pretrain val_trajectories must be an integer >= 1, got {self.val_trajectories!r}")
+            raise InvalidInput(f"pretrain val_trajectories must be an integer >= 1, got {self.val_trajectories!r}")
         if not self.lr > 0:
-            raise ValueError(f"pretrain lr must be > 0, got {self.lr!r}")
+            raise InvalidInput(f"pretrain lr must be > 0, got {self.lr!r}")
         if not self.channels or any(type(c) is not int or c < 1 for c in self.channels):
-            raise ValueError(f"pretrain channels must be positive integers, got {self.channels!r}")
+            raise InvalidInput(f"pretrain channels must be positive integers, got {self.channels!r}")
         if not self.data or not self.out:
-            raise ValueError("pretrain needs a dataset folder (data) and a run folder (out)")
+            raise InvalidInput("pretrain needs a dataset folder (data) and a run folder (out)")
 
 
 class PerceptionModel(nn.Module):
@@ -204,7 +205,7 @@ def pretrain(config: PretrainConfig, show_progress: bool = True) -> dict:
         )
     records = manifest["trajectories"]
     if len(records) <= config.val_trajectories:
-        raise ValueError(
+        raise InvalidInput(
             f"dataset {data} has {len(records)} trajectories; pretraining holds out {config.val_trajectories} "
             "for val and needs at least one more"
         )
@@ -276,7 +277,7 @@ def _claim(out: Path, saved_config: dict) -> None:
     if (out / "config.json").exists():
         before = read_json(out / "config.json", "pretrain config", ValueError)
         if {k: v for k, v in before.items() if k != "out"} != {k: v for k, v in saved_config.items() if k != "out"}:
-            raise ValueError(f"{out} holds a pretraining run of other settings or data; use another --out")
+            raise InvalidInput(f"{out} holds a pretraining run of other settings or data; use another --out")
     write_json_atomic(out / "config.json", saved_config)
 
 
@@ -292,7 +293,7 @@ def _resume(latest: Path, model, optimizer, rng) -> tuple[int, list]:
         torch.set_rng_state(saved["torch_rng"])
         return saved["step"], saved["rows"]
     except Exception as error:  # a cut-short or foreign file: torch raises many kinds
-        raise ValueError(f"{latest} is damaged ({error}); delete it to start the run over") from None
+        raise InvalidInput(f"{latest} is damaged ({error}); delete it to start the run over") from None
 
 
 def _save(path: Path, model, optimizer, rng, step: int, rows: list) -> None:
@@ -327,13 +328,13 @@ def read_encoder_file(path: str | Path) -> dict:
     """A ``pretrain-encoder`` result (``encoder.pt``), checked: a ValueError naming the file otherwise."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"image encoder file {path} does not exist (con-bench pretrain-encoder writes encoder.pt)")
+        raise InvalidInput(f"image encoder file {path} does not exist (con-bench pretrain-encoder writes encoder.pt)")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises many kinds for a file that is not its own
-        raise ValueError(f"image encoder file {path} is unreadable ({error})") from None
+        raise InvalidInput(f"image encoder file {path} is unreadable ({error})") from None
     if not isinstance(data, dict) or data.get("format") != ENCODER_FILE_FORMAT:
-        raise ValueError(
+        raise InvalidInput(
             f"{path} is not a con-bench pretrained image encoder (con-bench pretrain-encoder's encoder.pt)"
         )
     data["encoder"] = encoder_from_dict(data["encoder"])

@@ -32,6 +32,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from con_bench.agent import check_checkpoint_fits, check_checkpoint_sha256
 from con_bench.agent.sampling import StreamSampler, stream_seeds
 from con_bench.envs.splits import SPLITS
+from con_bench.errors import InvalidInput, missing_package
 from con_bench.files import (
     FileFormatError,
     check_output_folder,
@@ -70,12 +71,12 @@ class RLSettings:
 
     def check(self) -> None:
         if self.algo not in ALGORITHMS:
-            raise ValueError(f"algo must be one of {ALGORITHMS}, got {self.algo!r}")
+            raise InvalidInput(f"algo must be one of {ALGORITHMS}, got {self.algo!r}")
         for name in ("timesteps", "n_envs", "stream_steps", "n_steps", "n_epochs", "checkpoint_every"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+                raise InvalidInput(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.step_penalty < 0:
-            raise ValueError(f"step_penalty must be >= 0, got {self.step_penalty}")
+            raise InvalidInput(f"step_penalty must be >= 0, got {self.step_penalty}")
 
 
 class StepPenalty(VecEnvWrapper):
@@ -125,7 +126,7 @@ def _algorithm(algo: str):
     try:
         from sb3_contrib import RecurrentPPO
     except ModuleNotFoundError:
-        raise ValueError("recurrent-ppo needs sb3-contrib: pip install 'con-bench[rl]'") from None
+        raise missing_package("recurrent-ppo", "sb3-contrib", "rl") from None
     return RecurrentPPO, "MultiInputLstmPolicy"
 
 
@@ -248,9 +249,9 @@ def train_rl(settings: RLSettings, resume: bool = False, show_progress: bool = T
         # A resumed run may train for more timesteps, and its folder may be reached by another path.
         claim_output_folder(out / "config.json", previous, config, "a run", ("timesteps", "out_dir"))
         if not resume:
-            raise ValueError(f"{out} holds a run already: pass --resume to continue it, or use another --out")
+            raise InvalidInput(f"{out} holds a run already: pass --resume to continue it, or use another --out")
     elif resume:
-        raise ValueError(f"nothing to resume in {out} (no config.json)")
+        raise InvalidInput(f"nothing to resume in {out} (no config.json)")
     algorithm, policy_name = _algorithm(settings.algo)
     try:
         import tensorboard  # noqa: F401

@@ -31,6 +31,7 @@ from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 from con_bench.envs.splits import Protocol
+from con_bench.errors import InvalidInput
 from con_bench.files import check_output_folder, holding_output_folder, read_json, write_bytes_atomic, write_json_atomic
 from con_bench.training.datasets import read_manifest
 from con_bench.training.imitation import TrainConfig, folders, train
@@ -39,7 +40,7 @@ DONE = "done.json"
 VAL_FIELDS = ("n_envs", "steps", "task_max_steps")
 
 
-class SweepError(ValueError):
+class SweepError(InvalidInput):
     """A sweep file that is malformed or names unknown fields; the message says where."""
 
 

@@ -22,6 +22,7 @@ from collections import deque
 import gymnasium as gym
 import numpy as np
 
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.scoring import task_spl
 
 
@@ -108,7 +109,7 @@ class RecordTaskStatisticsVector(gym.vector.VectorWrapper, _Queues):
         gym.vector.VectorWrapper.__init__(self, env)
         mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
         if mode != gym.vector.AutoresetMode.NEXT_STEP:
-            raise ValueError(f"RecordTaskStatisticsVector needs next-step autoreset, not {mode}")
+            raise InvalidInput(f"RecordTaskStatisticsVector needs next-step autoreset, not {mode}")
         self._make_queues(buffer_length)
         self._tracker = TaskTracker(self.num_envs)
         self._restarting = np.zeros(self.num_envs, dtype=bool)

@@ -24,6 +24,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
 
 import con_bench  # noqa: F401  (registers the envs)
+from con_bench.errors import InvalidInput
 from con_bench.streams.runner import plain_infos
 from con_bench.training.task_statistics import TaskTracker
 
@@ -39,7 +40,7 @@ class NativeVecEnv(VecEnv):
         self.envs = DictInfoToList(native)
         self.native = native.unwrapped
         if not callable(getattr(self.native, "reset_streams", None)):
-            raise ValueError(f"{env_id}'s vector env cannot reset a stream in the step that ends it")
+            raise InvalidInput(f"{env_id}'s vector env cannot reset a stream in the step that ends it")
         super().__init__(n_envs, self.envs.single_observation_space, self.envs.single_action_space)
         self._actions: np.ndarray | None = None
 
@@ -110,7 +111,7 @@ def make_vec_env(
     where the env has it, else ``DummyVecEnv``; ``seed`` seeds stream i with ``seed + i`` at the first
     reset; ``scene_seeds`` (native only) gives every new stream its scene."""
     if n_envs < 1:
-        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        raise InvalidInput(f"n_envs must be >= 1, got {n_envs}")
     if gym.spec(env_id).vector_entry_point is not None:
         vec: VecEnv = NativeVecEnv(env_id, n_envs, scene_seeds, **env_kwargs)
     else:

@@ -17,6 +17,7 @@ from con_bench.envs.contract import PrivilegedInfo, check_render_mode, image_sha
 from con_bench.envs.maze.core import ACTION_NAMES, GOAL_TEXT, ConMazeCore
 from con_bench.envs.maze.layout import NUM_LANDMARKS
 from con_bench.envs.task_stream import PUBLIC_INFO_KEYS  # noqa: F401  (re-exported)
+from con_bench.errors import InvalidInput
 
 
 def _observation_space(height: int, width: int) -> spaces.Dict:
@@ -146,7 +147,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int, render_mode: str | None = None, **settings):
         """``settings`` are ConMazeEnv's keyword arguments, with the same defaults."""
         if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+            raise InvalidInput(f"num_envs must be >= 1, got {num_envs}")
         self._core = _build_core(num_envs, render_mode, **settings)
         self.num_envs = num_envs
         self.render_mode = render_mode
@@ -177,7 +178,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         else:
             seeds = list(seed)
             if len(seeds) != self.num_envs:
-                raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} envs")
+                raise InvalidInput(f"got {len(seeds)} seeds for {self.num_envs} envs")
         if seeds is not None:
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
         self._core.load(self._all, self._rngs)
@@ -190,7 +191,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
             raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(f"actions must be {self.num_envs} integers, got {actions!r}")
+            raise InvalidInput(f"actions must be {self.num_envs} integers, got {actions!r}")
         bad = (actions < 0) | (actions >= self._core.num_actions)
         bad &= ~self._needs_reset
         if bad.any():
@@ -219,7 +220,7 @@ class ConMazeVectorEnv(gym.vector.VectorEnv):
         indices = np.asarray(indices, dtype=np.int64)
         if seeds is not None:
             if len(seeds) != len(indices):
-                raise ValueError(f"got {len(seeds)} seeds for {len(indices)} streams")
+                raise InvalidInput(f"got {len(seeds)} seeds for {len(indices)} streams")
             for b, seed in zip(indices, seeds):
                 self._rngs[b] = seeding.np_random(int(seed))[0]
         if len(indices):

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from con_bench.errors import InvalidInput
+
 GRID_SIZE = 15
 NUM_HEADINGS = 4
 # Heading h faces HEADING_DELTAS[h] = (d_row, d_col): north, east, south, west. turn_right is h + 1.
@@ -77,7 +79,7 @@ class MazeLayout:
 
 def generate_layout(rng: np.random.Generator, size: int = GRID_SIZE) -> MazeLayout:
     if size < 7 or size % 2 == 0:
-        raise ValueError(f"maze size must be odd and at least 7, got {size}")
+        raise InvalidInput(f"maze size must be odd and at least 7, got {size}")
     walls = _carve_maze(rng, size)
     free_cells = np.flatnonzero(~walls.ravel())
     n_landmarks = int(rng.integers(MIN_LANDMARKS_PER_MAZE, MAX_LANDMARKS_PER_MAZE + 1))

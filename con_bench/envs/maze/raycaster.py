@@ -27,6 +27,7 @@ from con_bench.envs.maze.layout import (
     SHAPES,
     TEXTURE_SIZE,
 )
+from con_bench.errors import InvalidInput
 
 # World sizes (width, height) of each landmark shape, in cell units; walls are 1 high, eye at 0.5.
 SHAPE_SIZE = np.array([(0.36, 0.95), (0.6, 0.6), (0.52, 0.52), (0.6, 0.8)], dtype=np.float32)
@@ -117,9 +118,9 @@ class MazeRenderer:
 
     def __init__(self, width: int = 64, height: int = 64, fov_degrees: float = 90.0):
         if width < 8 or height < 8:
-            raise ValueError(f"image must be at least 8x8, got {width}x{height}")
+            raise InvalidInput(f"image must be at least 8x8, got {width}x{height}")
         if not 20.0 <= fov_degrees <= 150.0:
-            raise ValueError(f"fov_degrees must be in [20, 150], got {fov_degrees}")
+            raise InvalidInput(f"fov_degrees must be in [20, 150], got {fov_degrees}")
         self.width, self.height, self.fov_degrees = width, height, fov_degrees
         tan_half = np.tan(np.radians(fov_degrees) / 2)
         self.focal = (width / 2) / tan_half  # square pixels: the same focal length both ways

@@ -24,6 +24,7 @@ from con_bench.envs.room.layout import NUM_HEADINGS, ROOM_COUNTS, HouseLayout, g
 from con_bench.envs.room.navigation import ACTION_NAMES, STOP, heading_yaw
 from con_bench.envs.room.raster import Camera, Rasteriser
 from con_bench.envs.task_stream import TaskStreams
+from con_bench.errors import InvalidInput
 
 GOAL_TEXT = tuple(f"find a {name}" for name in CATEGORIES)
 MAX_HOUSE_DRAWS = 20
@@ -73,9 +74,9 @@ class ConRoomEnv(gym.Env):
     ):
         check_render_mode(render_mode)
         if renderer not in RENDERERS:
-            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
+            raise InvalidInput(f"renderer must be one of {RENDERERS}, got {renderer!r}")
         if num_rooms is not None and not 1 <= num_rooms <= max(ROOM_COUNTS):
-            raise ValueError(f"num_rooms must be in 1..{max(ROOM_COUNTS)} or None, got {num_rooms}")
+            raise InvalidInput(f"num_rooms must be in 1..{max(ROOM_COUNTS)} or None, got {num_rooms}")
         height, width = image_shape(image_size)
         self.render_mode = render_mode
         self.camera = Camera(width, height, vertical_fov_degrees, camera_height, camera_pitch_degrees)
@@ -109,7 +110,7 @@ class ConRoomEnv(gym.Env):
         options = dict(options or {})
         unknown = set(options) - {"layout", "pose"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; ConRoom takes 'layout' and 'pose'")
+            raise InvalidInput(f"unknown reset options {sorted(unknown)}; ConRoom takes 'layout' and 'pose'")
         layout = options.get("layout")
         if layout is not None and not isinstance(layout, HouseLayout):
             raise TypeError(f"options['layout'] must be a HouseLayout, got {type(layout).__name__}")
@@ -153,7 +154,7 @@ class ConRoomEnv(gym.Env):
                 or house.lattice.cell_of(x, y) < 0
                 or house.collision.collides(x, y)
             ):
-                raise ValueError(
+                raise InvalidInput(
                     f"options['pose'] {options['pose']} is off the floor, in collision or has a "
                     f"heading outside 0..{NUM_HEADINGS - 1}"
                 )

@@ -25,6 +25,7 @@ from con_bench.envs.room.catalog import (
     Furniture,
 )
 from con_bench.envs.room.meshes import object_mesh, primitive_triangles
+from con_bench.errors import InvalidInput
 
 GRID = 0.2  # m per floor-plan cell
 WALL_THICKNESS = 0.1
@@ -271,7 +272,7 @@ def make_item(name: str, room: int, position, yaw: float = 0.0, colours=None) ->
     what it stands on), for hand-built houses. Furniture takes each palette slot's first colour
     unless ``colours`` are given."""
     if name not in CATEGORY_ID:
-        raise ValueError(f"unknown category {name!r}; known: {sorted(CATEGORY_ID)}")
+        raise InvalidInput(f"unknown category {name!r}; known: {sorted(CATEGORY_ID)}")
     furniture = FURNITURE_BY_NAME.get(name)
     if furniture is not None:
         extent = _FURNITURE_EXTENT[name]
@@ -359,7 +360,7 @@ def generate_house(rng: np.random.Generator, num_rooms: int | None = None) -> Ho
     else:
         n_rooms = int(num_rooms)
         if not 1 <= n_rooms <= max(ROOM_COUNTS):
-            raise ValueError(f"num_rooms must be in 1..{max(ROOM_COUNTS)}, got {num_rooms}")
+            raise InvalidInput(f"num_rooms must be in 1..{max(ROOM_COUNTS)}, got {num_rooms}")
     area = float(np.clip(rng.uniform(*ROOM_AREA, size=n_rooms).sum(), *HOUSE_AREA))
     aspect = rng.uniform(0.75, 1.33)
     width = max(MIN_ROOM_CELLS + 4, int(round(np.sqrt(area * aspect) / GRID)))

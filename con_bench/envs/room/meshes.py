@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from con_bench.envs.room.catalog import BOX, CYLINDER, MESH_OBJECTS, SPHERE, MeshObject
+from con_bench.errors import InvalidInput
 
 CYLINDER_SEGMENTS = 16
 
@@ -155,4 +156,4 @@ def primitive_triangles(shape: str, centre, size) -> np.ndarray:
         return cylinder_triangles(centre, size[0], size[1])
     if shape == SPHERE:
         return sphere_triangles(centre, size[0])
-    raise ValueError(f"unknown primitive shape {shape!r}")
+    raise InvalidInput(f"unknown primitive shape {shape!r}")

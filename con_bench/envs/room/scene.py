@@ -35,6 +35,7 @@ from con_bench.envs.room.layout import (
 )
 from con_bench.envs.room.meshes import box_triangles, object_mesh, pybullet_data_path
 from con_bench.envs.room.raster import RasterScene, build_raster_scene
+from con_bench.errors import InvalidInput
 
 TEXEL = 0.025  # floor texture resolution (m)
 CEILING_RGB = (236, 236, 232)
@@ -160,7 +161,7 @@ class HouseScene:
         elif shape == SPHERE:
             kw, kind = {"radius": size[0]}, pybullet.GEOM_SPHERE
         else:
-            raise ValueError(f"unknown primitive shape {shape!r}")
+            raise InvalidInput(f"unknown primitive shape {shape!r}")
         collision = pybullet.createCollisionShape(kind, physicsClientId=c, **kw)
         if kind == pybullet.GEOM_CYLINDER and self.visuals:
             kw = {"radius": size[0], "length": 2 * size[1]}
@@ -229,7 +230,7 @@ class HouseScene:
                     (0, 0, 0, 1),
                 )
         elif floor is not None:
-            raise ValueError(f"floor must be 'rooms', 'plane' or None, got {floor!r}")
+            raise InvalidInput(f"floor must be 'rooms', 'plane' or None, got {floor!r}")
         low, high = AGENT_BODY
         shape = pybullet.createCollisionShape(
             pybullet.GEOM_CYLINDER, radius=AGENT_RADIUS, height=high - low, physicsClientId=c
