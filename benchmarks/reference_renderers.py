@@ -24,7 +24,7 @@ import numpy as np
 from con_bench.envs.map_cache import StaticLayers
 from con_bench.envs.maze.layout import TEXTURE_SIZE
 from con_bench.envs.maze.raycaster import MazeRenderer, cast_rays
-from con_bench.envs.room.raster import Rasteriser, _background_reference
+from con_bench.envs.room.raster import NEAR, Rasteriser, _background_reference
 
 
 class ReferenceMazeRenderer(MazeRenderer):
@@ -59,10 +59,21 @@ class ReferenceMazeRenderer(MazeRenderer):
 
 class ReferenceRasteriser(Rasteriser):
     """ConRoom's first kernels: the background ray by ray, each triangle over its whole bounding box,
-    and ids counted one pixel at a time."""
+    and ids counted one pixel at a time. The whole frame loop is its own copy of the first version
+    (culling and near-plane clipping included), so the equivalence tests check the product's loop too."""
 
-    def draw_background(self, scene, eye, forward, right, up) -> None:
-        _background_reference(
+    def render(self, scene, x, y, yaw):
+        cam = self.camera
+        forward, right, up = cam.basis(yaw)
+        eye = np.array([x, y, cam.height_m])
+        _render_reference(
+            scene.triangles,
+            scene.colours,
+            scene.normals,
+            scene.one_sided,
+            scene.group_start,
+            scene.group_id,
+            scene.group_sphere,
             scene.floor_texture,
             scene.texel,
             scene.ceiling_height,
@@ -72,16 +83,14 @@ class ReferenceRasteriser(Rasteriser):
             forward,
             right,
             up,
-            self.camera.focal,
+            cam.focal,
+            (cam.width / 2) / cam.focal,
+            (cam.height / 2) / cam.focal,
             self.rgb,
             self.depth,
             self.ids,
         )
-
-    def draw_triangles(self, scene, triangles, sources, groups) -> None:
-        _draw_triangles_reference(
-            triangles, sources, groups, scene.colours, scene.group_id, self.camera.focal, self.rgb, self.depth, self.ids
-        )
+        return self.rgb, self.depth, self.ids
 
     def id_counts(self, ids: np.ndarray, n: int) -> np.ndarray:
         return id_counts_reference(ids, n)
@@ -136,9 +145,100 @@ def _draw_triangle_reference(p, colour, tri_id, focal, rgb, depth, ids):
 
 
 @numba.njit(cache=True)
-def _draw_triangles_reference(triangles, sources, groups, colours, group_id, focal, rgb, depth, ids):
-    for k in range(len(triangles)):
-        _draw_triangle_reference(triangles[k], colours[sources[k]], group_id[groups[k]], focal, rgb, depth, ids)
+def _render_reference(
+    triangles,
+    colours,
+    normals,
+    one_sided,
+    group_start,
+    group_id,
+    group_sphere,
+    floor_texture,
+    texel,
+    ceiling_height,
+    ceiling_rgb,
+    outside_rgb,
+    eye,
+    forward,
+    right,
+    up,
+    focal,
+    tan_x,
+    tan_y,
+    rgb,
+    depth,
+    ids,
+):
+    _background_reference(
+        floor_texture,
+        texel,
+        ceiling_height,
+        ceiling_rgb,
+        outside_rgb,
+        eye,
+        forward,
+        right,
+        up,
+        focal,
+        rgb,
+        depth,
+        ids,
+    )
+    slack_x = math.sqrt(1.0 + tan_x * tan_x)
+    slack_y = math.sqrt(1.0 + tan_y * tan_y)
+    cam = np.empty((3, 3))
+    poly = np.empty((4, 3))
+    tri = np.empty((3, 3))
+    for g in range(len(group_id)):
+        dx = group_sphere[g, 0] - eye[0]
+        dy = group_sphere[g, 1] - eye[1]
+        dz = group_sphere[g, 2] - eye[2]
+        radius = group_sphere[g, 3]
+        zc = dx * forward[0] + dy * forward[1] + dz * forward[2]
+        xc = dx * right[0] + dy * right[1] + dz * right[2]
+        yc = dx * up[0] + dy * up[1] + dz * up[2]
+        if zc + radius < NEAR or abs(xc) - radius * slack_x > zc * tan_x or abs(yc) - radius * slack_y > zc * tan_y:
+            continue
+        for t in range(group_start[g], group_start[g + 1]):
+            if one_sided[t]:
+                to_x = triangles[t, 0, 0] - eye[0]
+                to_y = triangles[t, 0, 1] - eye[1]
+                to_z = triangles[t, 0, 2] - eye[2]
+                if normals[t, 0] * to_x + normals[t, 1] * to_y + normals[t, 2] * to_z >= 0.0:
+                    continue
+            n_front = 0
+            for v in range(3):
+                ox = triangles[t, v, 0] - eye[0]
+                oy = triangles[t, v, 1] - eye[1]
+                oz = triangles[t, v, 2] - eye[2]
+                cam[v, 0] = ox * right[0] + oy * right[1] + oz * right[2]
+                cam[v, 1] = ox * up[0] + oy * up[1] + oz * up[2]
+                cam[v, 2] = ox * forward[0] + oy * forward[1] + oz * forward[2]
+                if cam[v, 2] >= NEAR:
+                    n_front += 1
+            if n_front == 0:
+                continue
+            if n_front == 3:
+                _draw_triangle_reference(cam, colours[t], group_id[g], focal, rgb, depth, ids)
+                continue
+            # Clip against the near plane (Sutherland-Hodgman): the polygon has 3 or 4 corners.
+            n = 0
+            for v in range(3):
+                a, b = cam[v], cam[(v + 1) % 3]
+                a_in, b_in = a[2] >= NEAR, b[2] >= NEAR
+                if a_in:
+                    poly[n] = a
+                    n += 1
+                if a_in != b_in:
+                    s = (NEAR - a[2]) / (b[2] - a[2])
+                    for c in range(3):
+                        poly[n, c] = a[c] + s * (b[c] - a[c])
+                    n += 1
+            for k in range(1, n - 1):
+                tri[0] = poly[0]
+                tri[1] = poly[k]
+                tri[2] = poly[k + 1]
+                _draw_triangle_reference(tri, colours[t], group_id[g], focal, rgb, depth, ids)
 
 
 @contextmanager

@@ -28,6 +28,8 @@ def test_a_sweep_trains_and_scores_each_run_on_val_and_resumes_as_a_no_op(spec, 
     assert main(["sweep", str(spec), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "slower" in printed and "paired over the same val scenes" in printed and "lr=0.0003" in printed
+    rows = [line.split()[0] for line in printed.split("```")[1].strip().splitlines()[2:]]
+    assert rows == ["base", "slower"]  # the val table names each row by its run
     table = json.loads((out / "sweep.json").read_text())
     assert [r["run"] for r in table["runs"]] == ["base", "slower"]
     for name in ("base", "slower"):

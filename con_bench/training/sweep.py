@@ -124,7 +124,7 @@ def sweep(spec_path: str | Path, out: str | Path, show_progress: bool = True) ->
         _train_stage(name, recipe, model_dir, show_progress)
         env_id = read_manifest(folders(recipe.data)[0], check_shards=False)["env_id"]
         results = _val_stage(model_dir / "agent.py", env_id, spec["val"], out / name / "val", show_progress)
-        runs.append(results)
+        runs.append({**results, "agent": {**results["agent"], "name": name}})  # the tables name rows by run
         names.append(name)
         rows.append({"run": name, "changes": changes, "val": results["summary"], **_training_figures(model_dir)})
     labels = [f"{out / n / 'val'}" for n in names]

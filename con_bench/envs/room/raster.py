@@ -101,10 +101,10 @@ def build_raster_scene(groups, floor_texture, texel, ceiling_height, ceiling_rgb
 class Rasteriser:
     """Renders RGB, depth and instance ids of one RasterScene from any camera pose.
 
-    A frame is three steps, each one method: the floor/ceiling background, the near-plane clipping
-    of the triangles in view into a list (in drawing order), and their rasterisation. The first
-    kernels, kept as the specification that these must equal bit for bit, override the first and
-    last in a subclass beside the equivalence tests and benchmarks (benchmarks/reference_renderers.py)."""
+    A frame is one compiled call: the floor/ceiling background, then each triangle of the groups in
+    view, in the scene's order, cut at the near plane and rasterised. The first version of the whole
+    frame, kept as the specification that this one must equal bit for bit, is a subclass beside the
+    equivalence tests and benchmarks (benchmarks/reference_renderers.py), sharing no kernel with it."""
 
     def __init__(self, camera: Camera):
         self.camera = camera
@@ -112,41 +112,22 @@ class Rasteriser:
         self.rgb = np.zeros((h, w, 3), dtype=np.uint8)
         self.depth = np.zeros((h, w), dtype=np.float32)
         self.ids = np.zeros((h, w), dtype=np.int32)
-        self._clipped = np.empty((0, 3, 3))  # camera-space triangles in view; a clipped one may make two
-        self._clipped_source = np.empty(0, dtype=np.int64)  # (its scene triangle, its group)
-        self._clipped_group = np.empty(0, dtype=np.int64)
 
     def render(self, scene: RasterScene, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fill and return (rgb, depth, ids); the arrays are reused by the next call."""
         cam = self.camera
         forward, right, up = cam.basis(yaw)
         eye = np.array([x, y, cam.height_m])
-        self.draw_background(scene, eye, forward, right, up)
-        if len(self._clipped) < 2 * len(scene.triangles):
-            self._clipped = np.empty((2 * len(scene.triangles), 3, 3))
-            self._clipped_source = np.empty(2 * len(scene.triangles), dtype=np.int64)
-            self._clipped_group = np.empty(2 * len(scene.triangles), dtype=np.int64)
-        n = _clip_triangles_in_view(
+        tan_x = (cam.width / 2) / cam.focal
+        tan_y = (cam.height / 2) / cam.focal
+        _render(
             scene.triangles,
+            scene.colours,
             scene.normals,
             scene.one_sided,
             scene.group_start,
+            scene.group_id,
             scene.group_sphere,
-            eye,
-            forward,
-            right,
-            up,
-            (cam.width / 2) / cam.focal,
-            (cam.height / 2) / cam.focal,
-            self._clipped,
-            self._clipped_source,
-            self._clipped_group,
-        )
-        self.draw_triangles(scene, self._clipped[:n], self._clipped_source[:n], self._clipped_group[:n])
-        return self.rgb, self.depth, self.ids
-
-    def draw_background(self, scene: RasterScene, eye, forward, right, up) -> None:
-        _background(
             scene.floor_texture,
             scene.texel,
             scene.ceiling_height,
@@ -156,16 +137,14 @@ class Rasteriser:
             forward,
             right,
             up,
-            self.camera.focal,
+            cam.focal,
+            tan_x,
+            tan_y,
             self.rgb,
             self.depth,
             self.ids,
         )
-
-    def draw_triangles(self, scene: RasterScene, triangles, sources, groups) -> None:
-        _draw_triangles(
-            triangles, sources, groups, scene.colours, scene.group_id, self.camera.focal, self.rgb, self.depth, self.ids
-        )
+        return self.rgb, self.depth, self.ids
 
     def id_counts(self, ids: np.ndarray, n: int) -> np.ndarray:
         """(n,) pixels of each id 0..n-1 in an id image."""
@@ -406,31 +385,52 @@ def _draw_triangle(p, colour, tri_id, focal, rgb, depth, ids):
 
 
 @numba.njit(cache=True)
-def _clip_triangles_in_view(
+def _render(
     triangles,
+    colours,
     normals,
     one_sided,
     group_start,
+    group_id,
     group_sphere,
+    floor_texture,
+    texel,
+    ceiling_height,
+    ceiling_rgb,
+    outside_rgb,
     eye,
     forward,
     right,
     up,
+    focal,
     tan_x,
     tan_y,
-    clipped,
-    sources,
-    groups,
+    rgb,
+    depth,
+    ids,
 ):
-    """Camera-space triangles of the groups whose bounding sphere is in view, back faces of one-sided
-    triangles dropped, each cut at the near plane (Sutherland-Hodgman: one or two triangles), in the
-    scene's order; returns how many were written to ``clipped`` (their triangle and group beside)."""
+    _background(
+        floor_texture,
+        texel,
+        ceiling_height,
+        ceiling_rgb,
+        outside_rgb,
+        eye,
+        forward,
+        right,
+        up,
+        focal,
+        rgb,
+        depth,
+        ids,
+    )
     slack_x = math.sqrt(1.0 + tan_x * tan_x)
     slack_y = math.sqrt(1.0 + tan_y * tan_y)
     cam = np.empty((3, 3))
     poly = np.empty((4, 3))
-    count = 0
-    for g in range(len(group_start) - 1):
+    tri = np.empty((3, 3))
+    frame = (eye, forward, right, up, rgb, depth, ids)
+    for g in range(len(group_id)):
         dx = group_sphere[g, 0] - eye[0]
         dy = group_sphere[g, 1] - eye[1]
         dz = group_sphere[g, 2] - eye[2]
@@ -440,52 +440,51 @@ def _clip_triangles_in_view(
         yc = dx * up[0] + dy * up[1] + dz * up[2]
         if zc + radius < NEAR or abs(xc) - radius * slack_x > zc * tan_x or abs(yc) - radius * slack_y > zc * tan_y:
             continue
-        for t in range(group_start[g], group_start[g + 1]):
-            if one_sided[t]:
-                to_x = triangles[t, 0, 0] - eye[0]
-                to_y = triangles[t, 0, 1] - eye[1]
-                to_z = triangles[t, 0, 2] - eye[2]
-                if normals[t, 0] * to_x + normals[t, 1] * to_y + normals[t, 2] * to_z >= 0.0:
-                    continue
-            n_front = 0
-            for v in range(3):
-                ox = triangles[t, v, 0] - eye[0]
-                oy = triangles[t, v, 1] - eye[1]
-                oz = triangles[t, v, 2] - eye[2]
-                cam[v, 0] = ox * right[0] + oy * right[1] + oz * right[2]
-                cam[v, 1] = ox * up[0] + oy * up[1] + oz * up[2]
-                cam[v, 2] = ox * forward[0] + oy * forward[1] + oz * forward[2]
-                if cam[v, 2] >= NEAR:
-                    n_front += 1
-            if n_front == 0:
-                continue
-            if n_front == 3:
-                clipped[count] = cam
-                sources[count], groups[count] = t, g
-                count += 1
-                continue
-            n = 0
-            for v in range(3):
-                a, b = cam[v], cam[(v + 1) % 3]
-                a_in, b_in = a[2] >= NEAR, b[2] >= NEAR
-                if a_in:
-                    poly[n] = a
-                    n += 1
-                if a_in != b_in:
-                    s = (NEAR - a[2]) / (b[2] - a[2])
-                    for c in range(3):
-                        poly[n, c] = a[c] + s * (b[c] - a[c])
-                    n += 1
-            for k in range(1, n - 1):
-                clipped[count, 0] = poly[0]
-                clipped[count, 1] = poly[k]
-                clipped[count, 2] = poly[k + 1]
-                sources[count], groups[count] = t, g
-                count += 1
-    return count
+        _draw_group(triangles, colours, normals, one_sided, group_start, group_id, g, frame, focal, cam, poly, tri)
 
 
 @numba.njit(cache=True)
-def _draw_triangles(triangles, sources, groups, colours, group_id, focal, rgb, depth, ids):
-    for k in range(len(triangles)):
-        _draw_triangle(triangles[k], colours[sources[k]], group_id[groups[k]], focal, rgb, depth, ids)
+def _draw_group(triangles, colours, normals, one_sided, group_start, group_id, g, frame, focal, cam, poly, tri):
+    """Group ``g``'s triangles, in the scene's order: back faces of one-sided ones dropped, each cut at
+    the near plane (Sutherland-Hodgman: one or two triangles) and rasterised."""
+    eye, forward, right, up, rgb, depth, ids = frame
+    for t in range(group_start[g], group_start[g + 1]):
+        if one_sided[t]:
+            to_x = triangles[t, 0, 0] - eye[0]
+            to_y = triangles[t, 0, 1] - eye[1]
+            to_z = triangles[t, 0, 2] - eye[2]
+            if normals[t, 0] * to_x + normals[t, 1] * to_y + normals[t, 2] * to_z >= 0.0:
+                continue
+        n_front = 0
+        for v in range(3):
+            ox = triangles[t, v, 0] - eye[0]
+            oy = triangles[t, v, 1] - eye[1]
+            oz = triangles[t, v, 2] - eye[2]
+            cam[v, 0] = ox * right[0] + oy * right[1] + oz * right[2]
+            cam[v, 1] = ox * up[0] + oy * up[1] + oz * up[2]
+            cam[v, 2] = ox * forward[0] + oy * forward[1] + oz * forward[2]
+            if cam[v, 2] >= NEAR:
+                n_front += 1
+        if n_front == 0:
+            continue
+        if n_front == 3:
+            _draw_triangle(cam, colours[t], group_id[g], focal, rgb, depth, ids)
+            continue
+        # Clip against the near plane (Sutherland-Hodgman): the polygon has 3 or 4 corners.
+        n = 0
+        for v in range(3):
+            a, b = cam[v], cam[(v + 1) % 3]
+            a_in, b_in = a[2] >= NEAR, b[2] >= NEAR
+            if a_in:
+                poly[n] = a
+                n += 1
+            if a_in != b_in:
+                s = (NEAR - a[2]) / (b[2] - a[2])
+                for c in range(3):
+                    poly[n, c] = a[c] + s * (b[c] - a[c])
+                n += 1
+        for k in range(1, n - 1):
+            tri[0] = poly[0]
+            tri[1] = poly[k]
+            tri[2] = poly[k + 1]
+            _draw_triangle(tri, colours[t], group_id[g], focal, rgb, depth, ids)
