@@ -62,35 +62,7 @@ class ReferenceRasteriser(Rasteriser):
     and ids counted one pixel at a time. The whole frame loop is its own copy of the first version
     (culling and near-plane clipping included), so the equivalence tests check the product's loop too."""
 
-    def render(self, scene, x, y, yaw):
-        cam = self.camera
-        forward, right, up = cam.basis(yaw)
-        eye = np.array([x, y, cam.height_m])
-        _render_reference(
-            scene.triangles,
-            scene.colours,
-            scene.normals,
-            scene.one_sided,
-            scene.group_start,
-            scene.group_id,
-            scene.group_sphere,
-            scene.floor_texture,
-            scene.texel,
-            scene.ceiling_height,
-            scene.ceiling_rgb,
-            scene.outside_rgb,
-            eye,
-            forward,
-            right,
-            up,
-            cam.focal,
-            (cam.width / 2) / cam.focal,
-            (cam.height / 2) / cam.focal,
-            self.rgb,
-            self.depth,
-            self.ids,
-        )
-        return self.rgb, self.depth, self.ids
+    frame_kernel = staticmethod(lambda *args: _render_reference(*args))
 
     def id_counts(self, ids: np.ndarray, n: int) -> np.ndarray:
         return id_counts_reference(ids, n)

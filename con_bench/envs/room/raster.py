@@ -106,6 +106,9 @@ class Rasteriser:
     frame, kept as the specification that this one must equal bit for bit, is a subclass beside the
     equivalence tests and benchmarks (benchmarks/reference_renderers.py), sharing no kernel with it."""
 
+    # The compiled frame (defined below, hence the lambda); the reference subclass names its own.
+    frame_kernel = staticmethod(lambda *args: _render(*args))
+
     def __init__(self, camera: Camera):
         self.camera = camera
         h, w = camera.height, camera.width
@@ -120,7 +123,7 @@ class Rasteriser:
         eye = np.array([x, y, cam.height_m])
         tan_x = (cam.width / 2) / cam.focal
         tan_y = (cam.height / 2) / cam.focal
-        _render(
+        self.frame_kernel(
             scene.triangles,
             scene.colours,
             scene.normals,
