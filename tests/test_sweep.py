@@ -1,6 +1,7 @@
 """con-bench sweep: recipes trained and scored on val, resumable, refused when changed under the same name."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -63,3 +64,22 @@ def test_a_bad_sweep_file_is_refused_naming_what_is_wrong(tmp_path, text, messag
     path.write_text(json.dumps(text))
     with pytest.raises(SweepError, match=message):
         read_sweep(path)
+
+
+SHIPPED_SWEEPS = sorted((Path(__file__).resolve().parent.parent / "benchmarks" / "sweeps").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", SHIPPED_SWEEPS, ids=lambda path: path.name)
+def test_the_sweep_files_behind_the_results_tables_are_valid_sweeps(path):
+    checked = read_sweep(path)
+    assert checked["recipes"]
+    # The val figures in docs/results.md come from the val split's official stream length.
+    assert set(checked["val"]) <= {"n_envs", "workers"}
+
+
+def test_every_shipped_sweep_file_is_named_in_the_docs():
+    assert SHIPPED_SWEEPS, "benchmarks/sweeps/ holds the sweep files behind docs/results.md"
+    docs = SHIPPED_SWEEPS[0].parents[2] / "docs"
+    text = (docs / "models.md").read_text() + (docs / "results.md").read_text()
+    for path in SHIPPED_SWEEPS:
+        assert path.name in text, f"{path.name} is not named in docs/models.md or docs/results.md"
