@@ -17,6 +17,8 @@ SHIPPED = {
     "statelinformer.py": ("statelinformer", "stateful", "ConMaze-v0", 3_000_000),
     "statelinformer_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 3_000_000),
     "spoc.py": ("spoc", "stateless", "ConMaze-v0", 3_000_000),
+    "statelinformer_perception.py": ("statelinformer", "stateful", "ConMaze-v0", 6_000_000),
+    "statelinformer_perception_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 6_000_000),
     "conroom_statelinformer.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
     "conroom_spoc.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
@@ -88,11 +90,14 @@ def trained_and_random(agent: str, protocol: Protocol, tmp_path: Path) -> tuple[
     return summaries[0], summaries[1]
 
 
-def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(tmp_path):
+@pytest.mark.parametrize("agent", ["statelinformer.py", "statelinformer_perception.py"])
+def test_stateful_agent_beats_random_on_a_short_fixed_evaluation(agent, tmp_path):
     protocol = Protocol("ConMaze-v0", "test", n_envs=2, steps=1000, task_max_steps=500)
-    trained, random = trained_and_random("statelinformer.py", protocol, tmp_path)
-    # Measured: SR 1.000 vs 0.667, steps 153.1 vs 315.0, SPL 0.280 vs 0.041. The stated margins: SR at
-    # least 0.25 above random's, steps to goal under 0.75x random's, SPL at least 3x random's.
+    trained, random = trained_and_random(agent, protocol, tmp_path)
+    # Measured: statelinformer.py SR 1.000, steps 153.1, SPL 0.280 (random then: 0.667, 315.0, 0.041);
+    # statelinformer_perception.py SR 1.000, steps 79.6, SPL 0.463 (random now: 0.500, 309.2, 0.059).
+    # The stated margins: SR at least 0.25 above random's, steps to goal under 0.75x random's, SPL at
+    # least 3x random's.
     assert trained["success_rate"]["value"] >= random["success_rate"]["value"] + 0.25, (trained, random)
     assert trained["steps_to_goal"]["value"] < 0.75 * random["steps_to_goal"]["value"], (trained, random)
     assert trained["spl"]["value"] >= 3 * random["spl"]["value"], (trained, random)
