@@ -198,7 +198,12 @@ def test_a_pretrained_trunk_is_loaded_frozen_and_a_mismatched_one_is_refused(dat
 
     # Shipped as a reference agent: checkpoint, curve, card and agent file, every figure from the run
     agents = tmp_path / "agents"
-    card = write_card(out, "maze_perception", agents, notes="a test run")
+    long_title = "A reference agent whose title runs far past one line: " + "a frozen perception encoder, " * 8
+    card = write_card(out, "maze_perception", agents, title=long_title, notes="a test run")
+    agent_text = (agents / "maze_perception.py").read_text()
+    lines = [line for line in agent_text.splitlines() if str(agents) not in line]  # not tmp_path's length
+    assert max(len(line) for line in lines) <= 100  # the linter's limit is 120
+    assert " ".join(agent_text.split('"""')[1].split()).startswith(" ".join(long_title.split()))
     assert (agents / "checkpoints" / "maze_perception.pt").read_bytes() == (out / "model.pt").read_bytes()
     assert (agents / "checkpoints" / "maze_perception.metrics.csv").read_bytes() == (out / "metrics.csv").read_bytes()
     assert card["image_encoder"]["val"] == read_encoder_file(encoder_file)["val"]
@@ -207,9 +212,9 @@ def test_a_pretrained_trunk_is_loaded_frozen_and_a_mismatched_one_is_refused(dat
     # the card's command trains the same config again
     args = build_parser().parse_args(card["commands"][0].split()[1:])
     assert dataclasses.asdict(_recipe(args)) == dataclasses.asdict(config)
-    assert write_card(out, "maze_perception", agents, notes="a test run") == card  # the same bytes: kept
+    assert write_card(out, "maze_perception", agents, title=long_title, notes="a test run") == card  # kept
     with pytest.raises(CardError, match="other contents"):
-        write_card(out, "maze_perception", agents, notes="changed")
+        write_card(out, "maze_perception", agents, title=long_title, notes="changed")
     results = evaluate(
         EvalSettings(agents / "maze_perception.py", Protocol("ConMaze-v0", n_envs=1, steps=60), tmp_path / "eval"),
         show_progress=False,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import json
+import textwrap
 from dataclasses import fields
 from pathlib import Path
 
@@ -31,10 +32,7 @@ from con_bench.training.imitation import TrainConfig
 CARD_FORMAT = "con-bench-model-card"
 MAX_CHECKPOINT_BYTES = 25 * 2**20  # a reference checkpoint ships in the repository
 
-AGENT_FILE = '''"""{title}
-
-Checkpoint: checkpoints/{name}.pt; how it was made (data hash, training config, command, wall time, curve):
-checkpoints/{name}.json and checkpoints/{name}.metrics.csv, written by con-bench card. Evaluate with
+AGENT_FILE = '''"""{docstring}
 
     con-bench evaluate {agents_dir}/{name}.py --env {env_id}
 """
@@ -49,8 +47,24 @@ CHECKPOINT_SHA256 = "{sha256}"
 
 
 def make_agent(spec):
-    return make_agent_from_checkpoint(CHECKPOINT, spec, name="{agent_name}", sha256=CHECKPOINT_SHA256)
+    return make_agent_from_checkpoint(
+        CHECKPOINT,
+        spec,
+        name="{agent_name}",
+        sha256=CHECKPOINT_SHA256,
+    )
 '''
+AGENT_FILE_WIDTH = 100  # the project's linter allows 120 columns; an agent file stays well inside them
+
+
+def _agent_docstring(title: str, name: str) -> str:
+    """The agent file's docstring: the title, then where its card is, each paragraph wrapped."""
+    card = (
+        f"Checkpoint: checkpoints/{name}.pt; how it was made (data hash, training config, command, wall "
+        f"time, curve): checkpoints/{name}.json and checkpoints/{name}.metrics.csv, written by con-bench "
+        "card. Evaluate with"
+    )
+    return "\n\n".join(textwrap.fill(text, AGENT_FILE_WIDTH) for text in (title, card))
 
 
 class CardError(InvalidInput):
@@ -165,7 +179,7 @@ def write_card(run: str | Path, name: str, agents_dir: str | Path = "agents", ti
     checkpoints.mkdir(parents=True, exist_ok=True)
     title = title or f"{payload['kind']} ({train_config.get('memory_mode')}) reference agent for {card['env_id']}."
     agent = AGENT_FILE.format(
-        title=title,
+        docstring=_agent_docstring(title, name),
         name=name,
         agents_dir=agents_dir.as_posix(),
         env_id=card["env_id"],
