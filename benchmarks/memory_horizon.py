@@ -135,6 +135,7 @@ def plot(rows: list[dict], every: list[int], path: Path) -> None:
                     )
         ax.set_xscale("log")
         ax.set_xticks(every, [str(n) for n in every])
+        ax.set_xticks([], minor=True)  # a log axis labels its minor ticks too, over the wipe periods' labels
         ax.set_xlabel("memory wiped every N steps")
         ax.set_title(title)
     axes[0].legend(fontsize=7)
