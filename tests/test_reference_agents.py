@@ -22,6 +22,8 @@ SHIPPED = {
     "conroom_statelinformer.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
     "conroom_spoc.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
+    "conroom_statelinformer_perception.py": ("statelinformer", "stateful", "ConRoom-v0", 800_000),
+    "conroom_statelinformer_perception_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 800_000),
 }
 
 
@@ -116,6 +118,8 @@ def conroom_random_summary(tmp_path_factory) -> dict:
 CONROOM_TRAINED = {
     "conroom_statelinformer.py": "SR 0.25 (1 of 4 tasks), steps 917.2, SPL 0.010",
     "conroom_statelinformer_stateless.py": "SR 0.25 (1 of 4 tasks), steps 854.2, SPL 0.028",
+    "conroom_statelinformer_perception.py": "SR 0.71 (5 of 7 tasks), steps 556.3, SPL 0.149",
+    "conroom_statelinformer_perception_stateless.py": "SR 0.50 (2 of 4 tasks), steps 833.0, SPL 0.027",
 }
 # conroom_spoc.py is not in it: on this evaluation it reaches none of its 4 goals (SR 0.00, steps
 # 1000.0, like random), and its sliding-window step makes the run cost minutes. Its evidence against
@@ -124,7 +128,8 @@ CONROOM_TRAINED = {
 
 @pytest.mark.parametrize("filename", sorted(CONROOM_TRAINED))
 def test_conroom_trained_agent_beats_random_on_a_short_fixed_evaluation(filename, conroom_random_summary, tmp_path):
-    """Weak agents (official SR about 0.1), so the bar is low: each reaches a goal where random reaches none."""
+    """The bar is low, set for the from-scratch-CNN agents (official SR about 0.1): each reaches a goal
+    where random reaches none."""
     trained = evaluate(EvalSettings(AGENTS / filename, SHORT_CONROOM, tmp_path), show_progress=False)["summary"]
     random = conroom_random_summary
     assert trained["success_rate"]["value"] > random["success_rate"]["value"], (trained, random)

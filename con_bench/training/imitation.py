@@ -1036,5 +1036,7 @@ def plot_training_curves(runs: dict[str, Path], png: Path, smooth_rows: int = 10
     for ax in (loss, accuracy):
         ax.grid(alpha=0.3)
         ax.legend()
+        # Frame counts printed in full (800000) run into each other under the default ticks.
+        ax.xaxis.set_major_formatter(lambda frames, _: f"{frames / 1e6:g}M")
     fig.tight_layout()
     save_figure(fig, png)
