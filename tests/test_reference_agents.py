@@ -24,6 +24,7 @@ SHIPPED = {
     "conroom_spoc.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_perception.py": ("statelinformer", "stateful", "ConRoom-v0", 800_000),
     "conroom_statelinformer_perception_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 800_000),
+    "conroom_spoc_perception.py": ("spoc", "stateless", "ConRoom-v0", 800_000),
 }
 
 
@@ -120,6 +121,7 @@ CONROOM_TRAINED = {
     "conroom_statelinformer_stateless.py": "SR 0.25 (1 of 4 tasks), steps 854.2, SPL 0.028",
     "conroom_statelinformer_perception.py": "SR 0.71 (5 of 7 tasks), steps 556.3, SPL 0.149",
     "conroom_statelinformer_perception_stateless.py": "SR 0.50 (2 of 4 tasks), steps 833.0, SPL 0.027",
+    "conroom_spoc_perception.py": "SR 0.50 (3 of 6 tasks), steps 606.3, SPL 0.141",
 }
 # conroom_spoc.py is not in it: on this evaluation it reaches none of its 4 goals (SR 0.00, steps
 # 1000.0, like random), and its sliding-window step makes the run cost minutes. Its evidence against
