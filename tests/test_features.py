@@ -162,3 +162,37 @@ def test_a_model_trained_on_features_keeps_the_backbone_frozen_and_out_of_its_ch
     backbone = model.encoder.image._backbone.network
     assert not backbone.training and not any(p.requires_grad for p in backbone.parameters())
     assert not any(p is q for p in model.parameters() for q in backbone.parameters())
+
+
+def test_the_card_of_a_features_run_names_its_cache_and_backbone(dataset, features, tmp_path):
+    from con_bench.files import file_sha256
+    from con_bench.training.cards import CardError, write_card
+
+    out = tmp_path / "run"
+    config = TrainConfig(
+        data=str(dataset), out=str(out), features=str(features), batch_size=2, segment_len=40, epochs=1
+    )
+    train(config, show_progress=False)
+    card = write_card(out, "maze_lite0", tmp_path / "agents")
+    described = read_features_manifest(features, dataset)
+    assert card["image_encoder"] is None
+    assert card["feature_cache"] == {
+        "manifest_sha256": file_sha256(features / "manifest.json"),
+        "dataset_manifest_sha256": described["dataset_manifest_sha256"],
+        "encoder": described["encoder"],
+    }
+    assert card["feature_cache"]["encoder"]["backbone"] == "efficientnet-lite0"
+    assert "--features" in card["commands"][0]
+
+    moved = tmp_path / "moved"
+    shutil.copytree(out, moved)
+    payload = torch.load(moved / "model.pt", weights_only=True)
+    payload["train_config"]["features"] = str(tmp_path / "gone")
+    torch.save(payload, moved / "model.pt")
+    with pytest.raises(CardError, match="has no manifest.json"):
+        write_card(moved, "maze_lite0_moved", tmp_path / "agents")
+    payload["train_config"]["features"] = str(features)
+    payload["data_manifest_sha256"] = "0" * 64
+    torch.save(payload, moved / "model.pt")
+    with pytest.raises(CardError, match="another dataset"):
+        write_card(moved, "maze_lite0_moved", tmp_path / "agents")

@@ -7,8 +7,8 @@ writes, under ``--agents-dir`` (default ``agents``):
 - ``checkpoints/NAME.metrics.csv``: the run's ``metrics.csv``, so its learning curve can be redrawn;
 - ``checkpoints/NAME.json``: the card, every figure read from the run (model, config, data hash,
   frames, optimizer steps, wall time, the last 100 steps' loss and label accuracy, the pretrained image
-  encoder it froze and that encoder's val figures, the DAgger rounds it came from), with the command
-  that trains it again;
+  encoder it froze and that encoder's val figures, or the feature cache it trained on and the backbone
+  that cache names, the DAgger rounds it came from), with the command that trains it again;
 - ``NAME.py``: the agent file, pinning the checkpoint's SHA-256.
 
 Files already there are kept when they are the same bytes and refused otherwise: an agent file's
@@ -114,6 +114,32 @@ def _image_encoder(config: dict) -> dict | None:
     }
 
 
+def _feature_cache(config: dict, data_manifest_sha256: str | None) -> dict | None:
+    """What a run trained on when it read cached features: the cache's manifest hash and the backbone
+    (with its weights' SHA-256) that made them, which the acting agent runs on every frame."""
+    directory = config.get("features")
+    if not directory:
+        return None
+    manifest_path = Path(directory) / "manifest.json"
+    if not manifest_path.is_file():
+        raise CardError(
+            f"the run trained on the feature cache {directory}, which has no manifest.json here: card the run "
+            "where its cache is (the card records the cache's encoder and hash)"
+        )
+    manifest = read_json(manifest_path, "feature cache manifest")
+    if manifest.get("dataset_manifest_sha256") != data_manifest_sha256:
+        raise CardError(
+            f"the feature cache {directory} was made from another dataset than the run's model.pt names "
+            f"(dataset manifest SHA-256 {str(manifest.get('dataset_manifest_sha256'))[:12]}..., the run's "
+            f"{str(data_manifest_sha256)[:12]}...): it was re-encoded after training"
+        )
+    return {
+        "manifest_sha256": file_sha256(manifest_path),
+        "dataset_manifest_sha256": manifest["dataset_manifest_sha256"],
+        "encoder": manifest["encoder"],
+    }
+
+
 def _dagger_rounds(run: Path) -> list | None:
     record = run.parent.parent / "dagger.json"  # a dagger round's model folder is OUT/round_r/model
     if run.name != "model" or not record.is_file():
@@ -170,6 +196,7 @@ def write_card(run: str | Path, name: str, agents_dir: str | Path = "agents", ti
         "training_wall_seconds": figures["wall_seconds"],
         "last_100_steps": {"loss": figures["loss"], "label_accuracy": figures["label_accuracy"]},
         "image_encoder": _image_encoder(train_config),
+        "feature_cache": _feature_cache(train_config, payload.get("data_manifest_sha256")),
         "dagger_rounds": _dagger_rounds(run),
         "commands": [train_command(train_config), f"con-bench card {run} --name {name}"],
         "notes": notes,
