@@ -277,7 +277,7 @@ def test_each_leaderboard_mode_is_a_subcommand_and_the_old_flags_still_work_with
     assert capsys.readouterr().out == shown
     assert main(["leaderboard", "check", "--leaderboard", str(copy_dir)]) == 0
     checked = capsys.readouterr()
-    assert "checked 25 entries" in checked.out and checked.err == ""
+    assert "checked 26 entries" in checked.out and checked.err == ""
     assert main(["leaderboard", "--check", "--leaderboard", str(copy_dir)]) == 0
     old = capsys.readouterr()
     assert old.out == checked.out and "--check is now 'con-bench leaderboard check'" in old.err
@@ -285,7 +285,7 @@ def test_each_leaderboard_mode_is_a_subcommand_and_the_old_flags_still_work_with
     assert "already in schema version" in capsys.readouterr().out
     assert main(["leaderboard", "--migrate", "--check", "--leaderboard", str(copy_dir)]) == 0
     both = capsys.readouterr()
-    assert "already in schema version" in both.out and "checked 25 entries" in both.out
+    assert "already in schema version" in both.out and "checked 26 entries" in both.out
     assert "--migrate is now" in both.err and "--check is now" in both.err
     for mode in (["attach", "record.json"], ["rotate-key"]):
         assert main(["leaderboard", *mode, "--leaderboard", str(copy_dir)]) == 2
