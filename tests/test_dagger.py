@@ -2,6 +2,8 @@
 trained on together; a killed run resumes where it stopped, redoing nothing finished."""
 
 import json
+import shutil
+from dataclasses import replace
 
 import pytest
 import torch
@@ -78,3 +80,25 @@ def test_bad_dagger_settings_are_refused(base, tmp_path):
         DaggerSettings(tmp_path, recipe(base), rounds=-1)
     with pytest.raises(ValueError, match="the one base dataset"):
         DaggerSettings(tmp_path, TrainConfig(data=[str(base), str(base)]))
+
+
+def test_a_finished_train_run_serves_as_round_0_without_training_again(base, tmp_path):
+    # con-bench train records its one dataset as a folder, DAgger as a one-folder list; the run moves
+    trained = tmp_path / "trained"
+    summary = train(replace(recipe(base), out=str(trained)), show_progress=False)
+    settings = DaggerSettings(tmp_path / "dagger", recipe(base), rounds=0)
+    round_0 = settings.out_dir / "round_0" / "model"
+    round_0.parent.mkdir(parents=True)
+    shutil.copytree(trained, round_0)
+    weights = torch.load(round_0 / "model.pt", weights_only=True)["state_dict"]
+    curve = (round_0 / "metrics.csv").read_text()
+    log = dagger(settings, show_progress=False)
+    assert log["rounds"] == [{"round": 0, "model": str(round_0), "frames": summary["frames"]}]
+    again = torch.load(round_0 / "model.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(weights[k], again[k]) for k in weights)
+    assert (round_0 / "metrics.csv").read_text() == curve  # no step trained or logged again
+
+    other = DaggerSettings(tmp_path / "other", replace(recipe(base), lr=3e-3), rounds=0)
+    shutil.copytree(trained, other.out_dir / "round_0" / "model")
+    with pytest.raises(ValueError, match="another lr"):
+        dagger(other, show_progress=False)

@@ -699,16 +699,24 @@ _LATEST_KEYS = (
 )
 
 
+def _comparable(config: dict) -> dict:
+    """A config as a resume compares it: one dataset given as a folder or as a one-folder list is the
+    same data (``con-bench train`` records the one, ``con-bench dagger`` the other)."""
+    return {**config, **{key: [str(f) for f in folders(config[key])] for key in ("data", "features")}}
+
+
 def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
     """Refuse a ``latest.pt`` of another run: config, dataset, architecture or number of processes."""
-    config, world = asdict(run.config), run.world
+    config, world = _comparable(asdict(run.config)), run.world
     # A field added since the run began holds its default there, as the run trained with it.
-    saved_config = {**asdict(TrainConfig()), **saved["config"]}
+    saved_config = _comparable({**asdict(TrainConfig()), **saved["config"]})
     claim_output_folder(
         latest,
         {**saved_config, "data_manifest_sha256": saved["data_manifest_sha256"]},
         {**config, "data_manifest_sha256": run.data_hash},
         "a run",
+        # A run folder may move (a finished run copied in as a DAgger round 0): where it lives is no setting.
+        may_change=("out",),
         advice="start a new --out",
     )
     if saved.get("model_config", run.core.config.to_dict()) != run.core.config.to_dict():
