@@ -4,6 +4,7 @@ trained on together; a killed run resumes where it stopped, redoing nothing fini
 import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
@@ -102,3 +103,50 @@ def test_a_finished_train_run_serves_as_round_0_without_training_again(base, tmp
     shutil.copytree(trained, other.out_dir / "round_0" / "model")
     with pytest.raises(ValueError, match="another lr"):
         dagger(other, show_progress=False)
+
+
+SHIPPED_MAZE_AGENT = Path(__file__).resolve().parents[1] / "agents" / "statelinformer_perception.py"
+
+
+def _shards(folder) -> dict[int, str]:
+    return {t["seed"]: t["sha256"] for t in read_manifest(folder)["trajectories"]}
+
+
+def test_a_batched_agent_drives_a_group_in_lockstep_as_it_drives_each_trajectory_alone(tmp_path):
+    def rollouts(out, batch, workers=1):
+        settings = GenerateSettings(
+            "ConMaze-v0",
+            tmp_path / out,
+            n_envs=3,
+            traj_len=40,
+            seed_offset=500,
+            behaviour_agent=SHIPPED_MAZE_AGENT,
+            behaviour_batch_size=batch,
+            workers=workers,
+        )
+        generate(settings, show_progress=False)
+        return settings.out_dir
+
+    alone, grouped = rollouts("alone", 1), rollouts("grouped", 2)  # groups [s0, s1], [s2]
+    assert _shards(grouped) == _shards(alone)  # each stream its own scene, model state and seed
+    assert read_manifest(grouped)["behaviour_batch_size"] == 2
+    assert "behaviour_batch_size" not in read_manifest(alone)  # as made before the batch existed
+    # a group with a shard lost runs again whole and writes the missing one as it was
+    lost = read_manifest(grouped)["trajectories"][1]
+    (grouped / lost["file"]).unlink()
+    (grouped / lost["file"].replace(".npz", ".json")).unlink()
+    kept = (grouped / read_manifest(grouped, check_shards=False)["trajectories"][0]["file"]).stat().st_mtime_ns
+    rollouts("grouped", 2)
+    assert _shards(grouped) == _shards(alone)
+    assert (grouped / read_manifest(grouped)["trajectories"][0]["file"]).stat().st_mtime_ns == kept
+    with pytest.raises(ValueError, match="behaviour_batch_size"):  # a dataset keeps its batch size
+        rollouts("grouped", 3)
+    assert _shards(rollouts("two-workers", 2, workers=2)) == _shards(alone)
+
+
+def test_bad_behaviour_batch_sizes_are_refused(tmp_path):
+    for bad in (0, -1, 2.0, True):
+        with pytest.raises(ValueError, match="behaviour_batch_size must be an integer >= 1"):
+            GenerateSettings("ConMaze-v0", tmp_path, n_envs=1, behaviour_batch_size=bad)
+    with pytest.raises(ValueError, match="behaviour_batch_size >= 1"):
+        DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path)), behaviour_batch_size=0)

@@ -51,6 +51,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "the label policy labels the states it visits",
     )
     gen.add_argument(
+        "--behaviour-batch-size",
+        type=count,
+        default=default(GenerateSettings, "behaviour_batch_size"),
+        help="trajectories a batched behaviour agent drives at once, in lockstep (default %(default)s)",
+    )
+    gen.add_argument(
         "--perception-labels",
         action="store_true",
         help="also record each frame's dense perception targets (goals in view, their steps and first action, "
@@ -95,6 +101,7 @@ def _generate(args: argparse.Namespace) -> int:
         ray_address=args.ray_address,
         compress_level=args.compress_level,
         behaviour_agent=Path(args.behaviour_agent) if args.behaviour_agent else None,
+        behaviour_batch_size=args.behaviour_batch_size,
         perception_labels=args.perception_labels,
         episodic_labels=args.episodic_labels,
     )

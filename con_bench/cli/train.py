@@ -39,6 +39,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     dg.add_argument("--n-envs", type=count, default=100, help="trajectories each round records (default 100)")
     dg.add_argument("--traj-len", type=count, default=2000, help="their length (default 2000)")
     dg.add_argument("--workers", type=count, default=1, help="generate's processes (default 1)")
+    dg.add_argument(
+        "--behaviour-batch-size",
+        type=count,
+        default=16,
+        help="trajectories a batched model drives at once in a round's rollouts (default 16)",
+    )
     dg.set_defaults(run=_dagger)
 
     pe = commands.add_parser(
@@ -251,7 +257,13 @@ def _dagger(args: argparse.Namespace) -> int:
         recipe = _recipe(args)
         out = Path(recipe.out)
         settings = DaggerSettings(
-            out, dataclasses.replace(recipe, out=""), args.rounds, args.n_envs, args.traj_len, args.workers
+            out,
+            dataclasses.replace(recipe, out=""),
+            args.rounds,
+            args.n_envs,
+            args.traj_len,
+            args.workers,
+            args.behaviour_batch_size,
         )
         with stop_on_signals():
             log = dagger(settings)

@@ -48,12 +48,14 @@ class DaggerSettings:
     n_envs: int = 100  # trajectories each round records
     traj_len: int = 2000
     workers: int = 1  # generate's processes
+    behaviour_batch_size: int = 16  # trajectories a batched model drives at once (GenerateSettings)
 
     def __post_init__(self):
-        if self.rounds < 0 or self.n_envs < 1 or self.traj_len < 1 or self.workers < 1:
+        numbers = (self.n_envs, self.traj_len, self.workers, self.behaviour_batch_size)
+        if self.rounds < 0 or min(numbers) < 1:
             raise InvalidInput(
-                f"rounds must be >= 0 and n_envs, traj_len and workers >= 1 "
-                f"(got {self.rounds}, {self.n_envs}, {self.traj_len}, {self.workers})"
+                f"rounds must be >= 0 and n_envs, traj_len, workers and behaviour_batch_size >= 1 "
+                f"(got {self.rounds}, {', '.join(map(str, numbers))})"
             )
         if not isinstance(self.recipe.data, str) or not self.recipe.data:
             raise InvalidInput("the recipe's data must be the one base dataset (DAgger adds the rounds' data to it)")
@@ -96,6 +98,7 @@ def _generate_round(settings: DaggerSettings, base: dict, r: int, agent: Path, s
                 image_size=tuple(kwargs["image_size"]) if "image_size" in kwargs else None,
                 task_max_steps=kwargs.get("task_max_steps"),
                 behaviour_agent=agent,
+                behaviour_batch_size=settings.behaviour_batch_size,
             ),
             show_progress=show,
         )

@@ -36,7 +36,8 @@ field existed), whether all requested trajectories are there (``complete``), and
 seed, length, the behaviour knobs drawn for it and its SHA-256; each shard's record is also written
 beside it (``traj_<index>.json``) as soon as the shard is done. Generation is resumable (shards whose
 record matches are kept) and parallel over trajectories; within a trajectory, frames are compressed
-on a writer thread while the rest of it records.
+on a writer thread while the rest of it records. A batched DAgger behaviour agent drives a group of
+trajectories at once (``behaviour_batch_size``, in the manifest), one act_batch call per step.
 
 Readers check what they read: ``read_manifest`` the manifest's fields and that every shard is there
 and ends as a zip file does (O(1) per shard: a copy cut short lacks its zip directory), and
@@ -46,6 +47,7 @@ decompression that follows). A damaged shard is an error naming it and the comma
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import queue
@@ -121,6 +123,10 @@ class GenerateSettings(ParallelFields):
     # expert, acting on the public observation and info as in evaluation; the label policy still
     # labels every state it visits. None: the expert behaviour policy of the paper's data protocol.
     behaviour_agent: Path | None = None
+    # A batched behaviour agent (one with act_batch) drives this many trajectories at once, in lockstep,
+    # as the evaluator batches streams: groups cut from the seed list in order, so a trajectory's group
+    # never depends on --workers or on resuming (its batch can change the model's float rounding).
+    behaviour_batch_size: int = 16
     # Also record the dense perception targets of every frame (con_bench.envs.perception), for
     # pretraining an image encoder on the simulator's own labels. Off by default, so a default dataset's
     # shards (and the manifest hash the shipped checkpoints cite) stay what they were.
@@ -138,6 +144,9 @@ class GenerateSettings(ParallelFields):
             raise InvalidInput("episodic labels compare with the explorer's labels: use label policy 'explorer'")
         if self.traj_len < 1:
             raise InvalidInput(f"traj_len must be >= 1, got {self.traj_len}")
+        size = self.behaviour_batch_size
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise InvalidInput(f"behaviour_batch_size must be an integer >= 1, got {size!r}")
         if self.compress_level is not None:
             check_compress_level(self.compress_level)
         split_seeds("train", self.n_envs, self.seed_offset)  # too many for the split: named now
@@ -167,15 +176,36 @@ def _env_kwargs(settings: GenerateSettings) -> dict:
     return kwargs
 
 
-def generate_trajectory(settings: GenerateSettings, index: int, seed: int) -> tuple[bytes, dict]:
+def generate_trajectory(
+    settings: GenerateSettings, index: int, seed: int, behaviour: AgentBehaviour | None = None
+) -> tuple[bytes, dict]:
     """One trajectory as compressed .npz bytes, and its manifest record."""
     writer = ShardWriter(compress_level(settings))
     try:
-        arrays, behaviour = record_trajectory(settings, seed, writer)
+        arrays, behaviour = record_trajectory(settings, seed, writer, behaviour)
         data = writer.finish(arrays)
     finally:
         writer.stop()
     return data, shard_record(index, seed, settings.traj_len, arrays, behaviour, data)
+
+
+def generate_group(settings: GenerateSettings, group: list[tuple[int, int]]) -> list[tuple[bytes, dict]]:
+    """The trajectories of ``group`` ((index, seed) pairs) driven by the behaviour agent: in lockstep
+    through one act_batch call per step when it is batched, one after another when it is not."""
+    behaviour = AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps)
+    if not behaviour.batched or len(group) == 1:
+        return [generate_trajectory(settings, index, seed, behaviour) for index, seed in group]
+    writers = [ShardWriter(compress_level(settings)) for _ in group]
+    try:
+        every_arrays = record_group(settings, [seed for _, seed in group], writers, behaviour)
+        shards = []
+        for (index, seed), writer, arrays in zip(group, writers, every_arrays):
+            data = writer.finish(arrays)
+            shards.append((data, shard_record(index, seed, settings.traj_len, arrays, behaviour, data)))
+        return shards
+    finally:
+        for writer in writers:
+            writer.stop()
 
 
 def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, data: bytes) -> dict:
@@ -201,79 +231,130 @@ def shard_record(index: int, seed: int, length: int, arrays: dict, behaviour, da
     }
 
 
+class _Recording:
+    """One trajectory's arrays as its steps come: the frame, goal and task of each step, the label
+    policy's action at the same state (the label sees the same history as the behaviour), and the
+    episodic explorer's action and the perception targets when asked. With a ``writer`` the frames go
+    to it as they come, and the arrays hold no ``images``."""
+
+    def __init__(self, settings: GenerateSettings, seed: int, env: gym.Env, writer: ShardWriter | None):
+        self.label = ExploringExpert(keep_ratio=1.0) if settings.label_policy == "explorer" else OracleExpert()
+        self.label.reset(seed=seed)
+        t_len = settings.traj_len
+        h, w = env.observation_space["image"].shape[:2]
+        arrays = {
+            "goals": np.empty(t_len, dtype=np.int16),
+            "behaviour_actions": np.empty(t_len, dtype=np.int8),
+            "label_actions": np.empty(t_len, dtype=np.int8),
+            "task_index": np.empty(t_len, dtype=np.int32),
+            "task_success": np.empty(t_len, dtype=bool),
+            "task_timeout": np.empty(t_len, dtype=bool),
+        }
+        self.episodic = None
+        if settings.episodic_labels:
+            self.episodic = ExploringExpert(keep_ratio=1.0)
+            self.episodic.reset(seed=seed)
+            arrays["episodic_label_actions"] = np.empty(t_len, dtype=np.int8)
+        self.labeller = None
+        if settings.perception_labels:
+            num_goals = env.observation_space["goal"].n
+            self.labeller = PerceptionLabeller(num_goals, env.unwrapped.action_names.index("move_forward"))
+            arrays["goal_visible"] = np.empty((t_len, num_goals), dtype=bool)
+            arrays["goal_steps"] = np.empty((t_len, num_goals), dtype=np.int16)
+            arrays["goal_action"] = np.empty((t_len, num_goals), dtype=np.int8)
+            arrays["forward_blocked"] = np.empty(t_len, dtype=bool)
+        if writer is None:
+            arrays = {"images": np.empty((t_len, h, w, 3), dtype=np.uint8), **arrays}
+            self.put_image = arrays["images"].__setitem__
+        else:
+            self.put_image = writer.start((t_len, h, w, 3))
+        self.arrays = arrays
+
+    def observe(self, t: int, observation: dict, info: dict) -> None:
+        """Step ``t``'s state, before the behaviour acts on it."""
+        arrays = self.arrays
+        self.put_image(t, observation["image"])
+        arrays["goals"][t] = observation["goal"]
+        arrays["task_index"][t] = info["task_index"]
+        if self.labeller is not None:
+            visible, steps, goal_action, blocked = self.labeller(info["privileged"])
+            arrays["goal_visible"][t], arrays["goal_steps"][t], arrays["goal_action"][t] = visible, steps, goal_action
+            arrays["forward_blocked"][t] = blocked
+        arrays["label_actions"][t] = self.label.act(observation, info)
+        if self.episodic is not None:
+            if info["task_step"] == 0:
+                self.episodic.forget()
+            arrays["episodic_label_actions"][t] = self.episodic.act(observation, info)
+
+    def acted(self, t: int, action: int) -> None:
+        self.arrays["behaviour_actions"][t] = action
+
+    def stepped(self, t: int, info: dict) -> None:
+        """What step ``t``'s action did (the info the step returned)."""
+        self.arrays["task_success"][t] = info["task_success"]
+        self.arrays["task_timeout"][t] = info["task_timeout"]
+
+
 def record_trajectory(
-    settings: GenerateSettings, seed: int, writer: ShardWriter | None = None
-) -> tuple[dict[str, np.ndarray], ExploringExpert]:
+    settings: GenerateSettings, seed: int, writer: ShardWriter | None = None, behaviour: AgentBehaviour | None = None
+) -> tuple[dict[str, np.ndarray], ExploringExpert | AgentBehaviour]:
     """Run the behaviour policy for ``settings.traj_len`` steps of the scene ``seed``, with the
     label policy's action at every step: the trajectory's arrays, and the behaviour policy. With a
-    ``writer``, the frames go to it as they are recorded instead, and the arrays hold no ``images``."""
+    ``writer``, the frames go to it as they are recorded instead, and the arrays hold no ``images``.
+    ``behaviour``: an agent already loaded for ``settings.behaviour_agent`` (loaded here when None)."""
     env = gym.make(settings.env_id, **_env_kwargs(settings))
     if settings.behaviour_agent is None:
         rng = np.random.default_rng([seed, 7])  # the behaviour knobs depend on the scene seed only
         behaviour = ExploringExpert.behaviour(rng)
+        behaviour.reset(seed=seed)
     else:
-        behaviour = AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps)
-    label = ExploringExpert(keep_ratio=1.0) if settings.label_policy == "explorer" else OracleExpert()
-    behaviour.reset(seed=seed)
-    label.reset(seed=seed)
-    t_len = settings.traj_len
-    h, w = env.observation_space["image"].shape[:2]
-    arrays = {
-        "goals": np.empty(t_len, dtype=np.int16),
-        "behaviour_actions": np.empty(t_len, dtype=np.int8),
-        "label_actions": np.empty(t_len, dtype=np.int8),
-        "task_index": np.empty(t_len, dtype=np.int32),
-        "task_success": np.empty(t_len, dtype=bool),
-        "task_timeout": np.empty(t_len, dtype=bool),
-    }
-    episodic = None
-    if settings.episodic_labels:
-        episodic = ExploringExpert(keep_ratio=1.0)
-        episodic.reset(seed=seed)
-        arrays["episodic_label_actions"] = np.empty(t_len, dtype=np.int8)
-    labeller = None
-    if settings.perception_labels:
-        num_goals = env.observation_space["goal"].n
-        labeller = PerceptionLabeller(num_goals, env.unwrapped.action_names.index("move_forward"))
-        arrays["goal_visible"] = np.empty((t_len, num_goals), dtype=bool)
-        arrays["goal_steps"] = np.empty((t_len, num_goals), dtype=np.int16)
-        arrays["goal_action"] = np.empty((t_len, num_goals), dtype=np.int8)
-        arrays["forward_blocked"] = np.empty(t_len, dtype=bool)
-    if writer is None:
-        arrays = {"images": np.empty((t_len, h, w, 3), dtype=np.uint8), **arrays}
-        put_image = arrays["images"].__setitem__
-    else:
-        put_image = writer.start((t_len, h, w, 3))
+        behaviour = behaviour or AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps)
+        behaviour.reset([seed])
+    recording = _Recording(settings, seed, env, writer)
 
     def act(t: int, observation: dict, info: dict) -> int:
-        put_image(t, observation["image"])
-        arrays["goals"][t] = observation["goal"]
-        arrays["task_index"][t] = info["task_index"]
-        if labeller is not None:
-            visible, steps, goal_action, blocked = labeller(info["privileged"])
-            arrays["goal_visible"][t], arrays["goal_steps"][t], arrays["goal_action"][t] = visible, steps, goal_action
-            arrays["forward_blocked"][t] = blocked
-        arrays["label_actions"][t] = label.act(observation, info)  # the label sees the same history
-        if episodic is not None:
-            if info["task_step"] == 0:
-                episodic.forget()
-            arrays["episodic_label_actions"][t] = episodic.act(observation, info)
+        recording.observe(t, observation, info)
         action = behaviour.act(observation, info)
-        arrays["behaviour_actions"][t] = action
+        recording.acted(t, action)
         return action
 
-    def after(t: int, action: int, observation: dict, info: dict) -> None:
-        arrays["task_success"][t] = info["task_success"]
-        arrays["task_timeout"][t] = info["task_timeout"]
-
-    run_streams(env, [seed], act, steps=t_len, on_step=after)
+    run_streams(env, [seed], act, steps=settings.traj_len, on_step=lambda t, _, __, info: recording.stepped(t, info))
     env.close()
-    return arrays, behaviour
+    return recording.arrays, behaviour
+
+
+def record_group(
+    settings: GenerateSettings, seeds: list[int], writers: list[ShardWriter | None], behaviour: AgentBehaviour
+) -> list[dict[str, np.ndarray]]:
+    """The trajectories of ``seeds``, driven together by one batched agent: one env per scene, stepped
+    in lockstep, and one ``act_batch`` call per step for all of them (a model acting on a batch costs
+    little more than on one stream). The arrays of each, as ``record_trajectory`` returns them."""
+    envs = [functools.partial(gym.make, settings.env_id, **_env_kwargs(settings)) for _ in seeds]
+    env = gym.vector.SyncVectorEnv(envs)
+    behaviour.reset(seeds)
+    recordings = [_Recording(settings, s, env.envs[i], w) for i, (s, w) in enumerate(zip(seeds, writers))]
+
+    def act(t: int, observations: dict, infos: list[dict]) -> np.ndarray:
+        for i, recording in enumerate(recordings):
+            recording.observe(t, {key: value[i] for key, value in observations.items()}, infos[i])
+        actions = behaviour.act_batch(observations, infos)
+        for recording, action in zip(recordings, actions):
+            recording.acted(t, int(action))
+        return actions
+
+    def after(t: int, _, __, infos: list[dict]) -> None:
+        for recording, info in zip(recordings, infos):
+            recording.stepped(t, info)
+
+    run_streams(env, seeds, act, steps=settings.traj_len, on_step=after)
+    env.close()
+    return [recording.arrays for recording in recordings]
 
 
 class AgentBehaviour:
     """A DAgger round's behaviour policy: the agent file's agent, loaded in this process, seeded per
-    scene as the evaluator seeds it (``agent_seed``), shown the public observation and info only."""
+    scene as the evaluator seeds it (``agent_seed``), shown the public observation and info only.
+    A batched agent (``act_batch``) can drive several scenes at once (``record_group``)."""
 
     def __init__(self, agent_path: Path, env_id: str, task_max_steps: int | None):
         from con_bench.evaluation.evaluator import agent_spec
@@ -285,18 +366,25 @@ class AgentBehaviour:
                 f"agent file {agent_path} reads privileged info: a DAgger round rolls out a learned agent"
             )
 
+    @property
+    def batched(self) -> bool:
+        return self.loaded.batched
+
     def describe(self) -> dict:
         return {"agent": self.loaded.name, "agent_sha256": self.loaded.sha256}
 
-    def reset(self, seed: int) -> None:
-        self.loaded.reset([seed])  # the evaluator's derived seed (con_bench.agent.seeding.agent_seed)
+    def reset(self, seeds: list[int]) -> None:
+        self.loaded.reset(seeds)  # the evaluator's derived seeds (con_bench.agent.seeding.agent_seed)
 
     def act(self, observation: dict, info: dict) -> int:
-        public = public_info(info, False)
         if self.loaded.batched:
             batched = {k: np.asarray(v)[None] for k, v in observation.items()}
-            return int(np.asarray(self.loaded.agent.act_batch(batched, [public]))[0])
-        return int(self.loaded.agent.act(observation, public))
+            return int(self.act_batch(batched, [info])[0])
+        return int(self.loaded.agent.act(observation, public_info(info, False)))
+
+    def act_batch(self, observations: dict, infos: list[dict]) -> np.ndarray:
+        public = [public_info(info, False) for info in infos]
+        return np.asarray(self.loaded.agent.act_batch(observations, public))
 
 
 class ShardWriter:
@@ -386,8 +474,19 @@ class ShardWriter:
         return self.buffer.getvalue()
 
 
-def _worker(args: tuple[GenerateSettings, int, int]) -> tuple[bytes, dict]:
-    return generate_trajectory(*args)
+def _worker(args: tuple[GenerateSettings, list[tuple[int, int]]]) -> list[tuple[bytes, dict]]:
+    settings, group = args
+    if settings.behaviour_agent is None:
+        return [generate_trajectory(settings, index, seed) for index, seed in group]
+    return generate_group(settings, group)
+
+
+def _groups(settings: GenerateSettings, seeds: list[int]) -> list[list[tuple[int, int]]]:
+    """Units of work, as (index, seed) pairs: one trajectory each, or a behaviour agent's lockstep
+    groups of ``behaviour_batch_size``, cut from the full seed list in order."""
+    pairs = [(i + settings.seed_offset, s) for i, s in enumerate(seeds)]
+    size = 1 if settings.behaviour_agent is None else settings.behaviour_batch_size
+    return [pairs[i : i + size] for i in range(0, len(pairs), size)]
 
 
 def _header(settings: GenerateSettings) -> dict:
@@ -404,8 +503,14 @@ def _header(settings: GenerateSettings) -> dict:
         "arrays": list(dataset_arrays(settings.perception_labels, settings.episodic_labels)),
         # Recorded only when not the legacy level, so a default ConMaze manifest is what it always was.
         **({} if level == LEGACY_COMPRESS_LEVEL else {"compress_level": level}),
-        # Recorded only for a DAgger round's data: the agent whose visits it labels.
+        # Recorded only for a DAgger round's data: the agent whose visits it labels, and how many
+        # trajectories it drove at once (absent: one at a time, as before the batch existed).
         **({} if agent is None else {"behaviour_agent_sha256": file_sha256(agent)}),
+        **(
+            {}
+            if agent is None or settings.behaviour_batch_size == 1
+            else {"behaviour_batch_size": settings.behaviour_batch_size}
+        ),
     }
 
 
@@ -538,12 +643,18 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
         except (OSError, KeyError, TypeError, ValueError):  # ValueError: JSON and UTF-8 errors
             continue  # torn or foreign: that trajectory is generated again
     write_json_atomic(out / "manifest.json", _manifest(header, records, len(seeds)))
-    todo = [(settings, i + settings.seed_offset, s) for i, s in enumerate(seeds) if s not in records]
+    # A group with one trajectory missing runs again whole (its lockstep is part of what it records);
+    # the shards it already has are kept as they are.
+    todo = [(settings, g) for g in _groups(settings, seeds) if any(s not in records for _, s in g)]
 
-    def add(data: bytes, record: dict) -> None:
-        write_bytes_atomic(out / record["file"], data)
-        write_json_atomic(out / record["file"].replace(".npz", ".json"), record)
-        records[record["seed"]] = record
+    def add(shards: list[tuple[bytes, dict]]) -> None:
+        for data, record in shards:
+            if record["seed"] in records:
+                continue
+            write_bytes_atomic(out / record["file"], data)
+            write_json_atomic(out / record["file"].replace(".npz", ".json"), record)
+            records[record["seed"]] = record
+            bar.update(1)
 
     bar = progress_bar(
         total=len(seeds),
@@ -555,17 +666,15 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     try:
         if not on_ray and (settings.workers == 1 or len(todo) <= 1):
             for job in todo:
-                add(*_worker(job))
-                bar.update(1)
+                add(_worker(job))
         elif todo:
             # Each shard is written here as soon as it is done (the manifest orders them), so a stop
             # (SIGTERM, Ctrl-C: the backend ends its workers) keeps every finished one.
             backend = make_backend(settings)
             with backend.dispatch(_worker, todo) as running:
                 while running.pending:
-                    for data, record in running.done():
-                        add(data, record)
-                        bar.update(1)
+                    for shards in running.done():
+                        add(shards)
     finally:
         bar.close()
         manifest = _manifest(header, records, len(seeds))
