@@ -31,21 +31,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     tr.add_argument("--resume", action="store_true", help="continue from OUT/latest.pt")
     tr.set_defaults(run=_train)
 
-    dg = commands.add_parser(
-        "dagger", help="on-policy rounds: roll out the model on new train scenes, label its visits, retrain on all"
-    )
-    _recipe_arguments(dg)
-    dg.add_argument("--rounds", type=int, default=2, help="DAgger rounds after round 0 (default 2)")
-    dg.add_argument("--n-envs", type=count, default=100, help="trajectories each round records (default 100)")
-    dg.add_argument("--traj-len", type=count, default=2000, help="their length (default 2000)")
-    dg.add_argument("--workers", type=count, default=1, help="generate's processes (default 1)")
-    dg.add_argument(
-        "--behaviour-batch-size",
-        type=count,
-        default=16,
-        help="trajectories a batched model drives at once in a round's rollouts (default 16)",
-    )
-    dg.set_defaults(run=_dagger)
+    _add_dagger(commands)
 
     pe = commands.add_parser(
         "pretrain-encoder",
@@ -108,6 +94,22 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     rl.add_argument("--resume", action="store_true", help="continue from OUT/latest.zip")
     rl.set_defaults(run=_train_rl)
+
+
+def _add_dagger(commands: argparse._SubParsersAction) -> None:
+    dg = commands.add_parser(
+        "dagger", help="on-policy rounds: roll out the model on new train scenes, label its visits, retrain on all"
+    )
+    _recipe_arguments(dg)
+    for flag, kind, value, text in (
+        ("--rounds", int, 2, "DAgger rounds after round 0"),
+        ("--n-envs", count, 100, "trajectories each round records"),
+        ("--traj-len", count, 2000, "their length"),
+        ("--workers", count, 1, "generate's processes"),
+        ("--behaviour-batch-size", count, 16, "trajectories a batched model drives at once in a round's rollouts"),
+    ):
+        dg.add_argument(flag, type=kind, default=value, help=f"{text} (default {value})")
+    dg.set_defaults(run=_dagger)
 
 
 def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
