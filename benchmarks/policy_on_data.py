@@ -52,7 +52,7 @@ def dataset_store(spec: str, picks: int, input_size) -> tuple[TrajectoryStore, i
     manifest = read_manifest(data)
     records = [manifest["trajectories"][i] for i in spread(len(manifest["trajectories"]), picks)]
     sources = dataset_sources(Path(data), records, Path(features) if features else None)
-    return TrajectoryStore(sources, capacity=2, input_size=input_size), len(sources)
+    return TrajectoryStore(sources, capacity=1, input_size=input_size), len(sources)
 
 
 def model_on_trajectory(model: torch.nn.Module, data: dict) -> np.ndarray:
@@ -96,10 +96,15 @@ def main() -> int:
     report = {"datasets": []}
     for spec in args.data:
         store, n = dataset_store(spec, args.trajectories, input_size)
-        trajectories = [store.get(i) for i in range(n)]  # capacity 2: reread per model below
-        behaviour = np.concatenate([t["behaviour_actions"] for t in trajectories]).astype(np.int64)
-        labels = np.concatenate([t["label_actions"] for t in trajectories]).astype(np.int64)
-        del trajectories
+        behaviour, labels, probabilities = [], [], {name: [] for name in models}
+        for i in range(n):  # each trajectory loaded once, for every model
+            data = store.get(i)
+            behaviour.append(data["behaviour_actions"])
+            labels.append(data["label_actions"])
+            for name, model in models.items():
+                probabilities[name].append(model_on_trajectory(model, data))
+        behaviour = np.concatenate(behaviour).astype(np.int64)
+        labels = np.concatenate(labels).astype(np.int64)
         entry = {
             "data": spec,
             "trajectories": n,
@@ -111,8 +116,8 @@ def main() -> int:
         print(f"{spec}: {n} trajectories, {len(labels)} frames")
         print(f"  behaviour actions {entry['behaviour_mix']}")
         print(f"  label actions     {entry['label_mix']}")
-        for name, model in models.items():
-            probs = np.concatenate([model_on_trajectory(model, store.get(i)) for i in range(n)])
+        for name in models:
+            probs = np.concatenate(probabilities[name])
             argmax = probs.argmax(-1)
             figures = {
                 "label_accuracy": round(float((argmax == labels).mean()), 4),
