@@ -189,6 +189,15 @@ CASES = [
     ("generate-manifest-cut-short", ["generate", "--n-envs", "1", "--out", "{root}/manifest_cut_short"], "manifest"),
     ("generate-manifest-empty", ["generate", "--n-envs", "1", "--out", "{root}/manifest_empty"], "manifest"),
     ("generate-manifest-v9", ["generate", "--n-envs", "1", "--out", "{root}/manifest_v9"], "manifest"),
+    # generate: --expert-mix (a probability, and only with a behaviour agent to mix the labels into)
+    *[
+        (f"{command}-expert-mix-{case}", [command, *pre, "--out", "{root}/new", "--expert-mix", value], "expert_mix")
+        for command, pre, case, value in (
+            ("generate", ["--n-envs", "1"], "above-1", "1.5"),
+            ("generate", ["--n-envs", "1"], "no-agent", "0.5"),
+            ("dagger", ["--data", "{root}/dataset"], "negative", "-1"),
+        )
+    ],
     # train, encode, dagger and export-minari: a dataset
     *[
         (f"{command}-{kind}", [*pre, f"{{root}}/{folder}", *post], named)

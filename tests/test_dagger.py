@@ -6,6 +6,7 @@ import shutil
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -150,3 +151,84 @@ def test_bad_behaviour_batch_sizes_are_refused(tmp_path):
             GenerateSettings("ConMaze-v0", tmp_path, n_envs=1, behaviour_batch_size=bad)
     with pytest.raises(ValueError, match="behaviour_batch_size >= 1"):
         DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path)), behaviour_batch_size=0)
+
+
+def _task_steps(task_index: np.ndarray) -> np.ndarray:
+    """Each step's index within its task, from the recorded task of every step."""
+    starts = np.r_[True, task_index[1:] != task_index[:-1]]
+    first = np.maximum.accumulate(np.where(starts, np.arange(len(task_index)), 0))
+    return np.arange(len(task_index)) - first
+
+
+def test_expert_mixing_executes_the_labels_at_the_drawn_steps_and_tells_the_agent(tmp_path):
+    def rollouts(out, mix, batch=1):
+        settings = GenerateSettings(
+            "ConMaze-v0",
+            tmp_path / out,
+            n_envs=2,
+            traj_len=60,
+            seed_offset=700,
+            behaviour_agent=SHIPPED_MAZE_AGENT,
+            behaviour_batch_size=batch,
+            expert_mix=mix,
+        )
+        generate(settings, show_progress=False)
+        return settings.out_dir
+
+    mixed = rollouts("mixed", 0.5)
+    assert read_manifest(mixed)["expert_mix"] == 0.5
+    assert "expert_mix" not in read_manifest(rollouts("own", 0.0))  # plain rounds' manifests as before
+    assert _shards(rollouts("mixed-grouped", 0.5, batch=2)) == _shards(mixed)  # draws per scene, not per group
+
+    from con_bench.agent import load_agent
+    from con_bench.envs.splits import Protocol
+    from con_bench.evaluation.evaluator import agent_spec
+
+    overridden = 0
+    for record in read_manifest(mixed)["trajectories"]:
+        arrays = load_trajectory(mixed, record)
+        behaviour, labels = arrays["behaviour_actions"], arrays["label_actions"]
+        draws = np.random.default_rng([record["seed"], 11]).random(len(behaviour))
+        expert = draws < 0.5
+        assert (behaviour[expert] == labels[expert]).all()  # the drawn steps executed the label policy's action
+        # Replay the model, telling it each executed action: it acts as it did at every step it chose,
+        # which it would not if the rollout had fed it its own sampled actions where the expert acted.
+        agent = load_agent(SHIPPED_MAZE_AGENT, agent_spec("ConMaze-v0", Protocol("ConMaze-v0", "train", 1)))
+        agent.reset([record["seed"]])
+        task_steps = _task_steps(arrays["task_index"])
+        for t in range(len(behaviour)):
+            observation = {"image": arrays["images"][t], "goal": arrays["goals"][t]}
+            own = agent.agent.act(observation, {"task_step": int(task_steps[t])})
+            if not expert[t]:
+                assert own == behaviour[t], f"step {t} of scene {record['seed']}"
+            overridden += int(expert[t] and own != behaviour[t])
+            agent.agent.executed(np.array([behaviour[t]]))
+    assert overridden > 0  # the expert did change actions, so telling the agent mattered
+
+
+def test_bad_expert_mixing_is_refused(tmp_path):
+    for bad in (-0.1, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="expert_mix must be a probability from 0 to 1"):
+            GenerateSettings("ConMaze-v0", tmp_path, n_envs=1, behaviour_agent=SHIPPED_MAZE_AGENT, expert_mix=bad)
+        with pytest.raises(ValueError, match="expert_mix must be a probability"):
+            DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path)), expert_mix=bad)
+    with pytest.raises(ValueError, match="give a behaviour agent"):
+        GenerateSettings("ConMaze-v0", tmp_path, n_envs=1, expert_mix=0.5)
+    deaf = tmp_path / "deaf_agent.py"  # acts, but cannot be told what was executed
+    deaf.write_text(
+        "class A:\n    def reset(self): pass\n    def act(self, o, i): return 0\n\n\ndef make_agent(spec): return A()\n"
+    )
+    settings = GenerateSettings(
+        "ConMaze-v0", tmp_path / "out", n_envs=1, traj_len=5, behaviour_agent=deaf, expert_mix=0.5
+    )
+    with pytest.raises(ValueError, match=r"deaf_agent\.py: its agent has no executed\(actions\) method"):
+        generate(settings, show_progress=False)
+    assert not (tmp_path / "out" / "manifest.json").exists()
+
+
+def test_dagger_rounds_mix_the_expert_in_with_a_decaying_probability(tmp_path):
+    from con_bench.training.dagger import round_expert_mix
+
+    settings = DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path)), expert_mix=0.5)
+    assert [round_expert_mix(settings, r) for r in (1, 2, 3)] == [0.5, 0.25, 0.125]
+    assert round_expert_mix(DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path))), 1) == 0.0

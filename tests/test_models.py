@@ -17,6 +17,11 @@ def test_statelinformer_presets():
     small = statelinformer.StateLinFormer(statelinformer.preset("small"))
     n = sum(p.numel() for p in small.parameters())
     assert 1_000_000 <= n <= 5_000_000
+    medium = statelinformer.preset("medium")
+    # the small preset's CNN, so a trunk pretrained for the small models fits it unchanged
+    assert medium.encoder.channels == small.config.encoder.channels
+    n_medium = sum(p.numel() for p in statelinformer.StateLinFormer(medium).parameters())
+    assert 2 * n <= n_medium <= 6_000_000  # float32: under the 25 MB a shipped checkpoint may take
     paper = statelinformer.preset("paper")
     assert (paper.n_layer, paper.d_model, paper.rwkv.n_head) == (18, 512, 32)
     with pytest.raises(ValueError, match="unknown StateLinFormer preset"):

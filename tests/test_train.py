@@ -359,6 +359,8 @@ def test_a_config_file_that_is_not_json_is_named(tmp_path):
 def test_bad_configs_are_refused(tmp_path):
     with pytest.raises(ValueError, match="not available for spoc"):
         TrainConfig(data="x", out="y", model="spoc", memory_mode="stateful").check()
+    with pytest.raises(ValueError, match="unknown SPOC preset 'medium'"):
+        TrainConfig(data="x", out="y", model="spoc", preset="medium").check()
     (tmp_path / "c.json").write_text(json.dumps({"segment_len": 8, "typo": 1}))
     with pytest.raises(ValueError, match="unknown keys"):
         TrainConfig.from_file(tmp_path / "c.json")

@@ -14,6 +14,10 @@ An agent file is a Python file defining ``make_agent(spec)``. It returns an obje
   dicts. ``reset()`` then starts all B streams, which run in lockstep to the end;
 - optionally ``forget(streams)`` — wipe the memory of those streams (indices into the batch) back to a
   fresh stream's; called only by memory-horizon analyses (``--forget-every``, con_bench.evaluation.forgetting);
+- optionally ``executed(actions)`` — the actions (one per stream, an int array) the env was stepped with
+  at the last step, where a data generator executed some other than the agent's (DAgger's expert
+  mixing, ``con-bench generate --expert-mix``); an agent that feeds its last action back as an input
+  must take these instead. Evaluation never calls it;
 - optionally ``name`` (shown in results; default: the file's name) and ``privileged = True`` to
   receive ``info["privileged"]`` (ground truth; such results are reference bounds, not rankable).
 

@@ -57,6 +57,13 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="trajectories a batched behaviour agent drives at once, in lockstep (default %(default)s)",
     )
     gen.add_argument(
+        "--expert-mix",
+        type=float,
+        default=default(GenerateSettings, "expert_mix"),
+        help="DAgger's beta: with a behaviour agent, step the env with the label policy's action instead of the "
+        "agent's with this probability (the agent is told the action executed; default %(default)s)",
+    )
+    gen.add_argument(
         "--perception-labels",
         action="store_true",
         help="also record each frame's dense perception targets (goals in view, their steps and first action, "
@@ -102,6 +109,7 @@ def _generate(args: argparse.Namespace) -> int:
         compress_level=args.compress_level,
         behaviour_agent=Path(args.behaviour_agent) if args.behaviour_agent else None,
         behaviour_batch_size=args.behaviour_batch_size,
+        expert_mix=args.expert_mix,
         perception_labels=args.perception_labels,
         episodic_labels=args.episodic_labels,
     )

@@ -107,6 +107,13 @@ def _add_dagger(commands: argparse._SubParsersAction) -> None:
         ("--traj-len", count, 2000, "their length"),
         ("--workers", count, 1, "generate's processes"),
         ("--behaviour-batch-size", count, 16, "trajectories a batched model drives at once in a round's rollouts"),
+        (
+            "--expert-mix",
+            float,
+            0.0,
+            "DAgger's beta decay p: round r's rollouts step the env with the label policy's action with "
+            "probability p**r, the model's otherwise (0: the model's own throughout)",
+        ),
     ):
         dg.add_argument(flag, type=kind, default=value, help=f"{text} (default {value})")
     dg.set_defaults(run=_dagger)
@@ -123,7 +130,9 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         choices=("stateful", "stateless"),
         help="stateful: a segment starts from the previous segment's memory; stateless: from zero",
     )
-    tr.add_argument("--preset", choices=("small", "paper"))
+    tr.add_argument(
+        "--preset", choices=("small", "medium", "paper"), help="the model's size (medium: StateLinFormer only)"
+    )
     tr.add_argument("--segment-len", type=count, help="steps per training segment (SPOC: window length, at most 100)")
     tr.add_argument("--batch-size", type=count)
     tr.add_argument("--lr", type=float)
@@ -266,6 +275,7 @@ def _dagger(args: argparse.Namespace) -> int:
             args.traj_len,
             args.workers,
             args.behaviour_batch_size,
+            args.expert_mix,
         )
         with stop_on_signals():
             log = dagger(settings)
@@ -273,7 +283,8 @@ def _dagger(args: argparse.Namespace) -> int:
         return stopped("dagger", stop, f"every finished stage is kept in {out}")
     for r in log["rounds"]:
         agreement = f", the model's actions agreed with the labels on {r['label_agreement']:.3f}" if r["round"] else ""
-        print(f"round {r['round']}: trained on {r['frames']} frames{agreement}; agent: {r['model']}/agent.py")
+        mixed = f" (the label policy executed with probability {r['expert_mix']:.3g})" if r.get("expert_mix") else ""
+        print(f"round {r['round']}: trained on {r['frames']} frames{agreement}{mixed}; agent: {r['model']}/agent.py")
     print(f"rounds: {out / 'dagger.json'}")
     return 0
 

@@ -105,6 +105,18 @@ class PolicyAgent:
         self.context = self.model.forget_rows(self.context, rows.to(self.device))
         self.previous_actions = self.previous_actions.masked_fill(rows, self.model.encoder.no_action)
 
+    def executed(self, actions) -> None:
+        """The actions the streams were stepped with at the last step, where a data generator overrode
+        the sampled ones (DAgger's expert mixing): the next step's previous-action input is these."""
+        if self.previous_actions is None:
+            raise RuntimeError(f"{self.name}: executed() before any step")
+        actions = torch.as_tensor(np.asarray(actions), dtype=torch.long).reshape(-1)
+        if actions.shape != self.previous_actions.shape:
+            raise ValueError(
+                f"{self.name}: executed() got {len(actions)} actions for {len(self.previous_actions)} streams"
+            )
+        self.previous_actions = actions
+
     def act(self, observation, info) -> int:
         batched = {k: np.asarray(v)[None] for k, v in observation.items()}
         return int(self.act_batch(batched, [info])[0])

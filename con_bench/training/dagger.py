@@ -33,7 +33,7 @@ from con_bench.files import (
     read_json,
     write_json_atomic,
 )
-from con_bench.training.datasets import GenerateSettings, generate, read_manifest
+from con_bench.training.datasets import GenerateSettings, check_expert_mix, generate, read_manifest
 from con_bench.training.features import EncodeSettings, encode, read_features_manifest
 from con_bench.training.imitation import TrainConfig, train
 
@@ -49,6 +49,9 @@ class DaggerSettings:
     traj_len: int = 2000
     workers: int = 1  # generate's processes
     behaviour_batch_size: int = 16  # trajectories a batched model drives at once (GenerateSettings)
+    # Ross et al.'s beta_i = p**(i-1), with the base data as their first, all-expert round: round r's
+    # rollouts execute the label policy's action with probability expert_mix**r (0: the model's own).
+    expert_mix: float = 0.0
 
     def __post_init__(self):
         numbers = (self.n_envs, self.traj_len, self.workers, self.behaviour_batch_size)
@@ -57,6 +60,7 @@ class DaggerSettings:
                 f"rounds must be >= 0 and n_envs, traj_len, workers and behaviour_batch_size >= 1 "
                 f"(got {self.rounds}, {', '.join(map(str, numbers))})"
             )
+        check_expert_mix(self.expert_mix)
         if not isinstance(self.recipe.data, str) or not self.recipe.data:
             raise InvalidInput("the recipe's data must be the one base dataset (DAgger adds the rounds' data to it)")
 
@@ -99,11 +103,17 @@ def _generate_round(settings: DaggerSettings, base: dict, r: int, agent: Path, s
                 task_max_steps=kwargs.get("task_max_steps"),
                 behaviour_agent=agent,
                 behaviour_batch_size=settings.behaviour_batch_size,
+                expert_mix=round_expert_mix(settings, r),
             ),
             show_progress=show,
         )
         _finish(out, {"behaviour_agent": str(agent)})
     return out
+
+
+def round_expert_mix(settings: DaggerSettings, r: int) -> float:
+    """The probability that a step of round ``r``'s rollouts executes the label policy's action."""
+    return settings.expert_mix**r if settings.expert_mix else 0.0
 
 
 def _encode_round(settings: DaggerSettings, data: Path, base_features: Path, r: int, show: bool) -> Path:
@@ -133,6 +143,7 @@ def dagger(settings: DaggerSettings, show_progress: bool = True) -> dict:
         "recipe": asdict(replace(recipe, out="")),
         "n_envs": settings.n_envs,
         "traj_len": settings.traj_len,
+        **({"expert_mix": settings.expert_mix} if settings.expert_mix else {}),  # absent: plain rounds, as before
     }
     log_path = out / "dagger.json"
     if log_path.is_file():
@@ -165,6 +176,7 @@ def dagger(settings: DaggerSettings, show_progress: bool = True) -> dict:
                 / max(1, len(manifest["trajectories"])),
                 "model": str(out / f"round_{r}" / "model"),
                 "frames": summary["frames"],
+                **({"expert_mix": round_expert_mix(settings, r)} if settings.expert_mix else {}),
             }
         )
         log()

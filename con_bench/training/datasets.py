@@ -135,6 +135,11 @@ class GenerateSettings(ParallelFields):
     # start (``episodic_label_actions``): where it differs from the label, the label needs memory of
     # earlier tasks (train --memory-label-weight weighs those steps). Needs the explorer label policy.
     episodic_labels: bool = False
+    # DAgger's expert mixing (Ross et al.'s beta): at each step of a behaviour agent's rollout the env is
+    # stepped with the label policy's action instead of the agent's with this probability (drawn per
+    # trajectory from its scene seed), and the agent is told the action executed (its ``executed``
+    # method), so its own trajectories stay close to states the labels lead through. 0: the agent's own.
+    expert_mix: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -149,7 +154,31 @@ class GenerateSettings(ParallelFields):
             raise InvalidInput(f"behaviour_batch_size must be an integer >= 1, got {size!r}")
         if self.compress_level is not None:
             check_compress_level(self.compress_level)
+        check_expert_mix(self.expert_mix)
+        if self.expert_mix and self.behaviour_agent is None:
+            raise InvalidInput(
+                "expert_mix mixes the label policy into a behaviour agent's rollouts: give a behaviour agent "
+                "(without one the exploring expert drives every step)"
+            )
         split_seeds("train", self.n_envs, self.seed_offset)  # too many for the split: named now
+
+
+def check_expert_mix(value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise InvalidInput(f"expert_mix must be a probability from 0 to 1, got {value!r}")
+
+
+class ExpertMix:
+    """Which action a step of one trajectory executes: the label policy's with probability
+    ``probability``, else the behaviour agent's. Its draws come from the trajectory's scene seed alone,
+    so they do not depend on how trajectories are grouped, spread over workers or resumed."""
+
+    def __init__(self, probability: float, seed: int):
+        self.probability = float(probability)
+        self.rng = np.random.default_rng([seed, 11])
+
+    def __call__(self, agent_action: int, label_action: int) -> int:
+        return int(label_action) if self.rng.random() < self.probability else int(agent_action)
 
 
 def default_compress_level(env_id: str) -> int:
@@ -192,7 +221,7 @@ def generate_trajectory(
 def generate_group(settings: GenerateSettings, group: list[tuple[int, int]]) -> list[tuple[bytes, dict]]:
     """The trajectories of ``group`` ((index, seed) pairs) driven by the behaviour agent: in lockstep
     through one act_batch call per step when it is batched, one after another when it is not."""
-    behaviour = AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps)
+    behaviour = AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps, settings.expert_mix)
     if not behaviour.batched or len(group) == 1:
         return [generate_trajectory(settings, index, seed, behaviour) for index, seed in group]
     writers = [ShardWriter(compress_level(settings)) for _ in group]
@@ -308,13 +337,19 @@ def record_trajectory(
         behaviour = ExploringExpert.behaviour(rng)
         behaviour.reset(seed=seed)
     else:
-        behaviour = behaviour or AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps)
+        behaviour = behaviour or AgentBehaviour(
+            settings.behaviour_agent, settings.env_id, settings.task_max_steps, settings.expert_mix
+        )
         behaviour.reset([seed])
     recording = _Recording(settings, seed, env, writer)
+    mix = ExpertMix(settings.expert_mix, seed) if settings.expert_mix else None
 
     def act(t: int, observation: dict, info: dict) -> int:
         recording.observe(t, observation, info)
         action = behaviour.act(observation, info)
+        if mix is not None:
+            action = mix(action, recording.arrays["label_actions"][t])
+            behaviour.executed([action])
         recording.acted(t, action)
         return action
 
@@ -333,11 +368,17 @@ def record_group(
     env = gym.vector.SyncVectorEnv(envs)
     behaviour.reset(seeds)
     recordings = [_Recording(settings, s, env.envs[i], w) for i, (s, w) in enumerate(zip(seeds, writers))]
+    mixes = [ExpertMix(settings.expert_mix, s) for s in seeds] if settings.expert_mix else None
 
     def act(t: int, observations: dict, infos: list[dict]) -> np.ndarray:
         for i, recording in enumerate(recordings):
             recording.observe(t, {key: value[i] for key, value in observations.items()}, infos[i])
         actions = behaviour.act_batch(observations, infos)
+        if mixes is not None:
+            actions = np.array(
+                [mix(a, r.arrays["label_actions"][t]) for mix, a, r in zip(mixes, actions, recordings)], dtype=np.int64
+            )
+            behaviour.executed(actions)
         for recording, action in zip(recordings, actions):
             recording.acted(t, int(action))
         return actions
@@ -356,7 +397,7 @@ class AgentBehaviour:
     scene as the evaluator seeds it (``agent_seed``), shown the public observation and info only.
     A batched agent (``act_batch``) can drive several scenes at once (``record_group``)."""
 
-    def __init__(self, agent_path: Path, env_id: str, task_max_steps: int | None):
+    def __init__(self, agent_path: Path, env_id: str, task_max_steps: int | None, expert_mix: float = 0.0):
         from con_bench.evaluation.evaluator import agent_spec
 
         protocol = Protocol(env_id, "train", 1, None, task_max_steps, 0)  # None: the official task cap
@@ -364,6 +405,11 @@ class AgentBehaviour:
         if self.loaded.privileged:
             raise InvalidInput(
                 f"agent file {agent_path} reads privileged info: a DAgger round rolls out a learned agent"
+            )
+        if expert_mix and not callable(getattr(self.loaded.agent, "executed", None)):
+            raise InvalidInput(
+                f"agent file {agent_path}: its agent has no executed(actions) method, so with expert_mix it would "
+                "not know which action was executed (docs/agents.md, the optional methods)"
             )
 
     @property
@@ -385,6 +431,10 @@ class AgentBehaviour:
     def act_batch(self, observations: dict, infos: list[dict]) -> np.ndarray:
         public = [public_info(info, False) for info in infos]
         return np.asarray(self.loaded.agent.act_batch(observations, public))
+
+    def executed(self, actions) -> None:
+        """Tell the agent the actions its streams were stepped with (expert mixing overrode some)."""
+        self.loaded.agent.executed(np.asarray(actions, dtype=np.int64))
 
 
 class ShardWriter:
@@ -511,6 +561,8 @@ def _header(settings: GenerateSettings) -> dict:
             if agent is None or settings.behaviour_batch_size == 1
             else {"behaviour_batch_size": settings.behaviour_batch_size}
         ),
+        # Recorded only when the label policy's actions were mixed into the agent's rollouts.
+        **({"expert_mix": float(settings.expert_mix)} if settings.expert_mix else {}),
     }
 
 
@@ -619,6 +671,8 @@ def generate(settings: GenerateSettings, show_progress: bool = True) -> dict:
     seeds = split_seeds("train", settings.n_envs, settings.seed_offset)
     out = check_output_folder(settings.out_dir)
     header = _header(settings)
+    if settings.expert_mix:  # an agent that cannot be told the executed actions: refused before anything is written
+        AgentBehaviour(settings.behaviour_agent, settings.env_id, settings.task_max_steps, settings.expert_mix)
     if (out / "manifest.json").exists():
         existing = read_manifest(out, check_shards=False)  # damaged shards are what a re-run repairs
         # A newer con-bench may complete a dataset; the level is checked below, with its own advice.

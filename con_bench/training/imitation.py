@@ -55,7 +55,7 @@ from con_bench.files import (
 from con_bench.models.encoders import EncoderConfig, encoder_for
 from con_bench.models.frames import prepare_images
 from con_bench.models.gru import GruState
-from con_bench.models.policy import build_model, checkpoint_payload, flush_denormals
+from con_bench.models.policy import MODELS, build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
 from con_bench.training.datasets import (
     ARRAYS,
@@ -135,6 +135,7 @@ class TrainConfig:
                 "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
                 "give one"
             )
+        MODELS[self.model][2](self.preset)  # an unknown preset for this model: named before any data is read
         if not self.task_start_weight > 0 or self.task_start_steps < 0:
             raise InvalidInput(
                 f"task_start_weight must be > 0 and task_start_steps >= 0, got {self.task_start_weight} "
