@@ -127,6 +127,10 @@ def _generate(args: argparse.Namespace) -> int:
         f"{tasks} tasks ({sum(r['successes'] for r in records)} reached), "
         f"label policy {manifest['label_policy']}, {size / 2**20:.1f} MiB in {args.out}"
     )
+    if args.behaviour_agent and records:
+        mixed = f" (the label policy's own with probability {args.expert_mix:g})" if args.expert_mix else ""
+        agreement = sum(r["label_agreement"] for r in records) / len(records)
+        print(f"the actions executed{mixed} agree with the labels on {agreement:.3f} of the steps")
     return 0
 
 
