@@ -571,3 +571,58 @@ def test_a_config_defaults_its_memory_mode_to_the_models_own():
     assert TrainConfig(data="d", out="o").memory_mode == "stateful"
     assert TrainConfig(data="d", out="o", model="gru").memory_mode == "stateful"
     assert replace(spoc, lr=3e-4).memory_mode == "stateless"
+
+
+def test_map_targets_are_each_seen_goals_way_from_its_first_sighting_on():
+    from con_bench.training.imitation import map_targets
+
+    visible = np.array([[0, 0, 0], [0, 1, 0], [0, 0, 0], [1, 0, 0]], dtype=bool)  # (T=4, G=3)
+    action = np.array([[2, 1, 0], [2, 0, 1], [1, 2, -1], [0, 2, 1]], dtype=np.int8)  # -1: no way to goal 2 at t=2
+    assert map_targets(visible, action).tolist() == [[-1, -1, -1], [-1, 0, -1], [-1, 2, -1], [0, 2, -1]]
+
+
+def test_the_map_loss_counts_the_pairs_with_a_target_on_real_steps_only():
+    from con_bench.training.imitation import map_head_loss
+
+    logits = torch.zeros(1, 2, 2, 3)  # (B, T, G, A): uniform, so each pair's cross-entropy is log 3
+    logits[0, 0, 0, 1] = 5.0  # step 0, goal 0 predicts action 1
+    targets = torch.tensor([[[1, -1], [2, 0]]])
+    mask = torch.tensor([[True, False]])  # step 1 is padding
+    loss, correct, count = map_head_loss(logits, targets, mask)
+    assert count == 1 and correct == 1
+    assert loss.item() == pytest.approx(-torch.log_softmax(torch.tensor([0.0, 5.0, 0.0]), 0)[1].item())
+
+
+def test_training_with_the_map_loss_learns_the_map_head_and_acts_as_before(tmp_path):
+    out = tmp_path / "perception"
+    generate(GenerateSettings("ConMaze-v0", out, n_envs=2, traj_len=160, perception_labels=True), show_progress=False)
+    run = tmp_path / "run"
+    config = TrainConfig(
+        data=str(out), out=str(run), map_loss_weight=1.0, epochs=12, segment_len=40, batch_size=2, lr=3e-3, log_every=8
+    )
+    train(config, show_progress=False)
+    header, *rows = [line.split(",") for line in (run / "metrics.csv").read_text().splitlines()]
+    assert header[-2:] == ["map_loss", "map_accuracy"]
+    map_losses = [float(row[-2]) for row in rows]
+    assert map_losses[-1] < 0.8 * map_losses[0], map_losses
+    model, payload = load_model(run / "model.pt")
+    assert model.config.map_head and payload["train_config"]["map_loss_weight"] == 1.0
+    results = evaluate(
+        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=60, task_max_steps=40), tmp_path / "e"),
+        show_progress=False,
+    )
+    assert results["complete"] and results["summary"]["tasks"] > 0
+    # a model without the head records its config as every checkpoint before the head did
+    from con_bench.models import statelinformer
+
+    assert "map_head" not in statelinformer.preset("small").to_dict()
+
+
+def test_bad_map_loss_settings_are_refused(dataset, tmp_path):
+    with pytest.raises(ValueError, match="map_loss_weight must be >= 0"):
+        TrainConfig(data="x", out="y", map_loss_weight=-1.0).check()
+    with pytest.raises(ValueError, match="gru has none"):
+        TrainConfig(data="x", out="y", model="gru", map_loss_weight=1.0).check()
+    with pytest.raises(ValueError, match=r"dataset .* lacks: make it with con-bench generate --perception-labels"):
+        train(TrainConfig(data=str(dataset), out=str(tmp_path / "x"), map_loss_weight=1.0), show_progress=False)
+    assert not (tmp_path / "x").exists()

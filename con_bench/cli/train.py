@@ -156,6 +156,12 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         help="loss weight of steps whose label the explorer wiped at each task start misses "
         "(generate --episodic-labels)",
     )
+    tr.add_argument(
+        "--map-loss-weight",
+        type=float,
+        help="weight of the map loss: a second head on the memory predicts, for every goal seen so far, the first "
+        "action towards it (generate --perception-labels; StateLinFormer; default 0: none)",
+    )
     tr.add_argument("--task-start-steps", type=int, help="how many first steps of a task --task-start-weight weighs")
     tr.add_argument("--seed", type=int)
     tr.add_argument("--checkpoint-every", type=int)

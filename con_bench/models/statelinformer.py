@@ -24,13 +24,19 @@ class StateLinFormerConfig:
     n_layer: int = 4
     head_size: int = 32
     chunk_len: int = 16
+    # A second head on the decoder's output that trains the memory as a map (train --map-loss-weight):
+    # for every goal, the first action of a shortest path to it. Not used to act.
+    map_head: bool = False
 
     @property
     def rwkv(self) -> RWKV7Config:
         return RWKV7Config(self.d_model, self.n_layer, self.head_size, self.chunk_len)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        data = asdict(self)
+        if not self.map_head:  # as every checkpoint made before the map head existed records it
+            del data["map_head"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> StateLinFormerConfig:
@@ -62,15 +68,23 @@ class StateLinFormer(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(config.d_model, config.d_model), nn.GELU(), nn.Linear(config.d_model, config.encoder.num_actions)
         )
+        if config.map_head:
+            self.map_head = nn.Linear(config.d_model, config.encoder.num_goals * config.encoder.num_actions)
 
     def initial_state(self, batch: int, device=None) -> RWKV7State:
         return self.decoder.initial_state(batch, device)
 
-    def forward(self, images, goals, previous_actions, state: RWKV7State | None = None, mode: str = "auto"):
-        """images (B, T, H, W, 3) uint8, goals and previous actions (B, T) -> logits (B, T, A), state."""
+    def forward(
+        self, images, goals, previous_actions, state: RWKV7State | None = None, mode: str = "auto", with_map=False
+    ):
+        """images (B, T, H, W, 3) uint8, goals and previous actions (B, T) -> logits (B, T, A), state;
+        ``with_map``: and the map head's logits (B, T, G, A), for every goal g the first action towards it."""
         x = self.encoder(images, goals, previous_actions)
         y, state = self.decoder(x, state, mode)
-        return self.head(y), state
+        if not with_map:
+            return self.head(y), state
+        encoder = self.config.encoder
+        return self.head(y), state, self.map_head(y).unflatten(-1, (encoder.num_goals, encoder.num_actions))
 
     @torch.no_grad()
     def act_step(self, context: RWKV7State, images, goals, previous_actions, task_steps):

@@ -62,6 +62,7 @@ from con_bench.training.datasets import (
     EPISODIC_ARRAYS,
     frame_shape,
     has_episodic_labels,
+    has_perception_labels,
     load_trajectory,
     manifest_sha256,
     read_manifest,
@@ -101,6 +102,12 @@ class TrainConfig:
     # (the dataset's episodic_label_actions: generate --episodic-labels) weighs this many times the rest:
     # those are the decisions that memory of earlier tasks makes (1.0: all steps alike).
     memory_label_weight: float = 1.0
+    # Weight of the map loss, added to the policy's: at every step, for every goal whose object has been
+    # in view at some step of the trajectory so far, a second head on the memory predicts the first action
+    # of a shortest path to it (the dataset's perception targets: generate --perception-labels). The
+    # labels rarely need more than a segment's memory; this asks the memory to hold where things are.
+    # 0: no map head. StateLinFormer only; the head is not used to act.
+    map_loss_weight: float = 0.0
     # A pretrained image encoder (con-bench pretrain-encoder's encoder.pt): the model's CNN trunk starts
     # from it and stays frozen; only the projection above it trains. "": the CNN trains from zero.
     image_encoder: str = ""
@@ -130,6 +137,10 @@ class TrainConfig:
             raise InvalidInput(f"lr must be > 0, got {self.lr}")
         if not self.memory_label_weight > 0:
             raise InvalidInput(f"memory_label_weight must be > 0, got {self.memory_label_weight}")
+        if not self.map_loss_weight >= 0:
+            raise InvalidInput(f"map_loss_weight must be >= 0, got {self.map_loss_weight}")
+        if self.map_loss_weight and self.model != "statelinformer":
+            raise InvalidInput(f"map_loss_weight trains StateLinFormer's map head; {self.model} has none")
         if self.image_encoder and folders(self.features):
             raise InvalidInput(
                 "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
@@ -293,13 +304,15 @@ class RecurrentAdapter(ModelAdapter):
     def start(self, core, device):
         self.state = core.initial_state(self.config.batch_size, device)
 
+    map_logits: torch.Tensor | None = None  # the map head's, of the last forward (map_loss_weight > 0)
+
     def forward(self, model, batch, segments):
-        logits, final = model(
-            batch["images"],
-            batch["goals"],
-            batch["previous"],
-            carry_state(self.state, segments, self.config.memory_mode),
-        )
+        state = carry_state(self.state, segments, self.config.memory_mode)
+        inputs = (batch["images"], batch["goals"], batch["previous"], state)
+        if self.config.map_loss_weight:
+            logits, final, self.map_logits = model(*inputs, with_map=True)
+        else:
+            logits, final = model(*inputs)
         self.state = final.detach()
         return logits
 
@@ -412,6 +425,8 @@ class TrajectoryStore:
             previous[0] = -1  # replaced by the model's "no previous action" id
             data["previous_actions"] = previous
             data["task_steps"] = task_steps(data["task_index"])
+            if "goal_visible" in data and "goal_action" in data:
+                data["map_targets"] = map_targets(data["goal_visible"], data["goal_action"])
             self._cache[index] = data
         return self._cache[index]
 
@@ -421,6 +436,14 @@ def task_steps(task_index: np.ndarray) -> np.ndarray:
     starts = np.r_[0, np.flatnonzero(np.diff(task_index)) + 1]
     lengths = np.diff(np.r_[starts, len(task_index)])
     return np.arange(len(task_index)) - np.repeat(starts, lengths)
+
+
+def map_targets(goal_visible: np.ndarray, goal_action: np.ndarray) -> np.ndarray:
+    """(T, G) int64: the map loss's target at each step for each goal, the first action of a shortest
+    path to it, where its object has been in view at this step or an earlier one of the trajectory and
+    it can be reached; -1 elsewhere (no loss)."""
+    seen = np.logical_or.accumulate(goal_visible.astype(bool), axis=0)
+    return np.where(seen & (goal_action >= 0), goal_action, -1).astype(np.int64)
 
 
 def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: int) -> dict:
@@ -436,6 +459,10 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     task_steps = np.zeros((batch, length), dtype=np.int64)
     memory_steps = np.zeros((batch, length), dtype=bool)  # the label is not the episodic explorer's
     mask = np.zeros((batch, length), dtype=bool)
+    with_map = "map_targets" in store.get(first.trajectory)
+    if with_map:
+        goals_in_map = store.get(first.trajectory)["map_targets"].shape[1]
+        map_targets = np.full((batch, length, goals_in_map), -1, dtype=np.int64)
     for row, seg in enumerate(segments):
         if seg is None:
             continue
@@ -447,20 +474,22 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
         task_steps[row, :n] = data["task_steps"][seg.start : seg.end]
         if "episodic_label_actions" in data:
             memory_steps[row, :n] = labels[row, :n] != data["episodic_label_actions"][seg.start : seg.end]
+        if with_map:
+            map_targets[row, :n] = data["map_targets"][seg.start : seg.end]
         mask[row, :n] = True
     previous[previous < 0] = no_action
-    return {
-        k: torch.from_numpy(v)
-        for k, v in dict(
-            images=images,
-            goals=goals,
-            previous=previous,
-            labels=labels,
-            task_steps=task_steps,
-            memory_steps=memory_steps,
-            mask=mask,
-        ).items()
-    }
+    arrays = dict(
+        images=images,
+        goals=goals,
+        previous=previous,
+        labels=labels,
+        task_steps=task_steps,
+        memory_steps=memory_steps,
+        mask=mask,
+    )
+    if with_map:
+        arrays["map_targets"] = map_targets
+    return {k: torch.from_numpy(v) for k, v in arrays.items()}
 
 
 # -- one run: setup, resume, the step, the log, the save ---------------------------------------------
@@ -489,6 +518,9 @@ class Run:
     position: int = 0
     frames: int = 0
     elapsed: float = 0.0
+    # The last step's map loss summed over its (step, goal) pairs, those predicted right, and their count
+    # (map_loss_weight > 0), for the log.
+    map_stats: tuple[float, int, int] = (0.0, 0, 0)
 
 
 def setup(config: TrainConfig) -> Run:
@@ -504,14 +536,16 @@ def setup(config: TrainConfig) -> Run:
         device = torch.device("cuda", rank % torch.cuda.device_count())
     torch.manual_seed(config.seed)
     manifest, encoder, sources, data_hash = training_data(config)
-    extra = EPISODIC_ARRAYS if config.memory_label_weight != 1.0 else ()
+    extra = (EPISODIC_ARRAYS if config.memory_label_weight != 1.0 else ()) + (
+        ("goal_visible", "goal_action") if config.map_loss_weight else ()
+    )
     store = TrajectoryStore(sources, capacity=config.batch_size + 2, input_size=encoder.input_size, extra_arrays=extra)
     adapter = ADAPTERS[config.model](
         config,
         [source.record["length"] for source in sources],
         lambda: [load_trajectory(s.data_dir, s.record, ("task_index",))["task_index"] for s in sources],
     )
-    core = build_model(config.model, config.preset, encoder)
+    core = build_model(config.model, config.preset, encoder, **({"map_head": True} if config.map_loss_weight else {}))
     if config.image_encoder:
         freeze_pretrained_trunk(core, config.image_encoder)
     core = core.to(device)
@@ -591,6 +625,13 @@ def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source
                 f"dataset {directory} is of {manifest['env_id']} {manifest['env_kwargs']}, {data_dirs[0]} of "
                 f"{first['env_id']} {first['env_kwargs']}: one run trains on one env's frames"
             )
+    if config.map_loss_weight:
+        for directory, manifest in zip(data_dirs, manifests):
+            if not has_perception_labels(manifest):
+                raise InvalidInput(
+                    f"map_loss_weight needs the perception targets (which goals are in view, the way to each), "
+                    f"which dataset {directory} lacks: make it with con-bench generate --perception-labels"
+                )
     if config.memory_label_weight != 1.0:
         for directory, manifest in zip(data_dirs, manifests):
             if not has_episodic_labels(manifest):
@@ -774,6 +815,17 @@ def loss_weights(
     return weights
 
 
+def map_head_loss(map_logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, int, int]:
+    """The map loss (mean cross-entropy over the (step, goal) pairs with a target, on real steps), the
+    pairs it predicts right, and how many pairs there are. ``map_logits`` (B, T, G, A), ``targets`` (B, T, G)."""
+    targets = targets.masked_fill(~mask[..., None], -1)
+    flat_logits, flat_targets = map_logits.reshape(-1, map_logits.shape[-1]), targets.reshape(-1)
+    count = int((flat_targets >= 0).sum())
+    loss = F.cross_entropy(flat_logits, flat_targets, ignore_index=-1, reduction="sum") / max(1, count)
+    correct = int(((flat_logits.argmax(-1) == flat_targets) & (flat_targets >= 0)).sum())
+    return loss, correct, count
+
+
 def train_step(run: Run, segments: list[Segment | None], idle: bool) -> tuple[float, int, int]:
     """One optimizer step; returns the batch's mean loss, correct labels and labelled frames (this
     process's). An idle step's mask is all zero: its loss and gradients are zero."""
@@ -783,8 +835,13 @@ def train_step(run: Run, segments: list[Segment | None], idle: bool) -> tuple[fl
     token_loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), batch["labels"].reshape(-1), reduction="none")
     weights = loss_weights(run.config, batch["task_steps"], mask, batch["memory_steps"]).reshape(-1)
     loss = (token_loss * weights).sum() / weights.sum().clamp(min=1)
+    objective = loss
+    if run.config.map_loss_weight:
+        map_loss, map_correct, map_count = map_head_loss(run.adapter.map_logits, batch["map_targets"], mask)
+        objective = loss + run.config.map_loss_weight * map_loss
+        run.map_stats = (float(map_loss.detach()) * map_count, map_correct, map_count)
     run.optimizer.zero_grad(set_to_none=True)
-    loss.backward()
+    objective.backward()
     torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.config.grad_clip)
     run.optimizer.step()
     run.schedule.step()
@@ -804,11 +861,14 @@ class RunLog:
     progress bar shows the last row's loss and speed. The time between rows adds up to ``run.elapsed``."""
 
     COLUMNS = ["step", "epoch", "frames", "loss", "accuracy", "lr", "frames_per_second", "elapsed_seconds"]
+    MAP_COLUMNS = ["map_loss", "map_accuracy"]  # after them, in a run with the map loss (loss: the policy's)
 
     def __init__(self, run: Run, resume: bool, show_progress: bool):
         from con_bench.progress import progress_bar
 
         self.path = run.out / "metrics.csv"
+        self.with_map = bool(run.config.map_loss_weight)
+        self.columns = self.COLUMNS + (self.MAP_COLUMNS if self.with_map else [])
         self.writer = None
         if run.rank == 0:
             run.out.mkdir(parents=True, exist_ok=True)
@@ -821,7 +881,7 @@ class RunLog:
                 self.writer = None
             if not resume or not self.path.exists():
                 with open(self.path, "w", newline="") as f:
-                    csv.writer(f).writerow(self.COLUMNS)
+                    csv.writer(f).writerow(self.columns)
             else:
                 self._drop_rows_after(run.step)
         self.bar = progress_bar(
@@ -846,12 +906,20 @@ class RunLog:
 
     def _start_window(self) -> None:
         self.loss, self.correct, self.tokens, self.started = 0.0, 0, 0, time.perf_counter()
+        self.map_loss, self.map_correct, self.map_pairs = 0.0, 0, 0
 
     def step(self, run: Run, loss: float, correct: int, tokens: int) -> None:
         """After each optimizer step, with what ``train_step`` returned."""
         self.loss += loss * tokens
         self.correct += correct
         self.tokens += tokens
+        if self.with_map:
+            map_loss, map_correct, map_pairs = run.map_stats
+            self.map_loss, self.map_correct, self.map_pairs = (
+                self.map_loss + map_loss,
+                self.map_correct + map_correct,
+                self.map_pairs + map_pairs,
+            )
         if run.step % run.config.log_every == 0 or run.step == run.total_steps:
             seconds = time.perf_counter() - self.started
             run.elapsed += seconds
@@ -865,6 +933,8 @@ class RunLog:
                 self.tokens * run.world / max(seconds, 1e-9),
                 round(run.elapsed, 3),
             ]
+            if self.with_map:
+                row += [self.map_loss / max(1, self.map_pairs), self.map_correct / max(1, self.map_pairs)]
             if run.rank == 0:
                 with naming(self.path), open(self.path, "a", newline="") as f:
                     csv.writer(f).writerow(row)
