@@ -232,3 +232,16 @@ def test_dagger_rounds_mix_the_expert_in_with_a_decaying_probability(tmp_path):
     settings = DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path)), expert_mix=0.5)
     assert [round_expert_mix(settings, r) for r in (1, 2, 3)] == [0.5, 0.25, 0.125]
     assert round_expert_mix(DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path))), 1) == 0.0
+
+
+def test_rounds_of_a_recipe_with_the_map_loss_record_the_perception_targets_it_trains_on(tmp_path):
+    from con_bench.training.datasets import has_perception_labels
+
+    base = tmp_path / "base"
+    generate(GenerateSettings("ConMaze-v0", base, n_envs=2, traj_len=60, perception_labels=True), show_progress=False)
+    settings = DaggerSettings(
+        tmp_path / "dagger", replace(recipe(base), map_loss_weight=1.0), rounds=1, n_envs=1, traj_len=40
+    )
+    log = dagger(settings, show_progress=False)
+    assert [r["round"] for r in log["rounds"]] == [0, 1]
+    assert has_perception_labels(read_manifest(settings.out_dir / "round_1" / "data"))

@@ -104,6 +104,8 @@ def _generate_round(settings: DaggerSettings, base: dict, r: int, agent: Path, s
                 behaviour_agent=agent,
                 behaviour_batch_size=settings.behaviour_batch_size,
                 expert_mix=round_expert_mix(settings, r),
+                # the map loss trains on every dataset's perception targets, the rounds' too
+                perception_labels=bool(settings.recipe.map_loss_weight),
             ),
             show_progress=show,
         )
