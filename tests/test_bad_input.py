@@ -198,6 +198,17 @@ CASES = [
             ("dagger", ["--data", "{root}/dataset"], "negative", "-1"),
         )
     ],
+    # train --map-loss-weight: the dataset must hold the perception targets the map head learns
+    (
+        "train-map-loss-without-perception-targets",
+        ["train", "--data", "{root}/dataset", "--out", "{root}/new", "--map-loss-weight", "1"],
+        "perception-labels",
+    ),
+    (
+        "train-map-loss-negative",
+        ["train", "--data", "{root}/dataset", "--out", "{root}/new", "--map-loss-weight", "-1"],
+        "map_loss_weight",
+    ),
     # train, encode, dagger and export-minari: a dataset
     *[
         (f"{command}-{kind}", [*pre, f"{{root}}/{folder}", *post], named)
