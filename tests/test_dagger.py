@@ -12,7 +12,7 @@ import torch
 
 from con_bench.training.dagger import DaggerSettings, dagger
 from con_bench.training.datasets import GenerateSettings, generate, load_trajectory, read_manifest
-from con_bench.training.imitation import TrainConfig, train
+from con_bench.training.imitation import TrainConfig, task_steps, train
 
 
 @pytest.fixture(scope="module")
@@ -113,20 +113,27 @@ def _shards(folder) -> dict[int, str]:
     return {t["seed"]: t["sha256"] for t in read_manifest(folder)["trajectories"]}
 
 
-def test_a_batched_agent_drives_a_group_in_lockstep_as_it_drives_each_trajectory_alone(tmp_path):
-    def rollouts(out, batch, workers=1):
-        settings = GenerateSettings(
+def _rollouts(out: Path, n_envs: int, traj_len: int, seed_offset: int, batch: int, **settings) -> Path:
+    """A DAgger round's data: the shipped ConMaze model's rollouts on train scenes, labelled."""
+    generate(
+        GenerateSettings(
             "ConMaze-v0",
-            tmp_path / out,
-            n_envs=3,
-            traj_len=40,
-            seed_offset=500,
+            out,
+            n_envs=n_envs,
+            traj_len=traj_len,
+            seed_offset=seed_offset,
             behaviour_agent=SHIPPED_MAZE_AGENT,
             behaviour_batch_size=batch,
-            workers=workers,
-        )
-        generate(settings, show_progress=False)
-        return settings.out_dir
+            **settings,
+        ),
+        show_progress=False,
+    )
+    return out
+
+
+def test_a_batched_agent_drives_a_group_in_lockstep_as_it_drives_each_trajectory_alone(tmp_path):
+    def rollouts(out, batch, workers=1):
+        return _rollouts(tmp_path / out, 3, 40, 500, batch, workers=workers)
 
     alone, grouped = rollouts("alone", 1), rollouts("grouped", 2)  # groups [s0, s1], [s2]
     assert _shards(grouped) == _shards(alone)  # each stream its own scene, model state and seed
@@ -153,27 +160,9 @@ def test_bad_behaviour_batch_sizes_are_refused(tmp_path):
         DaggerSettings(tmp_path, TrainConfig(data=str(tmp_path)), behaviour_batch_size=0)
 
 
-def _task_steps(task_index: np.ndarray) -> np.ndarray:
-    """Each step's index within its task, from the recorded task of every step."""
-    starts = np.r_[True, task_index[1:] != task_index[:-1]]
-    first = np.maximum.accumulate(np.where(starts, np.arange(len(task_index)), 0))
-    return np.arange(len(task_index)) - first
-
-
 def test_expert_mixing_executes_the_labels_at_the_drawn_steps_and_tells_the_agent(tmp_path):
     def rollouts(out, mix, batch=1):
-        settings = GenerateSettings(
-            "ConMaze-v0",
-            tmp_path / out,
-            n_envs=2,
-            traj_len=60,
-            seed_offset=700,
-            behaviour_agent=SHIPPED_MAZE_AGENT,
-            behaviour_batch_size=batch,
-            expert_mix=mix,
-        )
-        generate(settings, show_progress=False)
-        return settings.out_dir
+        return _rollouts(tmp_path / out, 2, 60, 700, batch, expert_mix=mix)
 
     mixed = rollouts("mixed", 0.5)
     assert read_manifest(mixed)["expert_mix"] == 0.5
@@ -195,10 +184,10 @@ def test_expert_mixing_executes_the_labels_at_the_drawn_steps_and_tells_the_agen
         # which it would not if the rollout had fed it its own sampled actions where the expert acted.
         agent = load_agent(SHIPPED_MAZE_AGENT, agent_spec("ConMaze-v0", Protocol("ConMaze-v0", "train", 1)))
         agent.reset([record["seed"]])
-        task_steps = _task_steps(arrays["task_index"])
+        steps_in_task = task_steps(arrays["task_index"])
         for t in range(len(behaviour)):
             observation = {"image": arrays["images"][t], "goal": arrays["goals"][t]}
-            own = agent.agent.act(observation, {"task_step": int(task_steps[t])})
+            own = agent.agent.act(observation, {"task_step": int(steps_in_task[t])})
             if not expert[t]:
                 assert own == behaviour[t], f"step {t} of scene {record['seed']}"
             overridden += int(expert[t] and own != behaviour[t])
