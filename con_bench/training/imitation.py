@@ -296,6 +296,7 @@ class RecurrentAdapter(ModelAdapter):
     (stateless)."""
 
     memory_modes = ("stateful", "stateless")
+    map_logits: torch.Tensor | None = None  # the map head's, of the last forward (map_loss_weight > 0)
 
     def plan(self, epoch, rank, world):
         c = self.config
@@ -303,8 +304,6 @@ class RecurrentAdapter(ModelAdapter):
 
     def start(self, core, device):
         self.state = core.initial_state(self.config.batch_size, device)
-
-    map_logits: torch.Tensor | None = None  # the map head's, of the last forward (map_loss_weight > 0)
 
     def forward(self, model, batch, segments):
         state = carry_state(self.state, segments, self.config.memory_mode)
