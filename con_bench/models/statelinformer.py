@@ -46,7 +46,7 @@ class StateLinFormerConfig:
 PRESETS = {
     # About 2.3M parameters: trains on a laptop CPU.
     "small": dict(d_model=192, n_layer=4, head_size=32),
-    # About 5M parameters, the small preset's CNN: the next size up, for a frozen pretrained trunk.
+    # About 5.7M parameters, the small preset's CNN: the next size up, for a frozen pretrained trunk.
     "medium": dict(d_model=256, n_layer=6, head_size=32),
     # The paper's decoder: 18 layers, hidden 512, 32 heads (head size 16).
     "paper": dict(d_model=512, n_layer=18, head_size=16, encoder=EncoderConfig(channels=(64, 128, 256))),

@@ -115,7 +115,7 @@ def _generate_round(settings: DaggerSettings, base: dict, r: int, agent: Path, s
 
 def round_expert_mix(settings: DaggerSettings, r: int) -> float:
     """The probability that a step of round ``r``'s rollouts executes the label policy's action."""
-    return settings.expert_mix**r if settings.expert_mix else 0.0
+    return float(settings.expert_mix**r)
 
 
 def _encode_round(settings: DaggerSettings, data: Path, base_features: Path, r: int, show: bool) -> Path:
