@@ -460,8 +460,7 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     mask = np.zeros((batch, length), dtype=bool)
     with_map = "map_targets" in store.get(first.trajectory)
     if with_map:
-        goals_in_map = store.get(first.trajectory)["map_targets"].shape[1]
-        map_targets = np.full((batch, length, goals_in_map), -1, dtype=np.int64)
+        map_targets = np.full((batch, length, store.get(first.trajectory)["map_targets"].shape[1]), -1, dtype=np.int64)
     for row, seg in enumerate(segments):
         if seg is None:
             continue
