@@ -28,6 +28,8 @@ SHIPPED = {
     "conroom_statelinformer_lite0.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_lite0_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
     "conroom_spoc_lite0.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
+    "conroom_statelinformer_lite0_map.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
+    "conroom_statelinformer_lite0_map_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
 }
 
 
@@ -128,9 +130,9 @@ CONROOM_TRAINED = {
 }
 # conroom_spoc.py is not in it: on this evaluation it reaches none of its 4 goals (SR 0.00, steps
 # 1000.0, like random), and its sliding-window step makes the run cost minutes. Its evidence against
-# random is its verified official run (SR 0.125 [0.062, 0.188] against 0.000). Nor are the three
+# random is its verified official run (SR 0.125 [0.062, 0.188] against 0.000). Nor are the five
 # conroom_*_lite0*.py agents: they run EfficientNet-Lite0 on every frame, which would add minutes to
-# the suite; their evidence is their verified official runs (SR 0.413, 0.576 and 0.552).
+# the suite; their evidence is their verified official runs (SR 0.413, 0.576, 0.552, 0.568 and 0.582).
 
 
 @pytest.mark.parametrize("filename", sorted(CONROOM_TRAINED))
