@@ -275,9 +275,10 @@ def test_each_leaderboard_mode_is_a_subcommand_and_the_old_flags_still_work_with
     assert "ConRoom-v0:" in shown and "ConMaze-v0:" not in shown
     assert main(["leaderboard", "--leaderboard", str(copy_dir), "--env", "ConRoom-v0"]) == 0  # show is the default
     assert capsys.readouterr().out == shown
+    entries = len(json.loads((copy_dir / "leaderboard.json").read_text())["entries"])
     assert main(["leaderboard", "check", "--leaderboard", str(copy_dir)]) == 0
     checked = capsys.readouterr()
-    assert "checked 26 entries" in checked.out and checked.err == ""
+    assert f"checked {entries} entries" in checked.out and checked.err == ""
     assert main(["leaderboard", "--check", "--leaderboard", str(copy_dir)]) == 0
     old = capsys.readouterr()
     assert old.out == checked.out and "--check is now 'con-bench leaderboard check'" in old.err
@@ -285,7 +286,7 @@ def test_each_leaderboard_mode_is_a_subcommand_and_the_old_flags_still_work_with
     assert "already in schema version" in capsys.readouterr().out
     assert main(["leaderboard", "--migrate", "--check", "--leaderboard", str(copy_dir)]) == 0
     both = capsys.readouterr()
-    assert "already in schema version" in both.out and "checked 26 entries" in both.out
+    assert "already in schema version" in both.out and f"checked {entries} entries" in both.out
     assert "--migrate is now" in both.err and "--check is now" in both.err
     for mode in (["attach", "record.json"], ["rotate-key"]):
         assert main(["leaderboard", *mode, "--leaderboard", str(copy_dir)]) == 2
