@@ -7,7 +7,11 @@ Both score perfectly on the public scenes and collapse on hidden ones.
 """
 
 import json
+import os
+import platform
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -441,3 +445,27 @@ def test_a_re_run_on_another_platform_is_counted_not_judged(tmp_path):
     assert rerun["identical_streams"] == 2 and rerun["streams"] == 3
     same = verify(VerifySettings(results_path, AGENTS / "random_agent.py", None), show_progress=False)
     assert same["public_rerun"]["judged"] is True and same["public_rerun"]["pass"] is True
+
+
+def _platform_under(**caps: str) -> str:
+    probe = "import torch\nfrom con_bench.evaluation import evaluator\nprint(evaluator.platform_description())"
+    env = {**os.environ, **caps}
+    run = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    return run.stdout.strip()
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="oneDNN's x86 levels")
+def test_the_platform_names_the_cpu_kernels_torch_dispatches_to():
+    # The same torch build rounds a convolution differently on AVX2 and AVX-512 kernels, and the
+    # stateful map-loss StateLinFormer's actions part on one ConRoom test stream from its 7th task:
+    # a re-run whose kernels differ must count as another platform, so that verify does not judge it.
+    torch = pytest.importorskip("torch")
+    lowest = _platform_under(ATEN_CPU_CAPABILITY="default", ONEDNN_MAX_CPU_ISA="SSE41")
+    assert lowest.endswith("torch " + torch.__version__ + " (ATen DEFAULT, oneDNN SSE41)")
+    if torch.cpu._is_avx2_supported():
+        avx2 = _platform_under(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2")
+        assert avx2.endswith(" (AVX2)") and avx2 != lowest
+    if torch.cpu._is_avx512_supported():
+        # Capping ATen alone leaves the convolutions on AVX-512: not the platform of an AVX2 machine.
+        assert _platform_under(ATEN_CPU_CAPABILITY="avx2").endswith(" (ATen AVX2, oneDNN AVX512)")
+        assert _platform_under(ONEDNN_MAX_CPU_ISA="AVX512_CORE_VNNI").endswith(" (AVX512)")

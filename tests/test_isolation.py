@@ -237,6 +237,33 @@ def test_isolated_task_records_equal_in_process_ones(tmp_path, agent):
         assert "torch" in isolated["run"]["platform"] and isolated["run"]["platform"] == in_process["run"]["platform"]
 
 
+TORCH_AGENT = """
+import torch
+
+class Zero:
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observation, info):
+        return int(torch.zeros(1).item())
+
+def make_agent(spec):
+    return Zero()
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or os.uname().machine != "x86_64", reason="x86 levels")
+def test_an_isolated_agent_runs_on_the_cpu_kernel_levels_the_verifier_sets(tmp_path, monkeypatch):
+    # A verifier re-running a submission made on other kernels caps them by environment; the agent's
+    # process must get the caps, and the platform must name what it ran on.
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "default")
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "SSE41")
+    agent = write_agent(tmp_path, "torch_zero", TORCH_AGENT)
+    protocol = Protocol("ConMaze-v0", split="test", n_envs=1, steps=20, task_max_steps=20)
+    results = evaluate_quietly(agent, protocol, tmp_path / "iso", isolation=ISOLATED)
+    assert results["run"]["platform"].endswith(" (ATen DEFAULT, oneDNN SSE41)"), results["run"]["platform"]
+
+
 def test_bad_isolation_settings_get_a_clear_error(tmp_path, capsys):
     agent = ROOT / "agents" / "random_agent.py"
     assert main(evaluate_args(agent, tmp_path / "out", "--isolate", "--agent-memory-limit", "0")) == 2

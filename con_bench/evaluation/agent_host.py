@@ -17,6 +17,7 @@ import sys
 from multiprocessing.connection import Connection
 
 from con_bench.errors import InvalidInput
+from con_bench.evaluation.cpu_kernels import loaded_torch
 
 MAX_REQUEST_BYTES = 1 << 30
 
@@ -106,7 +107,7 @@ def serve(requests: Connection, answers: Connection) -> None:
                     "batched": loaded.batched,
                     "forget": callable(getattr(agent, "forget", None)),
                     # For the run's platform (a re-run must match it): the agent loads torch, if it does.
-                    "torch": getattr(sys.modules.get("torch"), "__version__", None),
+                    "torch": loaded_torch(),
                 }
             elif op == "scenes":
                 scenes.update(args[0])

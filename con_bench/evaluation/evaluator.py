@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import platform
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -35,6 +34,7 @@ from con_bench.agent import (
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import public_info
 from con_bench.errors import ConBenchError, InvalidInput
+from con_bench.evaluation.cpu_kernels import loaded_torch
 from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
 from con_bench.evaluation.isolation import AgentRaised, Isolation, load_isolated_agent
 from con_bench.evaluation.results import (
@@ -550,8 +550,7 @@ def platform_description(agent_torch: str | None = IN_THIS_PROCESS) -> str:
     torch counts if this process loaded it (an agent run here)."""
     libraries = [f"python {platform.python_version()}", f"numpy {np.__version__}"]
     if agent_torch == IN_THIS_PROCESS:
-        torch = sys.modules.get("torch")
-        agent_torch = None if torch is None else torch.__version__
+        agent_torch = loaded_torch()
     if agent_torch is not None:
         libraries.append(f"torch {agent_torch}")
     return f"{platform.system()}-{platform.machine()}; " + ", ".join(libraries)

@@ -51,6 +51,10 @@ PASSED_ENVIRONMENT = (
     "MKL_NUM_THREADS",
     "OPENBLAS_NUM_THREADS",
     "NUMBA_NUM_THREADS",
+    # torch's CPU kernel levels (con_bench/evaluation/cpu_kernels.py): a re-run on a submission's levels.
+    "ATEN_CPU_CAPABILITY",
+    "ONEDNN_MAX_CPU_ISA",
+    "DNNL_MAX_CPU_ISA",
 )
 NOBODY = 65534
 SCENE_CACHE = 64  # privileged scenes held by the child at once (one per stream in flight)
