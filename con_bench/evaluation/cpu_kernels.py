@@ -21,16 +21,17 @@ _LEVELS = ("DEFAULT", "SSE41", "AVX", "AVX2", "AVX512")
 def loaded_torch() -> str | None:
     """The torch this process has loaded (None: none) and its kernel levels, e.g. ``2.13.0+cpu (AVX512)``."""
     torch = sys.modules.get("torch")
-    if torch is None:
+    version = getattr(torch, "__version__", None)  # None too for a module the agent put there itself
+    if version is None:
         return None
     levels = kernel_levels(torch)
-    return torch.__version__ if levels is None else f"{torch.__version__} ({levels})"
+    return version if levels is None else f"{version} ({levels})"
 
 
 def kernel_levels(torch) -> str | None:
     """One level where ATen and oneDNN agree (``AVX2``), both otherwise (``ATen AVX2, oneDNN AVX512``);
     None for a torch too old to say."""
-    get_capability = getattr(getattr(torch.backends, "cpu", None), "get_cpu_capability", None)
+    get_capability = getattr(getattr(getattr(torch, "backends", None), "cpu", None), "get_cpu_capability", None)
     if get_capability is None:
         return None
     aten = get_capability()
