@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -252,7 +253,7 @@ def make_agent(spec):
 """
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux") or os.uname().machine != "x86_64", reason="x86 levels")
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="oneDNN's x86 levels")
 def test_an_isolated_agent_runs_on_the_cpu_kernel_levels_the_verifier_sets(tmp_path, monkeypatch):
     # A verifier re-running a submission made on other kernels caps them by environment; the agent's
     # process must get the caps, and the platform must name what it ran on.
