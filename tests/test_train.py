@@ -2,6 +2,7 @@
 
 import json
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -314,6 +315,41 @@ def test_a_latest_pt_from_before_per_process_memory_still_resumes(dataset, tmp_p
     b, _ = load_model(tmp_path / "resumed" / "model.pt")
     for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.equal(p, q), name
+
+
+def test_the_checkpoint_and_card_name_the_platforms_the_steps_ran_on(dataset, tmp_path, monkeypatch):
+    """Weights are the same bits only on the same kernels, threads and device: model.pt names them, a
+    resume elsewhere (or from a latest.pt older than the record) appends, and the card shows them."""
+    from con_bench.training.cards import write_card
+
+    base = dict(data=str(dataset), epochs=1, segment_len=40, batch_size=2, checkpoint_every=3)
+    straight = TrainConfig(out=str(tmp_path / "straight"), **base)
+    train(straight, show_progress=False)
+    here = torch.load(tmp_path / "straight" / "model.pt", weights_only=True)["training_platforms"]
+    threads = torch.get_num_threads()
+    assert len(here) == 1 and here[0].endswith(f"; {threads} CPU thread" + ("s" if threads > 1 else ""))
+    assert f"torch {torch.__version__}" in here[0] and here[0].startswith(f"{platform.system()}-")
+    if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
+        assert "(AVX2)" in here[0] or "AVX512" in here[0]  # the kernel levels, as a results file names them
+
+    elsewhere = ["Linux-x86_64; python 3.11.7, numpy 2.4.6, torch 2.13.0+cpu (AVX2); 1 CPU thread"]
+    for name, earlier, expected in (
+        ("elsewhere", elsewhere, elsewhere + here),
+        ("unrecorded", None, ["not recorded", *here]),  # a latest.pt written before runs recorded it
+        ("here", here, here),  # resumed where it began: one entry
+    ):
+        crashed = TrainConfig(out=str(tmp_path / name), **base)
+        _train_until_a_crash(crashed, monkeypatch, crash_at_step=5)  # after the step-3 checkpoint
+        saved = torch.load(tmp_path / name / "latest.pt", weights_only=False)
+        assert saved["platforms"] == here
+        del saved["platforms"]
+        torch.save(saved if earlier is None else {**saved, "platforms": earlier}, tmp_path / name / "latest.pt")
+        train(crashed, resume=True, show_progress=False)
+        assert torch.load(tmp_path / name / "model.pt", weights_only=True)["training_platforms"] == expected, name
+        assert torch.load(tmp_path / name / "latest.pt", weights_only=False)["platforms"] == expected, name
+
+    card = write_card(tmp_path / "straight", "maze_platforms", tmp_path / "agents")
+    assert card["training_platforms"] == here
 
 
 def test_a_damaged_latest_pt_is_one_clear_error_and_writes_nothing(dataset, tmp_path):

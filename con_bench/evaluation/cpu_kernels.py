@@ -1,4 +1,5 @@
-"""Which vector instruction sets torch's CPU kernels run on, for a run's platform.
+"""The platform a run names (an evaluation's results, a training's checkpoint): the machine, the
+numeric libraries, and which vector instruction sets torch's CPU kernels run on.
 
 One torch build picks its kernels by the CPU it finds: ATen's own (elementwise ops, reductions) by
 ``torch.backends.cpu.get_cpu_capability()``, capped by ``ATEN_CPU_CAPABILITY``, and oneDNN's (the
@@ -14,8 +15,24 @@ import os
 import platform
 import sys
 
+import numpy as np
+
 # oneDNN's instruction-set names, coarsened to the levels whose fp32 kernels round differently.
 _LEVELS = ("DEFAULT", "SSE41", "AVX", "AVX2", "AVX512")
+
+IN_THIS_PROCESS = "in this process"
+
+
+def platform_description(agent_torch: str | None = IN_THIS_PROCESS) -> str:
+    """What a task-for-task re-run must match: the machine and the numeric libraries. ``agent_torch``:
+    the torch version the agent's own process loaded (None: none), for an isolated agent; by default
+    torch counts if this process loaded it (an agent run here)."""
+    libraries = [f"python {platform.python_version()}", f"numpy {np.__version__}"]
+    if agent_torch == IN_THIS_PROCESS:
+        agent_torch = loaded_torch()
+    if agent_torch is not None:
+        libraries.append(f"torch {agent_torch}")
+    return f"{platform.system()}-{platform.machine()}; " + ", ".join(libraries)
 
 
 def loaded_torch() -> str | None:

@@ -8,7 +8,6 @@ stream starts from its own seed and is reported in seed order.
 
 from __future__ import annotations
 
-import platform
 import signal
 import threading
 import time
@@ -34,7 +33,7 @@ from con_bench.agent import (
 from con_bench.envs.splits import OFFICIAL, Protocol
 from con_bench.envs.task_stream import public_info
 from con_bench.errors import ConBenchError, InvalidInput
-from con_bench.evaluation.cpu_kernels import loaded_torch
+from con_bench.evaluation.cpu_kernels import IN_THIS_PROCESS, platform_description
 from con_bench.evaluation.forgetting import ForgetSchedule, streams_due
 from con_bench.evaluation.isolation import AgentRaised, Isolation, load_isolated_agent
 from con_bench.evaluation.results import (
@@ -539,21 +538,6 @@ def _run_pool(settings, protocol, jobs, bar, record, videos) -> str | None:
     finally:
         counter.close()
     return error
-
-
-IN_THIS_PROCESS = "in this process"
-
-
-def platform_description(agent_torch: str | None = IN_THIS_PROCESS) -> str:
-    """What a task-for-task re-run must match: the machine and the numeric libraries. ``agent_torch``:
-    the torch version the agent's own process loaded (None: none), for an isolated agent; by default
-    torch counts if this process loaded it (an agent run here)."""
-    libraries = [f"python {platform.python_version()}", f"numpy {np.__version__}"]
-    if agent_torch == IN_THIS_PROCESS:
-        agent_torch = loaded_torch()
-    if agent_torch is not None:
-        libraries.append(f"torch {agent_torch}")
-    return f"{platform.system()}-{platform.machine()}; " + ", ".join(libraries)
 
 
 def agent_record(loaded: LoadedAgent, batch_size: int) -> dict:

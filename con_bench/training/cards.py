@@ -194,6 +194,8 @@ def write_card(run: str | Path, name: str, agents_dir: str | Path = "agents", ti
         "optimizer_steps": payload.get("steps"),
         "data_manifest_sha256": payload.get("data_manifest_sha256"),
         "training_wall_seconds": figures["wall_seconds"],
+        # What the steps ran on (torch's kernel levels, threads or GPU); None: trained before it was recorded.
+        "training_platforms": payload.get("training_platforms"),
         "last_100_steps": {"loss": figures["loss"], "label_accuracy": figures["label_accuracy"]},
         "image_encoder": _image_encoder(train_config),
         "feature_cache": _feature_cache(train_config, payload.get("data_manifest_sha256")),

@@ -33,7 +33,7 @@ import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 
 from con_bench.errors import InvalidInput
+from con_bench.evaluation.cpu_kernels import platform_description
 from con_bench.files import (
     bytes_sha256,
     claim_output_folder,
@@ -519,6 +520,9 @@ class Run:
     # The last step's map loss summed over its (step, goal) pairs, those predicted right, and their count
     # (map_loss_weight > 0), for the log.
     map_stats: tuple[float, int, int] = (0.0, 0, 0)
+    # What the steps ran on, in order (training_platform): a resume elsewhere appends; model.pt records it,
+    # since the weights are the same bits only where the kernels, threads and device are.
+    platforms: list[str] = field(default_factory=list)
 
 
 def setup(config: TrainConfig) -> Run:
@@ -576,7 +580,23 @@ def setup(config: TrainConfig) -> Run:
         schedule=schedule,
         steps_per_epoch=steps_per_epoch,
         total_steps=total_steps,
+        platforms=[training_platform(device, world)],
     )
+
+
+# A resumed latest.pt written before runs recorded their platform: where its steps ran is not known.
+PLATFORM_NOT_RECORDED = "not recorded"
+
+
+def training_platform(device: torch.device, world: int) -> str:
+    """What a retrain to the same bits must match: the platform (torch's kernel levels included) and the
+    threads or GPU that ran the steps."""
+    if device.type == "cuda":
+        compute = torch.cuda.get_device_name(device)
+    else:
+        threads = torch.get_num_threads()
+        compute = f"{threads} CPU thread{'s' if threads > 1 else ''}"
+    return f"{platform_description()}; {compute}" + (f", {world} processes" if world > 1 else "")
 
 
 def freeze_pretrained_trunk(model: torch.nn.Module, path: str | Path) -> None:
@@ -692,6 +712,8 @@ def resume_from_latest(run: Run) -> None:
     run.step, run.frames, run.elapsed = (saved[k] for k in ("step", "frames", "elapsed"))
     run.epoch, run.position = own["epoch"], own["position"]
     run.adapter.load_memory(own["memory"], run.device)
+    recorded = saved.get("platforms") or [PLATFORM_NOT_RECORDED]
+    run.platforms = recorded + [now for now in run.platforms if now != recorded[-1]]
 
 
 def _read_latest(latest: Path, rank: int, world: int, device) -> dict | None:
@@ -958,6 +980,7 @@ def save_checkpoints(run: Run) -> None:
         data_manifest_sha256=run.data_hash,
         env_id=run.env_id,
         train_config=asdict(config),
+        training_platforms=run.platforms,
     )
     policy = checkpoint_payload(run.core, **meta)
     # suffix="": torch.save names the archive inside the file after the file's name less its last extension,
@@ -980,6 +1003,7 @@ def save_checkpoints(run: Run) -> None:
         "memory": ranks[0]["memory"],  # rank 0's also under the key single-process readers take (stored once)
         "world_size": run.world,
         "ranks": ranks,  # per process: its carried memory and data position
+        "platforms": run.platforms,
     }
     save_atomic(run.out / "latest.pt", lambda tmp: torch.save(state, tmp), suffix="")
 
