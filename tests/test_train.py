@@ -332,7 +332,9 @@ def test_the_checkpoint_and_card_name_the_platforms_the_steps_ran_on(dataset, tm
     if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
         assert "(AVX2)" in here[0] or "AVX512" in here[0]  # the kernel levels, as a results file names them
 
-    elsewhere = ["Linux-x86_64; python 3.11.7, numpy 2.4.6, torch 2.13.0+cpu (AVX2); 1 CPU thread"]
+    # A platform no run of this suite has (the suite runs on Linux), so it never equals this one.
+    elsewhere = ["Windows-AMD64; python 3.10.0, numpy 1.26.0, torch 2.0.0+cpu (AVX2); 3 CPU threads"]
+    assert elsewhere != here
     for name, earlier, expected in (
         ("elsewhere", elsewhere, elsewhere + here),
         ("unrecorded", None, ["not recorded", *here]),  # a latest.pt written before runs recorded it

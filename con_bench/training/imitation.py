@@ -712,8 +712,8 @@ def resume_from_latest(run: Run) -> None:
     run.step, run.frames, run.elapsed = (saved[k] for k in ("step", "frames", "elapsed"))
     run.epoch, run.position = own["epoch"], own["position"]
     run.adapter.load_memory(own["memory"], run.device)
-    recorded = saved.get("platforms") or [PLATFORM_NOT_RECORDED]
-    run.platforms = recorded + [now for now in run.platforms if now != recorded[-1]]
+    recorded, now = saved.get("platforms") or [PLATFORM_NOT_RECORDED], run.platforms[-1]
+    run.platforms = recorded if recorded[-1] == now else [*recorded, now]
 
 
 def _read_latest(latest: Path, rank: int, world: int, device) -> dict | None:
