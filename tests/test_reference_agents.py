@@ -3,6 +3,7 @@ clearly better than random on a short fixed evaluation."""
 
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,14 @@ SHIPPED = {
     "conroom_spoc_lite0.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_lite0_map.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_lite0_map_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
+}
+
+
+# agent files that act on a shipped checkpoint in another way: file -> (the agent whose checkpoint
+# it loads, its map guidance)
+ACTING_VARIANTS = {
+    "statelinformer_perception_map_guided.py": ("statelinformer_perception_map.py", 1.0),
+    "statelinformer_perception_map_guided_stateless.py": ("statelinformer_perception_map_stateless.py", 1.0),
 }
 
 
@@ -75,6 +84,34 @@ def test_shipped_agent_loads_its_pinned_checkpoint_and_acts_reproducibly(filenam
         env.close()
         runs.append(actions)
     assert runs[0] == runs[1]
+
+
+def actions_on_a_fixed_walk(path: Path, env_id: str, steps: int = 60) -> list[int]:
+    import gymnasium as gym
+
+    loaded = load_agent(path, agent_spec(env_id, official_protocol(env_id)))
+    env = gym.make(env_id)
+    observation, info = env.reset(seed=5)
+    loaded.reset([5])
+    actions = []
+    for _ in range(steps):
+        actions.append(int(loaded.agent.act(observation, info)))
+        observation, _, _, _, info = env.step(actions[-1])
+    env.close()
+    return actions
+
+
+@pytest.mark.parametrize("filename", sorted(ACTING_VARIANTS))
+def test_an_acting_variant_pins_its_base_agents_checkpoint_and_acts_otherwise(filename):
+    base, map_guidance = ACTING_VARIANTS[filename]
+    pinned = re.compile(r'CHECKPOINT_SHA256 = "([0-9a-f]{64})"')
+    assert pinned.search((AGENTS / filename).read_text())[1] == pinned.search((AGENTS / base).read_text())[1]
+    assert f'"checkpoints" / "{Path(base).stem}.pt"' in (AGENTS / filename).read_text()
+    spec = agent_spec("ConMaze-v0", official_protocol("ConMaze-v0"))
+    assert load_agent(AGENTS / filename, spec).agent.map_guidance == map_guidance
+    variant = actions_on_a_fixed_walk(AGENTS / filename, "ConMaze-v0")
+    assert variant == actions_on_a_fixed_walk(AGENTS / filename, "ConMaze-v0")
+    assert variant != actions_on_a_fixed_walk(AGENTS / base, "ConMaze-v0")
 
 
 def test_shipped_agent_refuses_a_changed_checkpoint(tmp_path):

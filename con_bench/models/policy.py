@@ -67,13 +67,27 @@ class PolicyAgent:
     Actions are sampled from the policy's softmax, each stream with its own generator seeded from the
     seed the evaluator derives for that stream (``con_bench.agent.sampling``), so results are
     reproducible and do not depend on how streams are batched (``sample=False``: greedy argmax, which
-    tends to get stuck in loops).
+    tends to get stuck in loops). ``temperature`` divides the logits before the softmax: below 1 the
+    draws lean towards the most likely action without the argmax's loops; 1 is the softmax itself.
+    ``map_guidance`` (a StateLinFormer trained with the map loss): add that multiple of the map
+    head's logits for the stream's goal, the way to it the memory holds, to the policy's logits
+    before sampling (a product of the two distributions); 0 acts on the policy head alone.
     """
 
     privileged = False
 
-    def __init__(self, model: torch.nn.Module, name: str, device: str | torch.device = "cpu", sample: bool = True):
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        name: str,
+        device: str | torch.device = "cpu",
+        sample: bool = True,
+        temperature: float = 1.0,
+        map_guidance: float = 0.0,
+    ):
         self.model, self.name, self.device, self.sample = model, name, torch.device(device), sample
+        self.temperature = check_temperature(temperature)
+        self.map_guidance = check_map_guidance(map_guidance, model)
         flush_denormals()
         self.reset()
 
@@ -129,22 +143,59 @@ class PolicyAgent:
         images = torch.as_tensor(np.asarray(observations["image"]), device=self.device)
         goals = torch.as_tensor(np.asarray(observations["goal"]), device=self.device)
         task_steps = torch.as_tensor([int(i["task_step"]) for i in infos], device=self.device)
-        logits, self.context = self.model.act_step(
-            self.context, images, goals, self.previous_actions.to(self.device), task_steps
-        )
+        previous = self.previous_actions.to(self.device)
+        if self.map_guidance:
+            logits, self.context, goal_map = self.model.act_step(
+                self.context, images, goals, previous, task_steps, with_map=True
+            )
+            logits = logits.float() + self.map_guidance * goal_map.float()
+        else:
+            logits, self.context = self.model.act_step(self.context, images, goals, previous, task_steps)
         if self.sample:
-            actions = self.sampler.sample(torch.softmax(logits.float().cpu(), -1))
+            logits = logits.float().cpu()
+            # Dividing by exactly 1 would change no bit; skipping it keeps that obvious.
+            if self.temperature != 1.0:
+                logits = logits / self.temperature
+            actions = self.sampler.sample(torch.softmax(logits, -1))
         else:
             actions = logits.argmax(-1).cpu()
         self.previous_actions = actions
         return actions.numpy()
 
 
+def is_real_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value  # NaN != NaN
+
+
+def check_temperature(temperature) -> float:
+    if not is_real_number(temperature) or not 0 < temperature < float("inf"):
+        raise InvalidInput(f"sampling temperature must be a positive finite number, got {temperature!r}")
+    return float(temperature)
+
+
+def check_map_guidance(map_guidance, model: torch.nn.Module) -> float:
+    if not is_real_number(map_guidance) or not 0 <= map_guidance < float("inf"):
+        raise InvalidInput(f"map guidance must be a finite number >= 0, got {map_guidance!r}")
+    if map_guidance and not getattr(getattr(model, "config", None), "map_head", False):
+        raise InvalidInput(
+            f"map guidance {map_guidance} needs a StateLinFormer trained with the map loss (train --map-loss-weight);"
+            f" this {getattr(model, 'kind', type(model).__name__)} model has no map head"
+        )
+    return float(map_guidance)
+
+
 def make_agent_from_checkpoint(
-    path: str | Path, spec=None, device: str | None = None, name: str | None = None, sha256: str | None = None
+    path: str | Path,
+    spec=None,
+    device: str | None = None,
+    name: str | None = None,
+    sha256: str | None = None,
+    temperature: float = 1.0,
+    map_guidance: float = 0.0,
 ) -> PolicyAgent:
     """Load ``path`` (checking its SHA-256 when given) and check it fits the env of ``spec`` (an
-    AgentSpec) before any step runs."""
+    AgentSpec) before any step runs; ``temperature`` and ``map_guidance`` are ``PolicyAgent``'s."""
+    check_temperature(temperature)
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     if sha256 is not None:
         check_checkpoint_sha256(path, sha256)
@@ -154,4 +205,4 @@ def make_agent_from_checkpoint(
         check_checkpoint_fits(path, spec, actions=encoder.num_actions, goals=encoder.num_goals)
     # Checkpoints written before the rename call the memory mode "protocol".
     label = name or f"{payload['kind']}-{payload.get('memory_mode', payload.get('protocol', 'unknown'))}"
-    return PolicyAgent(model, label, device)
+    return PolicyAgent(model, label, device, temperature=temperature, map_guidance=map_guidance)

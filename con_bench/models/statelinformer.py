@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from con_bench.errors import InvalidInput
 from con_bench.models.encoders import EncoderConfig, StepEncoder, encoder_from_dict, resolve_preset
 from con_bench.models.rwkv7 import RWKV7, RWKV7Config, RWKV7State
 
@@ -87,10 +88,18 @@ class StateLinFormer(nn.Module):
         return self.head(y), state, self.map_head(y).unflatten(-1, (encoder.num_goals, encoder.num_actions))
 
     @torch.no_grad()
-    def act_step(self, context: RWKV7State, images, goals, previous_actions, task_steps):
-        """One step of B streams: (B, H, W, 3), (B,), (B,), (B,) -> logits (B, A), new context."""
-        logits, state = self(images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto")
-        return logits[:, 0], state
+    def act_step(self, context: RWKV7State, images, goals, previous_actions, task_steps, with_map=False):
+        """One step of B streams: (B, H, W, 3), (B,), (B,), (B,) -> logits (B, A), new context;
+        ``with_map``: and the map head's logits for each stream's own goal (B, A)."""
+        if not with_map:
+            logits, state = self(images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto")
+            return logits[:, 0], state
+        if not self.config.map_head:
+            raise InvalidInput("this StateLinFormer has no map head (it was trained without --map-loss-weight)")
+        logits, state, map_logits = self(
+            images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto", with_map=True
+        )
+        return logits[:, 0], state, map_logits[torch.arange(len(goals), device=goals.device), 0, goals]
 
     def initial_context(self, batch: int, device=None) -> RWKV7State:
         return self.initial_state(batch, device)
