@@ -1,5 +1,8 @@
 """How the trained models choose actions: the sampling temperature and map-guided acting."""
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -103,3 +106,20 @@ def test_map_guidance_is_refused_for_a_model_without_a_map_head_and_for_bad_valu
     for bad in (-0.5, float("nan"), float("inf"), "1", True):
         with pytest.raises(InvalidInput, match="map guidance"):
             PolicyAgent(_tiny_map_model(), "bad", map_guidance=bad)
+
+
+def test_the_agent_file_in_models_md_runs_with_map_guidance_on_a_map_loss_checkpoint(tmp_path):
+    import con_bench
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "models.md").read_text()
+    code = next(b for b in re.findall(r"```python\n(.*?)```", page, flags=re.DOTALL) if "map_guidance=" in b)
+    torch.save(checkpoint_payload(_tiny_map_model(), memory_mode="stateful"), tmp_path / "model.pt")
+    (tmp_path / "agent.py").write_text(code)
+    results = con_bench.evaluate_agent(tmp_path / "agent.py", "ConMaze-v0", n_envs=1, steps=30)
+    assert results["complete"] and results["error"] is None
+    from con_bench.agent import load_agent
+    from con_bench.envs.splits import official_protocol
+    from con_bench.evaluation.evaluator import agent_spec
+
+    loaded = load_agent(tmp_path / "agent.py", agent_spec("ConMaze-v0", official_protocol("ConMaze-v0")))
+    assert (loaded.agent.map_guidance, loaded.agent.temperature) == (1.0, 1.0)
