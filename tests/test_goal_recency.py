@@ -2,7 +2,7 @@
 last in view, counted as stated on a hand-made trajectory, and a dataset without the view labels is
 refused by name."""
 
-import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -10,16 +10,14 @@ import numpy as np
 import pytest
 
 from con_bench.training.datasets import GenerateSettings, generate
+from tests.helpers import load_module
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("goal_recency", ROOT / "benchmarks" / "goal_recency.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(ROOT / "benchmarks" / "goal_recency.py")
 
 
 def trajectory():
@@ -70,8 +68,6 @@ def test_it_reads_a_generated_dataset_and_writes_its_figures(script, tmp_path, m
     out = tmp_path / "recency.json"
     monkeypatch.setattr(sys, "argv", ["goal_recency.py", str(tmp_path / "labelled"), "--out", str(out)])
     assert script.main() == 0
-    import json
-
     result = json.loads(out.read_text())[str(tmp_path / "labelled")]
     counted = sum(row["tasks"] for row in result["by_last_in_view"]) + result.get("not_seen_before", {}).get("tasks", 0)
     assert counted == result["tasks"] > 0
