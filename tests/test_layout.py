@@ -70,8 +70,11 @@ def test_the_import_paths_of_pinned_agent_files_keep_their_signatures():
         old_rl = importlib.import_module("con_bench.rl")
     assert old_experts.OracleExpert is OracleExpert and old_experts.ExploringExpert is ExploringExpert
     assert old_rl.RLAgent is RLAgent
-    parameters = list(inspect.signature(make_agent_from_checkpoint).parameters)
-    assert parameters == ["path", "spec", "device", "name", "sha256"]
+    # pinned agent files pass these, by position or name; later parameters need defaults
+    parameters = inspect.signature(make_agent_from_checkpoint).parameters
+    assert list(parameters)[:5] == ["path", "spec", "device", "name", "sha256"]
+    assert all(p.default is not inspect.Parameter.empty for p in list(parameters.values())[5:])
+    assert list(parameters)[5:] == ["temperature", "map_guidance"]
     assert list(inspect.signature(RLAgent).parameters) == ["checkpoint", "algo", "name", "spec", "sha256"]
 
 

@@ -664,3 +664,43 @@ def test_bad_map_loss_settings_are_refused(dataset, tmp_path):
     with pytest.raises(ValueError, match=r"dataset .* lacks: make it with con-bench generate --perception-labels"):
         train(TrainConfig(data=str(dataset), out=str(tmp_path / "x"), map_loss_weight=1.0), show_progress=False)
     assert not (tmp_path / "x").exists()
+
+
+def test_a_model_trained_without_the_previous_action_never_reads_it_and_evaluates(dataset, tmp_path):
+    run = tmp_path / "no-previous"
+    assert main(["train", "--data", str(dataset), "--out", str(run), "--no-previous-action", "--epochs", "1",
+                 "--segment-len", "32", "--batch-size", "2"]) == 0  # fmt: skip
+    model, payload = load_model(run / "model.pt")
+    assert model.config.previous_action_input is False
+    assert payload["train_config"]["previous_action_input"] is False
+    torch.manual_seed(0)
+    images = torch.randint(0, 256, (1, 6, 64, 64, 3), dtype=torch.uint8)
+    goals = torch.randint(0, 15, (1, 6))
+    outputs = [
+        model(images, goals, torch.full((1, 6), action), model.initial_state(1))[0]
+        for action in (0, 1, model.encoder.no_action)
+    ]
+    assert torch.equal(outputs[0], outputs[1]) and torch.equal(outputs[0], outputs[2])
+    results = evaluate(
+        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=60, task_max_steps=40), tmp_path / "e"),
+        show_progress=False,
+    )
+    assert results["complete"] and results["summary"]["tasks"] > 0
+    # a model fed its previous actions records its config as every checkpoint before the switch did,
+    # and reads them
+    from con_bench.models import statelinformer
+
+    assert "previous_action_input" not in statelinformer.preset("small").to_dict()
+    fed = statelinformer.StateLinFormer(statelinformer.preset("small", d_model=64, n_layer=2, head_size=16)).eval()
+    with torch.no_grad():
+        assert not torch.equal(
+            fed(images, goals, torch.zeros((1, 6), dtype=torch.long), fed.initial_state(1))[0],
+            fed(images, goals, torch.ones((1, 6), dtype=torch.long), fed.initial_state(1))[0],
+        )
+
+
+def test_the_previous_action_switch_is_refused_where_it_does_not_apply():
+    with pytest.raises(ValueError, match="StateLinFormer switch; gru has none"):
+        TrainConfig(data="x", out="y", model="gru", previous_action_input=False).check()
+    with pytest.raises(ValueError, match="previous_action_input must be true or false"):
+        TrainConfig(data="x", out="y", previous_action_input="no").check()

@@ -162,6 +162,13 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         help="weight of the map loss: a second head on the memory predicts, for every goal seen so far, the first "
         "action towards it (generate --perception-labels; StateLinFormer; default 0: none)",
     )
+    tr.add_argument(
+        "--no-previous-action",
+        dest="previous_action_input",
+        action="store_const",
+        const=False,
+        help="do not feed the model its previous action (StateLinFormer), so it cannot learn to repeat its last move",
+    )
     tr.add_argument("--task-start-steps", type=int, help="how many first steps of a task --task-start-weight weighs")
     tr.add_argument("--seed", type=int)
     tr.add_argument("--checkpoint-every", type=int)

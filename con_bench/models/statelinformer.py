@@ -28,6 +28,10 @@ class StateLinFormerConfig:
     # A second head on the decoder's output that trains the memory as a map (train --map-loss-weight):
     # for every goal, the first action of a shortest path to it. Not used to act.
     map_head: bool = False
+    # Whether the decoder input carries the previous action (train --no-previous-action: every step
+    # gets the "no previous action" id instead). An imitation policy fed its own last action can learn
+    # to repeat it, which holds on the expert's trajectories and fails on its own.
+    previous_action_input: bool = True
 
     @property
     def rwkv(self) -> RWKV7Config:
@@ -35,8 +39,11 @@ class StateLinFormerConfig:
 
     def to_dict(self) -> dict:
         data = asdict(self)
-        if not self.map_head:  # as every checkpoint made before the map head existed records it
+        # as every checkpoint made before these switches existed records its config
+        if not self.map_head:
             del data["map_head"]
+        if self.previous_action_input:
+            del data["previous_action_input"]
         return data
 
     @classmethod
@@ -80,6 +87,8 @@ class StateLinFormer(nn.Module):
     ):
         """images (B, T, H, W, 3) uint8, goals and previous actions (B, T) -> logits (B, T, A), state;
         ``with_map``: and the map head's logits (B, T, G, A), for every goal g the first action towards it."""
+        if not self.config.previous_action_input:
+            previous_actions = torch.full_like(previous_actions, self.encoder.no_action)
         x = self.encoder(images, goals, previous_actions)
         y, state = self.decoder(x, state, mode)
         if not with_map:

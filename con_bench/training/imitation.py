@@ -109,6 +109,9 @@ class TrainConfig:
     # labels rarely need more than a segment's memory; this asks the memory to hold where things are.
     # 0: no map head. StateLinFormer only; the head is not used to act.
     map_loss_weight: float = 0.0
+    # False: the model is not fed its previous action (StateLinFormer's previous_action_input), so it
+    # cannot learn to repeat the behaviour policy's last move instead of reading the frames.
+    previous_action_input: bool = True
     # A pretrained image encoder (con-bench pretrain-encoder's encoder.pt): the model's CNN trunk starts
     # from it and stays frozen; only the projection above it trains. "": the CNN trains from zero.
     image_encoder: str = ""
@@ -142,6 +145,10 @@ class TrainConfig:
             raise InvalidInput(f"map_loss_weight must be >= 0, got {self.map_loss_weight}")
         if self.map_loss_weight and self.model != "statelinformer":
             raise InvalidInput(f"map_loss_weight trains StateLinFormer's map head; {self.model} has none")
+        if not isinstance(self.previous_action_input, bool):
+            raise InvalidInput(f"previous_action_input must be true or false, got {self.previous_action_input!r}")
+        if not self.previous_action_input and self.model != "statelinformer":
+            raise InvalidInput(f"previous_action_input=False is a StateLinFormer switch; {self.model} has none")
         if self.image_encoder and folders(self.features):
             raise InvalidInput(
                 "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
@@ -547,7 +554,10 @@ def setup(config: TrainConfig) -> Run:
         [source.record["length"] for source in sources],
         lambda: [load_trajectory(s.data_dir, s.record, ("task_index",))["task_index"] for s in sources],
     )
-    core = build_model(config.model, config.preset, encoder, **({"map_head": True} if config.map_loss_weight else {}))
+    switches = {"map_head": True} if config.map_loss_weight else {}
+    if not config.previous_action_input:
+        switches["previous_action_input"] = False
+    core = build_model(config.model, config.preset, encoder, **switches)
     if config.image_encoder:
         freeze_pretrained_trunk(core, config.image_encoder)
     core = core.to(device)
