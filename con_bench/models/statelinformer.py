@@ -26,7 +26,7 @@ class StateLinFormerConfig:
     head_size: int = 32
     chunk_len: int = 16
     # A second head on the decoder's output that trains the memory as a map (train --map-loss-weight):
-    # for every goal, the first action of a shortest path to it. Not used to act.
+    # for every goal, the first action of a shortest path to it. It acts only through PolicyAgent's map_guidance.
     map_head: bool = False
     # Whether the decoder input carries the previous action (train --no-previous-action: every step
     # gets the "no previous action" id instead). An imitation policy fed its own last action can learn

@@ -107,7 +107,7 @@ class TrainConfig:
     # in view at some step of the trajectory so far, a second head on the memory predicts the first action
     # of a shortest path to it (the dataset's perception targets: generate --perception-labels). The
     # labels rarely need more than a segment's memory; this asks the memory to hold where things are.
-    # 0: no map head. StateLinFormer only; the head is not used to act.
+    # 0: no map head. StateLinFormer only; the head acts only where an agent is given map_guidance.
     map_loss_weight: float = 0.0
     # False: the model is not fed its previous action (StateLinFormer's previous_action_input), so it
     # cannot learn to repeat the behaviour policy's last move instead of reading the frames.
