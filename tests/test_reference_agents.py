@@ -22,6 +22,8 @@ SHIPPED = {
     "statelinformer_perception_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 6_000_000),
     "statelinformer_perception_map.py": ("statelinformer", "stateful", "ConMaze-v0", 4_000_000),
     "statelinformer_perception_map_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 4_000_000),
+    "statelinformer_perception_map_seed1.py": ("statelinformer", "stateful", "ConMaze-v0", 4_000_000),
+    "statelinformer_perception_map_seed1_stateless.py": ("statelinformer", "stateless", "ConMaze-v0", 4_000_000),
     "conroom_statelinformer.py": ("statelinformer", "stateful", "ConRoom-v0", 2_000_000),
     "conroom_statelinformer_stateless.py": ("statelinformer", "stateless", "ConRoom-v0", 2_000_000),
     "conroom_spoc.py": ("spoc", "stateless", "ConRoom-v0", 2_000_000),
