@@ -29,7 +29,7 @@ import numpy as np
 from con_bench.errors import ConBenchError, InvalidInput
 from con_bench.evaluation.report import same_scenes
 from con_bench.evaluation.results import load_results
-from con_bench.evaluation.scoring import paired_comparison, task_spl
+from con_bench.evaluation.scoring import paired_comparison, per_env_sums
 from con_bench.files import write_json_atomic
 
 BOOTSTRAP_SEED = 0
@@ -37,21 +37,9 @@ BOOTSTRAP_SAMPLES = 2000
 FIGURES = ("success_rate", "steps_to_goal", "spl")
 
 
-def per_scene_sums(tasks: list[dict], seeds: list[int]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per figure, each scene's (sum over its finished tasks, number of them)."""
-    index = {seed: i for i, seed in enumerate(seeds)}
-    done = [t for t in tasks if not t["cut_off"]]
-    scene = np.array([index[t["env_seed"]] for t in done], dtype=np.int64)
-    counts = np.bincount(scene, minlength=len(seeds)).astype(float)
-    values = {
-        "success_rate": [float(t["success"]) for t in done],
-        "steps_to_goal": [float(t["steps"]) for t in done],
-        "spl": [task_spl(t["success"], t["shortest_path_length"], t["steps"]) for t in done],
-    }
-    return {f: (np.bincount(scene, weights=np.array(v), minlength=len(seeds)), counts) for f, v in values.items()}
-
-
-def pooled_comparison(stateful: list[list[dict]], stateless: list[list[dict]], scenes: list[int]) -> dict:
+def pooled_comparison(
+    stateful: list[list[dict]], stateless: list[list[dict]], scenes: list[int], stream_steps: int
+) -> dict:
     """Stateless against stateful with every training seed's tasks pooled per mode: per figure both
     values, the difference and the ratio, each with a scene-resampling CI (``ci``) and a CI that
     resamples the seed pairs too (``ci_seeds``)."""
@@ -61,7 +49,7 @@ def pooled_comparison(stateful: list[list[dict]], stateless: list[list[dict]], s
     n_seeds, n_scenes = len(stateful), len(scenes)
     scene_draws = rng.integers(n_scenes, size=(BOOTSTRAP_SAMPLES, n_scenes))
     seed_draws = rng.integers(n_seeds, size=(BOOTSTRAP_SAMPLES, n_seeds))
-    sums = [[per_scene_sums(tasks, scenes) for tasks in mode] for mode in (stateful, stateless)]
+    sums = [[per_env_sums(tasks, scenes, stream_steps) for tasks in mode] for mode in (stateful, stateless)]
     out: dict = {"training_seeds": n_seeds, "scenes": n_scenes}
     all_seeds = np.broadcast_to(np.arange(n_seeds), (BOOTSTRAP_SAMPLES, n_seeds))
     for figure in FIGURES:
@@ -134,7 +122,9 @@ def report(stateful: list[dict], stateless: list[dict], scenes: list[int], label
             f"ratio x{steps['ratio']['value']:.3f} {ci_text(steps['ratio'], False)}; "
             f"SPL difference {spl['difference']['value']:+.3f} {ci_text(spl['difference'], True)}"
         )
-    pooled = pooled_comparison([r["tasks"] for r in stateful], [r["tasks"] for r in stateless], scenes)
+    pooled = pooled_comparison(
+        [r["tasks"] for r in stateful], [r["tasks"] for r in stateless], scenes, stateful[0]["protocol"]["steps"]
+    )
     lines.append(f"  pooled over the {len(stateful)} seeds (CI over scenes; CI over seeds and scenes):")
     for figure, name, kind in (
         ("success_rate", "SR", "difference"),

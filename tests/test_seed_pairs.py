@@ -21,7 +21,7 @@ def task(scene: int, steps: int, success: bool = True, shortest: int = 10, cut_o
 def test_the_pooled_figures_are_each_modes_tasks_over_all_its_seeds():
     stateful = [[task(1, 10), task(2, 20)], [task(1, 30, success=False), task(2, 40, cut_off=True)]]
     stateless = [[task(1, 40)], [task(1, 20), task(2, 20)]]
-    pooled = seed_pairs.pooled_comparison(stateful, stateless, [1, 2])
+    pooled = seed_pairs.pooled_comparison(stateful, stateless, [1, 2], stream_steps=1000)
     # stateful: steps 10, 20, 30 (the cut-off task is left out), 2 of 3 reached; stateless: 40, 20, 20, all
     assert pooled["steps_to_goal"]["stateful"] == pytest.approx(20.0)
     assert pooled["steps_to_goal"]["stateless"] == pytest.approx(80 / 3)
@@ -39,7 +39,9 @@ def test_the_pooled_figures_are_each_modes_tasks_over_all_its_seeds():
 def test_seeds_that_trained_alike_add_nothing_to_the_ci():
     stateful = [task(s, 10 + 7 * s + k) for s in range(6) for k in range(3)]
     stateless = [task(s, 30 - 3 * s + 2 * k) for s in range(6) for k in range(2)]
-    pooled = seed_pairs.pooled_comparison([stateful, stateful], [stateless, stateless], list(range(6)))
+    pooled = seed_pairs.pooled_comparison(
+        [stateful, stateful], [stateless, stateless], list(range(6)), stream_steps=1000
+    )
     for figure in seed_pairs.FIGURES:
         for kind in ("difference", "ratio"):
             assert pooled[figure][kind]["ci_seeds"] == pytest.approx(pooled[figure][kind]["ci"])
@@ -48,7 +50,7 @@ def test_seeds_that_trained_alike_add_nothing_to_the_ci():
 def test_one_seed_pooled_is_that_seeds_paired_comparison_and_its_seed_ci_adds_nothing():
     stateful = [[task(s, 10 + 7 * s + k) for s in range(6) for k in range(3)]]
     stateless = [[task(s, 30 - 3 * s + 2 * k) for s in range(6) for k in range(2)]]
-    pooled = seed_pairs.pooled_comparison(stateful, stateless, list(range(6)))
+    pooled = seed_pairs.pooled_comparison(stateful, stateless, list(range(6)), stream_steps=1000)
     paired = paired_comparison(stateful[0], stateless[0], list(range(6)), stream_steps=1000)
     for figure in seed_pairs.FIGURES:
         assert pooled[figure]["stateful"] == pytest.approx(paired[figure]["reference"])
@@ -58,7 +60,7 @@ def test_one_seed_pooled_is_that_seeds_paired_comparison_and_its_seed_ci_adds_no
 
 def test_unequal_seed_counts_are_refused_naming_the_flags(tmp_path):
     with pytest.raises(InvalidInput, match="as many stateless runs"):
-        seed_pairs.pooled_comparison([[task(1, 10)]], [], [1])
+        seed_pairs.pooled_comparison([[task(1, 10)]], [], [1], stream_steps=1000)
     with pytest.raises(InvalidInput, match="--stateful and --stateless"):
         seed_pairs.load_pairs([tmp_path / "a.json"], [])
 

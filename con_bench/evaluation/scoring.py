@@ -176,7 +176,7 @@ def paired_comparison(
     n_envs = len(env_seeds)
     if n_envs == 0:
         raise InvalidInput("a paired comparison needs at least one environment")
-    per_env = [_per_env_sums(tasks, env_seeds, stream_steps) for tasks in (reference, other)]
+    per_env = [per_env_sums(tasks, env_seeds, stream_steps) for tasks in (reference, other)]
     resample = _resample(n_envs)
     out = {"environments": n_envs}
     for figure_name in PAIRED_FIGURES:
@@ -199,7 +199,7 @@ def paired_comparison(
     return out
 
 
-def _per_env_sums(tasks: list[dict], env_seeds: list[int], stream_steps: int) -> dict:
+def per_env_sums(tasks: list[dict], env_seeds: list[int], stream_steps: int) -> dict:
     """Per figure, each environment's (numerator, denominator): a figure over several environments is
     their sums' ratio, as the scorer pools tasks."""
     index = {seed: i for i, seed in enumerate(env_seeds)}
