@@ -11,7 +11,10 @@ Every run keeps its folder under OUT, so a stopped sweep resumes where it stoppe
         [--every 32,64,128,256,512,1000,2000,4000] [--env ConMaze-v0] [--n-envs 16] [--steps 5000] \\
         [--workers 1] [--out runs/horizon]
 
-The agent must be single-stream or define ``forget(streams)`` (the bundled trained agents do).
+The agent must be single-stream or define ``forget(streams)`` (the bundled trained agents do). Each
+agent's runs and rows are named by its file's stem, or, for files of the same name (two run folders'
+``agent.py``), by as many of the trailing path parts as tell them apart: ``runs/a/stateful/agent.py``
+and ``runs/a/stateless/agent.py`` become ``stateful-agent`` and ``stateless-agent``.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import sys
 from pathlib import Path
 
 from con_bench.api import make_protocol
+from con_bench.errors import InvalidInput
 from con_bench.evaluation.evaluator import EvalSettings, evaluate
 from con_bench.evaluation.forgetting import ForgetSchedule
 from con_bench.evaluation.report import figure
@@ -33,6 +37,24 @@ TASK_START = "task start"
 def settings_of(every: list[int], task_start: bool) -> list[tuple[str, ForgetSchedule | None]]:
     settings = [(KEPT, None)] + [(str(n), ForgetSchedule(every=n)) for n in every]
     return settings + ([(TASK_START, ForgetSchedule(at_task_start=True))] if task_start else [])
+
+
+def agent_names(agents: list[Path]) -> list[str]:
+    """Each agent's name in the output: its file's stem, or, where stems collide (two run folders'
+    ``agent.py``), as many of its trailing path parts as tell it from the others, joined by "-"."""
+    resolved = [a.resolve() for a in agents]
+    twice = sorted({str(a) for a, r in zip(agents, resolved) if resolved.count(r) > 1})
+    if twice:
+        raise InvalidInput(f"agent file given more than once: {', '.join(twice)}")
+    names = []
+    for agent in agents:
+        parts = agent.with_suffix("").parts
+        for k in range(1, len(parts) + 1):
+            name = "-".join(parts[-k:])
+            if sum("-".join(o.with_suffix("").parts[-k:]) == name for o in agents) == 1:
+                break
+        names.append(name)
+    return names
 
 
 def main() -> int:
@@ -51,14 +73,18 @@ def main() -> int:
     protocol = make_protocol(args.env, split=args.split, n_envs=args.n_envs, steps=args.steps)
     sweep = settings_of(every, not args.no_task_start)
 
+    try:
+        names = agent_names(args.agents)
+    except InvalidInput as e:
+        parser.error(str(e))
     rows = []
-    for agent in args.agents:
+    for agent, name in zip(args.agents, names):
         for label, schedule in sweep:
             results = evaluate(
                 EvalSettings(
                     agent_path=agent,
                     protocol=protocol,
-                    out_dir=args.out / agent.stem / label.replace(" ", "-"),
+                    out_dir=args.out / name / label.replace(" ", "-"),
                     workers=args.workers,
                     forget=schedule,
                 ),
@@ -67,7 +93,7 @@ def main() -> int:
             s = results["summary"]
             rows.append(
                 {
-                    "agent": agent.stem,
+                    "agent": name,
                     "forget": label,
                     "every": None if schedule is None else schedule.every,
                     "success_rate": s["success_rate"],
@@ -77,7 +103,7 @@ def main() -> int:
                 }
             )
             print(
-                f"{agent.stem:32s} forget {label:>10s}: "
+                f"{name:32s} forget {label:>10s}: "
                 + "  ".join(
                     f"{name} {figure(s[key], digits)}"
                     for name, key, digits in (
@@ -108,6 +134,10 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def nan_if_none(x: float | None) -> float:
+    return float("nan") if x is None else x
+
+
 def plot(rows: list[dict], every: list[int], path: Path) -> None:
     from con_bench.evaluation.plots import pyplot, save_figure
 
@@ -117,14 +147,15 @@ def plot(rows: list[dict], every: list[int], path: Path) -> None:
             mine = [r for r in rows if r["agent"] == agent]
             periodic = [r for r in mine if r["every"] is not None]
             xs = [r["every"] for r in periodic]
-            values = [r[metric]["value"] for r in periodic]
+            # a run with no finished task has no figure: a gap in the curve
+            values = [nan_if_none(r[metric]["value"]) for r in periodic]
             line = ax.plot(xs, values, marker="o", label=f"{agent}: wiped every N")[0]
-            lows = [r[metric]["ci"][0] if r[metric].get("ci") else v for r, v in zip(periodic, values)]
-            highs = [r[metric]["ci"][1] if r[metric].get("ci") else v for r, v in zip(periodic, values)]
+            lows = [nan_if_none(r[metric]["ci"][0]) if r[metric].get("ci") else v for r, v in zip(periodic, values)]
+            highs = [nan_if_none(r[metric]["ci"][1]) if r[metric].get("ci") else v for r, v in zip(periodic, values)]
             ax.fill_between(xs, lows, highs, color=line.get_color(), alpha=0.15, linewidth=0)
             references = {KEPT: ("--", "never wiped"), TASK_START: (":", "wiped at task starts")}
             for r in mine:
-                if r["forget"] in references:
+                if r["forget"] in references and r[metric]["value"] is not None:
                     style, what = references[r["forget"]]
                     ax.axhline(
                         r[metric]["value"],
