@@ -29,7 +29,7 @@ import numpy as np
 from con_bench.errors import ConBenchError, InvalidInput
 from con_bench.evaluation.report import same_scenes
 from con_bench.evaluation.results import load_results
-from con_bench.evaluation.scoring import paired_comparison, per_env_sums
+from con_bench.evaluation.scoring import bootstrap_interval, paired_comparison, per_env_sums
 from con_bench.files import write_json_atomic
 
 BOOTSTRAP_SEED = 0
@@ -81,8 +81,7 @@ def resampled_means(num: np.ndarray, den: np.ndarray, seed_draws: np.ndarray, sc
 
 
 def interval(boot: np.ndarray) -> list[float]:
-    boot = boot[np.isfinite(boot)]
-    return [float(x) for x in np.percentile(boot, [2.5, 97.5])]
+    return bootstrap_interval(boot[np.isfinite(boot)], confidence=0.95)
 
 
 def load_pairs(stateful_paths: list[Path], stateless_paths: list[Path]) -> tuple[list[dict], list[dict], list[int]]:

@@ -121,7 +121,7 @@ def _resample(n_envs: int) -> np.ndarray:
     return rng.integers(n_envs, size=(BOOTSTRAP_SAMPLES, n_envs)) if n_envs else np.zeros((0, 0), dtype=int)
 
 
-def _interval(boot: np.ndarray, confidence: float) -> list[float]:
+def bootstrap_interval(boot: np.ndarray, confidence: float) -> list[float]:
     tail = (1 - confidence) / 2 * 100
     low, high = np.percentile(boot, [tail, 100 - tail])
     return [_clean(low), _clean(high)]
@@ -134,7 +134,7 @@ def _goals_rate(arrays: dict, reached: np.ndarray, n_envs: int, steps: int, conf
     per_env = np.bincount(arrays["env"][reached], minlength=n_envs).astype(float)
     scale = 1000.0 / (n_envs * steps)
     boot = per_env[_resample(n_envs)].sum(axis=1) * scale
-    return {"value": _clean(per_env.sum() * scale), "ci": _interval(boot, confidence)}
+    return {"value": _clean(per_env.sum() * scale), "ci": bootstrap_interval(boot, confidence)}
 
 
 def _aggregate(arrays: dict, mask: np.ndarray, n_envs: int, confidence: float) -> dict:
@@ -152,7 +152,7 @@ def _aggregate(arrays: dict, mask: np.ndarray, n_envs: int, confidence: float) -
         with np.errstate(invalid="ignore", divide="ignore"):
             boot = sums[resample].sum(axis=1) / resampled_counts
         boot = boot[np.isfinite(boot)]
-        out[metric] = {"value": _clean(value), "ci": _interval(boot, confidence)}
+        out[metric] = {"value": _clean(value), "ci": bootstrap_interval(boot, confidence)}
     return out
 
 
@@ -193,7 +193,9 @@ def paired_comparison(
             boot = boot[np.isfinite(boot)]
             ok = np.isfinite(value) and len(boot)
             entry[label] = (
-                {"value": _clean(value), "ci": _interval(boot, confidence)} if ok else {"value": None, "ci": None}
+                {"value": _clean(value), "ci": bootstrap_interval(boot, confidence)}
+                if ok
+                else {"value": None, "ci": None}
             )
         out[figure_name] = entry
     return out
