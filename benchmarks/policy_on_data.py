@@ -31,6 +31,7 @@ import torch
 
 from con_bench.errors import InvalidInput
 from con_bench.files import write_json_atomic
+from con_bench.models.odometry import poses_along
 from con_bench.models.policy import load_model
 from con_bench.training.datasets import read_manifest
 from con_bench.training.imitation import TrajectoryStore, dataset_sources
@@ -61,8 +62,11 @@ def model_on_trajectory(model: torch.nn.Module, data: dict) -> np.ndarray:
     previous[previous < 0] = model.encoder.no_action
     images = torch.from_numpy(np.asarray(data["images"]))[None]
     goals = torch.from_numpy(data["goals"].astype(np.int64))[None]
+    pose = {}
+    if getattr(model.config, "pose_input", False):  # dead-reckoned as the agent does while acting
+        pose["poses"] = torch.from_numpy(poses_along(data["previous_actions"], np.asarray(data["images"])))[None]
     with torch.no_grad():
-        logits, _ = model(images, goals, previous[None], model.initial_state(1, "cpu"))
+        logits, _ = model(images, goals, previous[None], model.initial_state(1, "cpu"), **pose)
     return torch.softmax(logits[0].float(), -1).numpy()
 
 

@@ -16,6 +16,7 @@ import torch
 from con_bench.cli import main
 from con_bench.envs.splits import Protocol
 from con_bench.evaluation.evaluator import EvalSettings, evaluate
+from con_bench.models.odometry import MAX_OFFSET
 from con_bench.models.policy import load_model
 from con_bench.models.rwkv7 import RWKV7Config, RWKV7State
 from con_bench.training.datasets import GenerateSettings, generate, load_trajectory
@@ -446,12 +447,12 @@ def short_task_dataset(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("kind", ["statelinformer", "spoc", "gru"])
+@pytest.mark.parametrize("kind", ["statelinformer", "spoc", "gru", "statelinformer-pose"])
 def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kind):
     """Replay a recorded trajectory in the env through the acting agent (its previous actions forced to
     the recorded behaviour actions) and through the trainer's batch builder: the inputs the model's
-    step encoder receives (image, goal, previous action; SPOC also the task step) are the same at
-    every step, the first step of the stream and of each task included."""
+    step encoder receives (image, goal, previous action; SPOC also the task step; with pose_input the
+    dead-reckoned pose) are the same at every step, the first step of the stream and of each task included."""
     import gymnasium as gym
 
     from con_bench.models.encoders import encoder_for
@@ -466,15 +467,21 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     env = gym.make(manifest["env_id"], **{**manifest["env_kwargs"], "privileged": False})
     encoder = encoder_for(recorded["images"].shape[1:], env.observation_space["goal"].n, env.action_space.n)
     torch.manual_seed(0)
+    with_pose = kind == "statelinformer-pose"
+    kind = kind.removesuffix("-pose")
     size = {"spoc": {"n_head": 4}, "statelinformer": {"head_size": 16}, "gru": {"hidden": 64}}[kind]
-    model = build_model(kind, "small", encoder, d_model=64, **size)
+    model = build_model(kind, "small", encoder, d_model=64, **size, **({"pose_input": True} if with_pose else {}))
     model.eval()
     seen = []
 
-    def per_step(a):  # (..., H, W, 3) images or (...) ids -> one row per step
-        return a.reshape(-1, *a.shape[-3:]) if a.dim() >= 3 else a.reshape(-1)
+    def per_step(a):  # (..., H, W, 3) images, (..., 3) pose ids or (...) ids -> one row per step
+        if a.dtype == torch.uint8:
+            return a.reshape(-1, *a.shape[-3:])
+        return a.reshape(-1, a.shape[-1]) if a.dim() == 3 else a.reshape(-1)
 
-    model.encoder.register_forward_hook(lambda module, args, out: seen.append([per_step(a) for a in args]))
+    model.encoder.register_forward_hook(
+        lambda module, args, out: seen.append([per_step(a) for a in args if a is not None])
+    )
     task_steps_seen = []
     if kind == "spoc":
         original_embed = model.embed
@@ -502,13 +509,16 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
 
     # Training: the same trajectory as the trainer's adapter plans and collates it.
     seen.clear(), task_steps_seen.clear()
-    config = TrainConfig(data=str(dataset), out="-", model=kind, memory_mode="stateless", batch_size=1, segment_len=40)
+    config = TrainConfig(
+        data=str(dataset), out="-", model=kind, memory_mode="stateless", batch_size=1, segment_len=40,
+        pose_input=with_pose,
+    )  # fmt: skip
     lengths = [r["length"] for r in manifest["trajectories"]]
     adapter = ADAPTERS[kind](
         config, lengths, lambda: [recorded["task_index"]] + [np.zeros(n, int) for n in lengths[1:]]
     )
     adapter.start(model, "cpu")
-    store = TrajectoryStore(dataset_sources(dataset, manifest["trajectories"]), capacity=2)
+    store = TrajectoryStore(dataset_sources(dataset, manifest["trajectories"]), capacity=2, poses=with_pose)
     segments = sorted((s for row in adapter.plan(0, 0, 1) for s in row if s.trajectory == 0), key=lambda s: s.start)
     assert [(a.end, b.start) for a, b in zip(segments, segments[1:]) if a.end != b.start] == []
     masks = []
@@ -520,8 +530,12 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
     mask = torch.cat(masks)
     training = [torch.cat(column)[mask] for column in zip(*seen)]
     assert len(training[1]) == record["length"]
-    for name, a, b in zip(("images", "goals", "previous actions"), acting, training):
+    assert len(acting) == len(training) == (4 if with_pose else 3)
+    for name, a, b in zip(("images", "goals", "previous actions", "poses"), acting, training):
         torch.testing.assert_close(a.long(), b.long(), msg=name)
+    if with_pose:  # the pose moved and turned along the stream, from the origin
+        assert training[3][0].tolist() == [MAX_OFFSET, MAX_OFFSET, 0]
+        assert len(torch.unique(training[3], dim=0)) > 5
     no_action = model.encoder.no_action
     assert int(training[2][0]) == no_action  # the stream's first step
     first_of_task = torch.tensor(env_task_steps) == 0
@@ -704,3 +718,48 @@ def test_the_previous_action_switch_is_refused_where_it_does_not_apply():
         TrainConfig(data="x", out="y", model="gru", previous_action_input=False).check()
     with pytest.raises(ValueError, match="previous_action_input must be true or false"):
         TrainConfig(data="x", out="y", previous_action_input="no").check()
+
+
+def test_a_model_trained_with_the_pose_input_reads_its_pose_and_evaluates(dataset, tmp_path):
+    run = tmp_path / "pose"
+    assert main(["train", "--data", str(dataset), "--out", str(run), "--pose-input", "--epochs", "1",
+                 "--segment-len", "32", "--batch-size", "2"]) == 0  # fmt: skip
+    model, payload = load_model(run / "model.pt")
+    assert model.config.pose_input is True and payload["train_config"]["pose_input"] is True
+    torch.manual_seed(0)
+    images = torch.randint(0, 256, (1, 6, 64, 64, 3), dtype=torch.uint8)
+    goals, previous = torch.randint(0, 15, (1, 6)), torch.zeros((1, 6), dtype=torch.long)
+    here = torch.tensor([MAX_OFFSET, MAX_OFFSET, 0]).repeat(1, 6, 1)  # at the origin, as it began
+    there = here.clone()
+    there[..., 0] += 3
+    with torch.no_grad():
+        assert not torch.equal(
+            model(images, goals, previous, model.initial_state(1), poses=here)[0],
+            model(images, goals, previous, model.initial_state(1), poses=there)[0],
+        )
+    with pytest.raises(ValueError, match="reads the agent's dead-reckoned pose: give poses"):
+        model(images, goals, previous, model.initial_state(1))
+    results = evaluate(
+        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=2, steps=60, task_max_steps=40), tmp_path / "e"),
+        show_progress=False,
+    )
+    assert results["complete"] and results["summary"]["tasks"] > 0
+    # a model without the switch records its config as every checkpoint before it did
+    from con_bench.models import statelinformer
+
+    assert "pose_input" not in statelinformer.preset("small").to_dict()
+
+
+def test_the_pose_input_is_refused_where_it_does_not_apply(dataset, tmp_path):
+    with pytest.raises(ValueError, match="pose_input is a StateLinFormer switch; spoc has none"):
+        TrainConfig(data="x", out="y", model="spoc", memory_mode="stateless", pose_input=True).check()
+    with pytest.raises(ValueError, match="pose_input must be true or false"):
+        TrainConfig(data="x", out="y", pose_input="yes").check()
+    with pytest.raises(ValueError, match="trains on pixels: drop features"):
+        TrainConfig(data="x", out="y", features="f", pose_input=True).check()
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    from con_bench.training.imitation import check_pose_input
+
+    check_pose_input(TrainConfig(data="x", out="y", pose_input=True), manifest)
+    with pytest.raises(ValueError, match="ConMaze's grid of cells and quarter turns; the dataset is ConRoom-v0"):
+        check_pose_input(TrainConfig(data="x", out="y", pose_input=True), {**manifest, "env_id": "ConRoom-v0"})

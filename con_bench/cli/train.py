@@ -169,6 +169,14 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         const=False,
         help="do not feed the model its previous action (StateLinFormer), so it cannot learn to repeat its last move",
     )
+    tr.add_argument(
+        "--pose-input",
+        dest="pose_input",
+        action="store_const",
+        const=True,
+        help="feed the model its dead-reckoned pose: the cell offset and heading since the stream began, from its "
+        "own actions and whether a forward move changed the view (StateLinFormer, ConMaze, pixels)",
+    )
     tr.add_argument("--task-start-steps", type=int, help="how many first steps of a task --task-start-weight weighs")
     tr.add_argument("--seed", type=int)
     tr.add_argument("--checkpoint-every", type=int)

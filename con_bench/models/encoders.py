@@ -28,6 +28,7 @@ from torch import nn
 from con_bench.errors import InvalidInput
 from con_bench.models.backbone import CHANNELS, FrozenBackbone, check_backbone, feature_dim, feature_grid
 from con_bench.models.frames import prepare_images
+from con_bench.models.odometry import NUM_HEADINGS, OFFSET_IDS
 
 
 @dataclass(frozen=True)
@@ -153,17 +154,34 @@ def image_encoder(config: EncoderConfig, out_dim: int) -> nn.Module:
     return ImageEncoder(config, out_dim) if config.backbone is None else BackboneHead(config, out_dim)
 
 
-class StepEncoder(nn.Module):
-    """o_t = fuse(image_t, goal_t); the decoder input is x_t = in(o_t, a_{t-1})."""
+class PoseEmbedding(nn.Module):
+    """The dead-reckoned pose ids (..., 3) of ``con_bench.models.odometry`` (row offset, column offset,
+    heading) -> (..., dim): one learned embedding per coordinate, summed."""
 
-    def __init__(self, config: EncoderConfig, d_model: int):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.row = nn.Embedding(OFFSET_IDS, dim)
+        self.column = nn.Embedding(OFFSET_IDS, dim)
+        self.heading = nn.Embedding(NUM_HEADINGS, dim)
+
+    def forward(self, poses: torch.Tensor) -> torch.Tensor:
+        poses = poses.long()
+        return self.row(poses[..., 0]) + self.column(poses[..., 1]) + self.heading(poses[..., 2])
+
+
+class StepEncoder(nn.Module):
+    """o_t = fuse(image_t, goal_t); the decoder input is x_t = in(o_t, a_{t-1}), with the agent's
+    dead-reckoned pose p_t beside a_{t-1} where ``pose_dim`` > 0: x_t = in(o_t, a_{t-1}, p_t)."""
+
+    def __init__(self, config: EncoderConfig, d_model: int, pose_dim: int = 0):
         super().__init__()
         self.config = config
         self.image = image_encoder(config, d_model)
         self.goal = nn.Embedding(config.num_goals, config.goal_dim)
         self.action = nn.Embedding(config.num_actions + 1, config.action_dim)  # last id: no previous action
         self.fuse_observation = nn.Linear(d_model + config.goal_dim, d_model)
-        self.fuse_action = nn.Linear(d_model + config.action_dim, d_model)
+        self.pose = PoseEmbedding(pose_dim) if pose_dim else None
+        self.fuse_action = nn.Linear(d_model + config.action_dim + pose_dim, d_model)
 
     @property
     def no_action(self) -> int:
@@ -172,6 +190,21 @@ class StepEncoder(nn.Module):
     def observation(self, images: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
         return self.fuse_observation(torch.cat([self.image(images), self.goal(goals.long())], dim=-1))
 
-    def forward(self, images: torch.Tensor, goals: torch.Tensor, previous_actions: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        images: torch.Tensor,
+        goals: torch.Tensor,
+        previous_actions: torch.Tensor,
+        poses: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         o = F.gelu(self.observation(images, goals))
-        return self.fuse_action(torch.cat([o, self.action(previous_actions.long())], dim=-1))
+        parts = [o, self.action(previous_actions.long())]
+        if (poses is None) != (self.pose is None):
+            raise InvalidInput(
+                "this model reads the agent's dead-reckoned pose: give poses"
+                if poses is None
+                else "poses given to a model that was built without a pose input"
+            )
+        if poses is not None:
+            parts.append(self.pose(poses))
+        return self.fuse_action(torch.cat(parts, dim=-1))

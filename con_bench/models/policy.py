@@ -20,6 +20,7 @@ from con_bench.agent.sampling import StreamSampler, stream_seeds
 from con_bench.errors import InvalidInput, MissingFile
 from con_bench.models import gru, spoc, statelinformer
 from con_bench.models.encoders import EncoderConfig
+from con_bench.models.odometry import Odometer
 
 MODELS = {
     "statelinformer": (statelinformer.StateLinFormer, statelinformer.StateLinFormerConfig, statelinformer.preset),
@@ -94,6 +95,7 @@ class PolicyAgent:
     def reset(self, seed: int | None = None, seeds: list[int] | None = None) -> None:
         self.context = None
         self.previous_actions = None
+        self.odometer = None  # a model with pose_input: each stream's dead-reckoned pose
         self.sampler = StreamSampler(stream_seeds(seed, seeds))
 
     @property
@@ -118,6 +120,8 @@ class PolicyAgent:
         rows[list(streams)] = True
         self.context = self.model.forget_rows(self.context, rows.to(self.device))
         self.previous_actions = self.previous_actions.masked_fill(rows, self.model.encoder.no_action)
+        if self.odometer is not None:
+            self.odometer.forget(rows.numpy())
 
     def executed(self, actions) -> None:
         """The actions the streams were stepped with at the last step, where a data generator overrode
@@ -140,17 +144,24 @@ class PolicyAgent:
         if self.context is None:
             self.context = self.model.initial_context(batch, self.device)
             self.previous_actions = torch.full((batch,), self.model.encoder.no_action, dtype=torch.long)
-        images = torch.as_tensor(np.asarray(observations["image"]), device=self.device)
+            if getattr(self.model.config, "pose_input", False):
+                self.odometer = Odometer(batch)
+        frames = np.asarray(observations["image"])
+        images = torch.as_tensor(frames, device=self.device)
         goals = torch.as_tensor(np.asarray(observations["goal"]), device=self.device)
         task_steps = torch.as_tensor([int(i["task_step"]) for i in infos], device=self.device)
         previous = self.previous_actions.to(self.device)
+        pose = {}
+        if self.odometer is not None:
+            poses = self.odometer.step(self.previous_actions.numpy(), frames)
+            pose["poses"] = torch.as_tensor(poses, device=self.device)
         if self.map_guidance:
             logits, self.context, goal_map = self.model.act_step(
-                self.context, images, goals, previous, task_steps, with_map=True
+                self.context, images, goals, previous, task_steps, with_map=True, **pose
             )
             logits = logits.float() + self.map_guidance * goal_map.float()
         else:
-            logits, self.context = self.model.act_step(self.context, images, goals, previous, task_steps)
+            logits, self.context = self.model.act_step(self.context, images, goals, previous, task_steps, **pose)
         if self.sample:
             logits = logits.float().cpu()
             # Dividing by exactly 1 would change no bit; skipping it keeps that obvious.

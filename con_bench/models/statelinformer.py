@@ -1,6 +1,7 @@
 """StateLinFormer: a linear-attention (RWKV-7) navigator whose memory persists across tasks.
 
-Per step, x_t = o_t ⊕ a_{t-1} (the fused image and goal observation with the previous action) goes
+Per step, x_t = o_t ⊕ a_{t-1} (the fused image and goal observation with the previous action; with
+``pose_input``, also the agent's dead-reckoned pose, con_bench.models.odometry) goes
 through an RWKV-7 decoder and an MLP head to action logits. The decoder's state is the agent's
 memory: the trainer carries it across training segments (stateful) or zeroes it (stateless), and at
 evaluation it is carried through the whole stream, across tasks.
@@ -32,6 +33,9 @@ class StateLinFormerConfig:
     # gets the "no previous action" id instead). An imitation policy fed its own last action can learn
     # to repeat it, which holds on the expert's trajectories and fails on its own.
     previous_action_input: bool = True
+    # Whether the decoder input carries the agent's dead-reckoned pose (train --pose-input; ConMaze:
+    # con_bench.models.odometry), so the memory can store where things were, not only what was seen.
+    pose_input: bool = False
 
     @property
     def rwkv(self) -> RWKV7Config:
@@ -44,12 +48,16 @@ class StateLinFormerConfig:
             del data["map_head"]
         if self.previous_action_input:
             del data["previous_action_input"]
+        if not self.pose_input:
+            del data["pose_input"]
         return data
 
     @classmethod
     def from_dict(cls, data: dict) -> StateLinFormerConfig:
         return cls(**{**data, "encoder": encoder_from_dict(data["encoder"])})
 
+
+POSE_DIM = 32  # the pose embedding's width, as the previous action's
 
 PRESETS = {
     # About 2.3M parameters: trains on a laptop CPU.
@@ -71,7 +79,7 @@ class StateLinFormer(nn.Module):
     def __init__(self, config: StateLinFormerConfig):
         super().__init__()
         self.config = config
-        self.encoder = StepEncoder(config.encoder, config.d_model)
+        self.encoder = StepEncoder(config.encoder, config.d_model, pose_dim=POSE_DIM if config.pose_input else 0)
         self.decoder = RWKV7(config.rwkv)
         self.head = nn.Sequential(
             nn.Linear(config.d_model, config.d_model), nn.GELU(), nn.Linear(config.d_model, config.encoder.num_actions)
@@ -83,13 +91,21 @@ class StateLinFormer(nn.Module):
         return self.decoder.initial_state(batch, device)
 
     def forward(
-        self, images, goals, previous_actions, state: RWKV7State | None = None, mode: str = "auto", with_map=False
+        self,
+        images,
+        goals,
+        previous_actions,
+        state: RWKV7State | None = None,
+        mode: str = "auto",
+        with_map=False,
+        poses=None,
     ):
         """images (B, T, H, W, 3) uint8, goals and previous actions (B, T) -> logits (B, T, A), state;
-        ``with_map``: and the map head's logits (B, T, G, A), for every goal g the first action towards it."""
+        ``with_map``: and the map head's logits (B, T, G, A), for every goal g the first action towards it;
+        ``poses`` (B, T, 3): the dead-reckoned pose ids, for a model with ``pose_input``."""
         if not self.config.previous_action_input:
             previous_actions = torch.full_like(previous_actions, self.encoder.no_action)
-        x = self.encoder(images, goals, previous_actions)
+        x = self.encoder(images, goals, previous_actions, poses)
         y, state = self.decoder(x, state, mode)
         if not with_map:
             return self.head(y), state
@@ -97,16 +113,19 @@ class StateLinFormer(nn.Module):
         return self.head(y), state, self.map_head(y).unflatten(-1, (encoder.num_goals, encoder.num_actions))
 
     @torch.no_grad()
-    def act_step(self, context: RWKV7State, images, goals, previous_actions, task_steps, with_map=False):
+    def act_step(self, context: RWKV7State, images, goals, previous_actions, task_steps, with_map=False, poses=None):
         """One step of B streams: (B, H, W, 3), (B,), (B,), (B,) -> logits (B, A), new context;
-        ``with_map``: and the map head's logits for each stream's own goal (B, A)."""
+        ``with_map``: and the map head's logits for each stream's own goal (B, A); ``poses`` (B, 3)."""
+        poses = None if poses is None else poses[:, None]
         if not with_map:
-            logits, state = self(images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto")
+            logits, state = self(
+                images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto", poses=poses
+            )
             return logits[:, 0], state
         if not self.config.map_head:
             raise InvalidInput("this StateLinFormer has no map head (it was trained without --map-loss-weight)")
         logits, state, map_logits = self(
-            images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto", with_map=True
+            images[:, None], goals[:, None], previous_actions[:, None], context, mode="auto", with_map=True, poses=poses
         )
         return logits[:, 0], state, map_logits[torch.arange(len(goals), device=goals.device), 0, goals]
 

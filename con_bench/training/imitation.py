@@ -56,6 +56,7 @@ from con_bench.files import (
 from con_bench.models.encoders import EncoderConfig, encoder_for
 from con_bench.models.frames import prepare_images
 from con_bench.models.gru import GruState
+from con_bench.models.odometry import poses_along
 from con_bench.models.policy import MODELS, build_model, checkpoint_payload, flush_denormals
 from con_bench.models.rwkv7 import RWKV7State
 from con_bench.training.datasets import (
@@ -112,6 +113,10 @@ class TrainConfig:
     # False: the model is not fed its previous action (StateLinFormer's previous_action_input), so it
     # cannot learn to repeat the behaviour policy's last move instead of reading the frames.
     previous_action_input: bool = True
+    # True: the model is fed the agent's dead-reckoned pose (StateLinFormer's pose_input), the cell offset
+    # and heading since the stream began that con_bench.models.odometry tracks from the agent's own
+    # actions and frames. ConMaze only (whole cells and quarter turns), trained on pixels.
+    pose_input: bool = False
     # A pretrained image encoder (con-bench pretrain-encoder's encoder.pt): the model's CNN trunk starts
     # from it and stays frozen; only the projection above it trains. "": the CNN trains from zero.
     image_encoder: str = ""
@@ -149,6 +154,15 @@ class TrainConfig:
             raise InvalidInput(f"previous_action_input must be true or false, got {self.previous_action_input!r}")
         if not self.previous_action_input and self.model != "statelinformer":
             raise InvalidInput(f"previous_action_input=False is a StateLinFormer switch; {self.model} has none")
+        if not isinstance(self.pose_input, bool):
+            raise InvalidInput(f"pose_input must be true or false, got {self.pose_input!r}")
+        if self.pose_input and self.model != "statelinformer":
+            raise InvalidInput(f"pose_input is a StateLinFormer switch; {self.model} has none")
+        if self.pose_input and folders(self.features):
+            raise InvalidInput(
+                "pose_input dead-reckons from the frames themselves (a forward move that leaves the view as it was "
+                "hit a wall), so it trains on pixels: drop features"
+            )
         if self.image_encoder and folders(self.features):
             raise InvalidInput(
                 "image_encoder (a pretrained CNN trunk) and features (a frozen backbone's cache) are two encoders: "
@@ -316,10 +330,11 @@ class RecurrentAdapter(ModelAdapter):
     def forward(self, model, batch, segments):
         state = carry_state(self.state, segments, self.config.memory_mode)
         inputs = (batch["images"], batch["goals"], batch["previous"], state)
+        pose = {"poses": batch["poses"]} if self.config.pose_input else {}
         if self.config.map_loss_weight:
-            logits, final, self.map_logits = model(*inputs, with_map=True)
+            logits, final, self.map_logits = model(*inputs, with_map=True, **pose)
         else:
-            logits, final = model(*inputs)
+            logits, final = model(*inputs, **pose)
         self.state = final.detach()
         return logits
 
@@ -396,8 +411,9 @@ class TrajectoryStore:
         capacity: int,
         input_size: tuple[int, int] | None = None,
         extra_arrays: tuple[str, ...] = (),
+        poses: bool = False,
     ):
-        self.sources, self.capacity = sources, capacity
+        self.sources, self.capacity, self.poses = sources, capacity, poses
         self.arrays = ARRAYS + tuple(extra_arrays)  # what each trajectory is read with
         self.prepare = None
         if input_size is not None and any(source.features is None for source in sources):
@@ -431,6 +447,10 @@ class TrajectoryStore:
             previous[1:] = data["behaviour_actions"][:-1]
             previous[0] = -1  # replaced by the model's "no previous action" id
             data["previous_actions"] = previous
+            if self.poses:
+                if data["images"].dtype != np.uint8:
+                    raise InvalidInput("pose_input needs the frames as the env rendered them, not features or resized")
+                data["poses"] = poses_along(previous, data["images"])
             data["task_steps"] = task_steps(data["task_index"])
             if "goal_visible" in data and "goal_action" in data:
                 data["map_targets"] = map_targets(data["goal_visible"], data["goal_action"])
@@ -467,6 +487,8 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     memory_steps = np.zeros((batch, length), dtype=bool)  # the label is not the episodic explorer's
     mask = np.zeros((batch, length), dtype=bool)
     with_map = "map_targets" in store.get(first.trajectory)
+    with_poses = "poses" in store.get(first.trajectory)
+    poses = np.zeros((batch, length, 3), dtype=np.int64)  # padding: the origin, masked out of the loss
     if with_map:
         map_targets = np.full((batch, length, store.get(first.trajectory)["map_targets"].shape[1]), -1, dtype=np.int64)
     for row, seg in enumerate(segments):
@@ -482,6 +504,8 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
             memory_steps[row, :n] = labels[row, :n] != data["episodic_label_actions"][seg.start : seg.end]
         if with_map:
             map_targets[row, :n] = data["map_targets"][seg.start : seg.end]
+        if with_poses:
+            poses[row, :n] = data["poses"][seg.start : seg.end]
         mask[row, :n] = True
     previous[previous < 0] = no_action
     arrays = dict(
@@ -495,6 +519,8 @@ def collate(store: TrajectoryStore, segments: list[Segment | None], no_action: i
     )
     if with_map:
         arrays["map_targets"] = map_targets
+    if with_poses:
+        arrays["poses"] = poses
     return {k: torch.from_numpy(v) for k, v in arrays.items()}
 
 
@@ -532,6 +558,14 @@ class Run:
     platforms: list[str] = field(default_factory=list)
 
 
+def check_pose_input(config: TrainConfig, manifest: dict) -> None:
+    """Dead reckoning holds on ConMaze's grid only: ConRoom's moves are continuous and can slide."""
+    if config.pose_input and not manifest["env_id"].startswith("ConMaze"):
+        raise InvalidInput(
+            f"pose_input dead-reckons on ConMaze's grid of cells and quarter turns; the dataset is {manifest['env_id']}"
+        )
+
+
 def setup(config: TrainConfig) -> Run:
     """Processes, device, dataset, model and optimizer of a run at step 0. Writes nothing: a resume that
     is refused must leave ``--out`` as it was."""
@@ -548,7 +582,14 @@ def setup(config: TrainConfig) -> Run:
     extra = (EPISODIC_ARRAYS if config.memory_label_weight != 1.0 else ()) + (
         ("goal_visible", "goal_action") if config.map_loss_weight else ()
     )
-    store = TrajectoryStore(sources, capacity=config.batch_size + 2, input_size=encoder.input_size, extra_arrays=extra)
+    check_pose_input(config, manifest)
+    store = TrajectoryStore(
+        sources,
+        capacity=config.batch_size + 2,
+        input_size=encoder.input_size,
+        extra_arrays=extra,
+        poses=config.pose_input,
+    )
     adapter = ADAPTERS[config.model](
         config,
         [source.record["length"] for source in sources],
@@ -557,6 +598,8 @@ def setup(config: TrainConfig) -> Run:
     switches = {"map_head": True} if config.map_loss_weight else {}
     if not config.previous_action_input:
         switches["previous_action_input"] = False
+    if config.pose_input:
+        switches["pose_input"] = True
     core = build_model(config.model, config.preset, encoder, **switches)
     if config.image_encoder:
         freeze_pretrained_trunk(core, config.image_encoder)
@@ -774,7 +817,10 @@ _LATEST_KEYS = (
 def _comparable(config: dict) -> dict:
     """A config as a resume compares it: one dataset given as a folder or as a one-folder list is the
     same data (``con-bench train`` records the one, ``con-bench dagger`` the other)."""
-    return {**config, **{key: [str(f) for f in folders(config[key])] for key in ("data", "features")}}
+    config = {**config, **{key: [str(f) for f in folders(config[key])] for key in ("data", "features")}}
+    if not config.get("pose_input", False):  # runs made before the switch existed record no such key
+        config.pop("pose_input", None)
+    return config
 
 
 def _check_latest_fits(run: Run, latest: Path, saved: dict) -> None:
