@@ -614,6 +614,21 @@ def test_episodic_labels_are_the_explorer_wiped_at_each_task_start_and_weigh_the
         training_data(TrainConfig(data=str(plain), out=str(tmp_path / "x"), memory_label_weight=2.0))
     with pytest.raises(ValueError, match="label policy 'explorer'"):
         generate(GenerateSettings("ConMaze-v0", tmp_path / "o", 1, 50, label_policy="oracle", episodic_labels=True))
+    # train --episodic-labels: the batches' labels, the ones the loss and the accuracy read, are the episodic ones
+    imitating = TrajectoryStore(sources, 2, extra_arrays=("episodic_label_actions",), episodic_labels=True)
+    batch = collate(imitating, [Segment(0, 0, 800, True)], 3)
+    assert batch["labels"][0].numpy().tolist() == data["episodic_label_actions"].tolist()
+    assert not batch["memory_steps"].any()
+    run = tmp_path / "episodic-run"
+    assert main(["train", "--data", str(out), "--out", str(run), "--episodic-labels", "--epochs", "1",
+                 "--segment-len", "40", "--batch-size", "1"]) == 0  # fmt: skip
+    assert load_model(run / "model.pt")[1]["train_config"]["episodic_labels"] is True
+    with pytest.raises(ValueError, match="episodic_labels needs the episodic explorer's labels.*--episodic-labels"):
+        training_data(TrainConfig(data=str(plain), out=str(tmp_path / "x"), episodic_labels=True))
+    with pytest.raises(ValueError, match="with episodic_labels the labels are the episodic explorer's: give one"):
+        TrainConfig(data="d", out="o", episodic_labels=True, memory_label_weight=3.0).check()
+    with pytest.raises(ValueError, match="episodic_labels must be true or false"):
+        TrainConfig(data="d", out="o", episodic_labels=1).check()
 
 
 def test_a_config_defaults_its_memory_mode_to_the_models_own():

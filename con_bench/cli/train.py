@@ -170,6 +170,14 @@ def _recipe_arguments(tr: argparse.ArgumentParser) -> None:
         help="do not feed the model its previous action (StateLinFormer), so it cannot learn to repeat its last move",
     )
     tr.add_argument(
+        "--episodic-labels",
+        dest="episodic_labels",
+        action="store_const",
+        const=True,
+        help="imitate the episodic explorer (wiped at every task start; generate --episodic-labels) instead of the "
+        "dataset's labels",
+    )
+    tr.add_argument(
         "--pose-input",
         dest="pose_input",
         action="store_const",

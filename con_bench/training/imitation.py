@@ -117,6 +117,10 @@ class TrainConfig:
     # and heading since the stream began that con_bench.models.odometry tracks from the agent's own
     # actions and frames. ConMaze only (whole cells and quarter turns), trained on pixels.
     pose_input: bool = False
+    # True: imitate the episodic explorer (the dataset's episodic_label_actions, generate --episodic-labels:
+    # the explorer wiped at every task start) instead of the dataset's labels, whose perfect recall of the
+    # whole trajectory asks for memory a model may not have; what is left to learn is finding the goal.
+    episodic_labels: bool = False
     # A pretrained image encoder (con-bench pretrain-encoder's encoder.pt): the model's CNN trunk starts
     # from it and stays frozen; only the projection above it trains. "": the CNN trains from zero.
     image_encoder: str = ""
@@ -154,6 +158,13 @@ class TrainConfig:
             raise InvalidInput(f"previous_action_input must be true or false, got {self.previous_action_input!r}")
         if not self.previous_action_input and self.model != "statelinformer":
             raise InvalidInput(f"previous_action_input=False is a StateLinFormer switch; {self.model} has none")
+        if not isinstance(self.episodic_labels, bool):
+            raise InvalidInput(f"episodic_labels must be true or false, got {self.episodic_labels!r}")
+        if self.episodic_labels and self.memory_label_weight != 1.0:
+            raise InvalidInput(
+                "memory_label_weight weighs the steps where the labels differ from the episodic explorer's; "
+                "with episodic_labels the labels are the episodic explorer's: give one"
+            )
         if not isinstance(self.pose_input, bool):
             raise InvalidInput(f"pose_input must be true or false, got {self.pose_input!r}")
         if self.pose_input and self.model != "statelinformer":
@@ -412,8 +423,10 @@ class TrajectoryStore:
         input_size: tuple[int, int] | None = None,
         extra_arrays: tuple[str, ...] = (),
         poses: bool = False,
+        episodic_labels: bool = False,
     ):
         self.sources, self.capacity, self.poses = sources, capacity, poses
+        self.episodic_labels = episodic_labels
         self.arrays = ARRAYS + tuple(extra_arrays)  # what each trajectory is read with
         self.prepare = None
         if input_size is not None and any(source.features is None for source in sources):
@@ -447,6 +460,8 @@ class TrajectoryStore:
             previous[1:] = data["behaviour_actions"][:-1]
             previous[0] = -1  # replaced by the model's "no previous action" id
             data["previous_actions"] = previous
+            if self.episodic_labels:  # the labels the model imitates, wherever a batch reads them
+                data["label_actions"] = data.pop("episodic_label_actions")
             if self.poses:
                 if data["images"].dtype != np.uint8:
                     raise InvalidInput("pose_input needs the frames as the env rendered them, not features or resized")
@@ -579,7 +594,7 @@ def setup(config: TrainConfig) -> Run:
         device = torch.device("cuda", rank % torch.cuda.device_count())
     torch.manual_seed(config.seed)
     manifest, encoder, sources, data_hash = training_data(config)
-    extra = (EPISODIC_ARRAYS if config.memory_label_weight != 1.0 else ()) + (
+    extra = (EPISODIC_ARRAYS if config.memory_label_weight != 1.0 or config.episodic_labels else ()) + (
         ("goal_visible", "goal_action") if config.map_loss_weight else ()
     )
     check_pose_input(config, manifest)
@@ -589,6 +604,7 @@ def setup(config: TrainConfig) -> Run:
         input_size=encoder.input_size,
         extra_arrays=extra,
         poses=config.pose_input,
+        episodic_labels=config.episodic_labels,
     )
     adapter = ADAPTERS[config.model](
         config,
@@ -703,11 +719,12 @@ def training_data(config: TrainConfig) -> tuple[dict, EncoderConfig, list[Source
                     f"map_loss_weight needs the perception targets (which goals are in view, the way to each), "
                     f"which dataset {directory} lacks: make it with con-bench generate --perception-labels"
                 )
-    if config.memory_label_weight != 1.0:
+    if config.memory_label_weight != 1.0 or config.episodic_labels:
+        switch = "episodic_labels" if config.episodic_labels else "memory_label_weight"
         for directory, manifest in zip(data_dirs, manifests):
             if not has_episodic_labels(manifest):
                 raise InvalidInput(
-                    f"memory_label_weight needs the episodic explorer's labels, which dataset {directory} lacks: "
+                    f"{switch} needs the episodic explorer's labels, which dataset {directory} lacks: "
                     "make it with con-bench generate --episodic-labels"
                 )
     sources = [
@@ -818,8 +835,9 @@ def _comparable(config: dict) -> dict:
     """A config as a resume compares it: one dataset given as a folder or as a one-folder list is the
     same data (``con-bench train`` records the one, ``con-bench dagger`` the other)."""
     config = {**config, **{key: [str(f) for f in folders(config[key])] for key in ("data", "features")}}
-    if not config.get("pose_input", False):  # runs made before the switch existed record no such key
-        config.pop("pose_input", None)
+    for switch in ("pose_input", "episodic_labels"):  # runs made before a switch existed record no such key
+        if not config.get(switch, False):
+            config.pop(switch, None)
     return config
 
 
