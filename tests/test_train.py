@@ -479,9 +479,7 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
             return a.reshape(-1, *a.shape[-3:])
         return a.reshape(-1, a.shape[-1]) if a.dim() == 3 else a.reshape(-1)
 
-    model.encoder.register_forward_hook(
-        lambda module, args, out: seen.append([per_step(a) for a in args if a is not None])
-    )
+    model.encoder.register_forward_hook(lambda module, args, out: seen.append([per_step(a) for a in args]))
     task_steps_seen = []
     if kind == "spoc":
         original_embed = model.embed
