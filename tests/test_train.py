@@ -672,15 +672,20 @@ def test_training_with_the_map_loss_learns_the_map_head_and_acts_as_before(tmp_p
     assert map_losses[-1] < 0.8 * map_losses[0], map_losses
     model, payload = load_model(run / "model.pt")
     assert model.config.map_head and payload["train_config"]["map_loss_weight"] == 1.0
-    results = evaluate(
-        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=60, task_max_steps=40), tmp_path / "e"),
-        show_progress=False,
-    )
-    assert results["complete"] and results["summary"]["tasks"] > 0
+    assert_run_folder_evaluates(run, tmp_path / "e")
     # a model without the head records its config as every checkpoint before the head did
     from con_bench.models import statelinformer
 
     assert "map_head" not in statelinformer.preset("small").to_dict()
+
+
+def assert_run_folder_evaluates(run: Path, out: Path, n_envs: int = 1) -> None:
+    """The run folder's agent.py finishes a short ConMaze evaluation with at least one task."""
+    results = evaluate(
+        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=n_envs, steps=60, task_max_steps=40), out),
+        show_progress=False,
+    )
+    assert results["complete"] and results["summary"]["tasks"] > 0
 
 
 def test_bad_map_loss_settings_are_refused(dataset, tmp_path):
@@ -708,11 +713,7 @@ def test_a_model_trained_without_the_previous_action_never_reads_it_and_evaluate
         for action in (0, 1, model.encoder.no_action)
     ]
     assert torch.equal(outputs[0], outputs[1]) and torch.equal(outputs[0], outputs[2])
-    results = evaluate(
-        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=1, steps=60, task_max_steps=40), tmp_path / "e"),
-        show_progress=False,
-    )
-    assert results["complete"] and results["summary"]["tasks"] > 0
+    assert_run_folder_evaluates(run, tmp_path / "e")
     # a model fed its previous actions records its config as every checkpoint before the switch did,
     # and reads them
     from con_bench.models import statelinformer
@@ -752,11 +753,7 @@ def test_a_model_trained_with_the_pose_input_reads_its_pose_and_evaluates(datase
         )
     with pytest.raises(ValueError, match="reads the agent's dead-reckoned pose: give poses"):
         model(images, goals, previous, model.initial_state(1))
-    results = evaluate(
-        EvalSettings(run / "agent.py", Protocol("ConMaze-v0", n_envs=2, steps=60, task_max_steps=40), tmp_path / "e"),
-        show_progress=False,
-    )
-    assert results["complete"] and results["summary"]["tasks"] > 0
+    assert_run_folder_evaluates(run, tmp_path / "e", n_envs=2)
     # a model without the switch records its config as every checkpoint before it did
     from con_bench.models import statelinformer
 
