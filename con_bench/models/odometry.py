@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
-# ConMaze's action ids (con_bench.envs.maze.core) and heading order (its layout's HEADING_DELTAS:
-# heading h + 1 is a right turn from h). Anything else an agent sends (stop, "no previous action")
-# leaves the pose as it was.
-MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
-HEADING_DELTAS = np.array([(-1, 0), (0, 1), (1, 0), (0, -1)], dtype=np.int64)
-NUM_HEADINGS = 4
-# A 15 x 15 maze keeps every offset within +-14 cells; further offsets (never met) clamp to the edge.
-MAX_OFFSET = 14
+# The maze's own rules: its action ids and heading order (heading h + 1 is a right turn from h).
+# Anything else an agent sends (stop, "no previous action") leaves the pose as it was.
+from con_bench.envs.maze.core import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from con_bench.envs.maze.layout import GRID_SIZE, HEADING_DELTAS, NUM_HEADINGS
+
+# The grid keeps every offset within +-(GRID_SIZE - 1) cells; further ones (never met) clamp to the edge.
+MAX_OFFSET = GRID_SIZE - 1
 OFFSET_IDS = 2 * MAX_OFFSET + 1
 
 
