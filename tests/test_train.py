@@ -479,7 +479,10 @@ def test_evaluation_feeds_the_model_what_training_fed_it(short_task_dataset, kin
             return a.reshape(-1, *a.shape[-3:])
         return a.reshape(-1, a.shape[-1]) if a.dim() == 3 else a.reshape(-1)
 
-    model.encoder.register_forward_hook(lambda module, args, out: seen.append([per_step(a) for a in args]))
+    def record_inputs(module, args, kwargs, out):  # the pose comes by keyword, None where the model has none
+        seen.append([per_step(a) for a in (*args, *kwargs.values()) if a is not None])
+
+    model.encoder.register_forward_hook(record_inputs, with_kwargs=True)
     task_steps_seen = []
     if kind == "spoc":
         original_embed = model.embed

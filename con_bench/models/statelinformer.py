@@ -105,8 +105,7 @@ class StateLinFormer(nn.Module):
         ``poses`` (B, T, 3): the dead-reckoned pose ids, for a model with ``pose_input``."""
         if not self.config.previous_action_input:
             previous_actions = torch.full_like(previous_actions, self.encoder.no_action)
-        # the pose only where the model has one: the encoder is called as before the switch existed
-        x = self.encoder(images, goals, previous_actions, *(() if poses is None else (poses,)))
+        x = self.encoder(images, goals, previous_actions, poses=poses)
         y, state = self.decoder(x, state, mode)
         if not with_map:
             return self.head(y), state

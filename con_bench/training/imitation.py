@@ -462,9 +462,7 @@ class TrajectoryStore:
             data["previous_actions"] = previous
             if self.episodic_labels:  # the labels the model imitates, wherever a batch reads them
                 data["label_actions"] = data.pop("episodic_label_actions")
-            if self.poses:
-                if data["images"].dtype != np.uint8:
-                    raise InvalidInput("pose_input needs the frames as the env rendered them, not features or resized")
+            if self.poses:  # TrainConfig.check and check_pose_input keep these the rendered frames
                 data["poses"] = poses_along(previous, data["images"])
             data["task_steps"] = task_steps(data["task_index"])
             if "goal_visible" in data and "goal_action" in data:
