@@ -353,6 +353,7 @@ def test_the_checkpoint_and_card_name_the_platforms_the_steps_ran_on(dataset, tm
 
     card = write_card(tmp_path / "straight", "maze_platforms", tmp_path / "agents")
     assert card["training_platforms"] == here
+    assert set(card["last_100_steps"]) == {"loss", "label_accuracy"}  # no map head, no map figure
 
 
 def test_a_damaged_latest_pt_is_one_clear_error_and_writes_nothing(dataset, tmp_path):
@@ -676,6 +677,12 @@ def test_training_with_the_map_loss_learns_the_map_head_and_acts_as_before(tmp_p
     model, payload = load_model(run / "model.pt")
     assert model.config.map_head and payload["train_config"]["map_loss_weight"] == 1.0
     assert_run_folder_evaluates(run, tmp_path / "e")
+    from con_bench.training.cards import write_card
+
+    card = write_card(run, "maze_map", tmp_path / "agents")
+    last_step = int(rows[-1][0])
+    tail = [float(row[-1]) for row in rows if int(row[0]) > last_step - 100]
+    assert card["last_100_steps"]["map_accuracy"] == pytest.approx(sum(tail) / len(tail), abs=1e-4)
     # a model without the head records its config as every checkpoint before the head did
     from con_bench.models import statelinformer
 

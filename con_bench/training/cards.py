@@ -72,19 +72,22 @@ class CardError(InvalidInput):
 
 
 def last_rows(metrics_csv: Path, steps: int = 100) -> dict:
-    """Mean loss and label accuracy over the rows of the last ``steps`` optimizer steps, and the wall
-    time of all rows."""
+    """Mean loss and label accuracy (and the map head's accuracy, in a run with the map loss) over the
+    rows of the last ``steps`` optimizer steps, and the wall time of all rows."""
     with open(metrics_csv, newline="") as f:
         rows = [r for r in csv.DictReader(f) if r.get("step")]
     if not rows:
         raise CardError(f"{metrics_csv} holds no rows: the run logged no step")
     last = int(rows[-1]["step"])
     tail = [r for r in rows if int(r["step"]) > last - steps]
-    return {
+    figures = {
         "loss": round(sum(float(r["loss"]) for r in tail) / len(tail), 4),
         "label_accuracy": round(sum(float(r["accuracy"]) for r in tail) / len(tail), 4),
         "wall_seconds": round(float(rows[-1]["elapsed_seconds"]), 1),
     }
+    if "map_accuracy" in rows[0]:
+        figures["map_accuracy"] = round(sum(float(r["map_accuracy"]) for r in tail) / len(tail), 4)
+    return figures
 
 
 def train_command(config: dict) -> str:
@@ -196,7 +199,7 @@ def write_card(run: str | Path, name: str, agents_dir: str | Path = "agents", ti
         "training_wall_seconds": figures["wall_seconds"],
         # What the steps ran on (torch's kernel levels, threads or GPU); None: trained before it was recorded.
         "training_platforms": payload.get("training_platforms"),
-        "last_100_steps": {"loss": figures["loss"], "label_accuracy": figures["label_accuracy"]},
+        "last_100_steps": {k: v for k, v in figures.items() if k != "wall_seconds"},
         "image_encoder": _image_encoder(train_config),
         "feature_cache": _feature_cache(train_config, payload.get("data_manifest_sha256")),
         "dagger_rounds": _dagger_rounds(run),
