@@ -662,7 +662,7 @@ def test_the_map_loss_counts_the_pairs_with_a_target_on_real_steps_only():
     assert loss.item() == pytest.approx(-torch.log_softmax(torch.tensor([0.0, 5.0, 0.0]), 0)[1].item())
 
 
-def test_training_with_the_map_loss_learns_the_map_head_and_acts_as_before(tmp_path):
+def test_training_with_the_map_loss_learns_the_map_head_and_acts_as_before(tmp_path, capsys):
     out = tmp_path / "perception"
     generate(GenerateSettings("ConMaze-v0", out, n_envs=2, traj_len=160, perception_labels=True), show_progress=False)
     run = tmp_path / "run"
@@ -677,12 +677,12 @@ def test_training_with_the_map_loss_learns_the_map_head_and_acts_as_before(tmp_p
     model, payload = load_model(run / "model.pt")
     assert model.config.map_head and payload["train_config"]["map_loss_weight"] == 1.0
     assert_run_folder_evaluates(run, tmp_path / "e")
-    from con_bench.training.cards import write_card
-
-    card = write_card(run, "maze_map", tmp_path / "agents")
+    assert main(["card", str(run), "--name", "maze_map", "--agents-dir", str(tmp_path / "agents")]) == 0
+    card = json.loads((tmp_path / "agents" / "checkpoints" / "maze_map.json").read_text())
     last_step = int(rows[-1][0])
     tail = [float(row[-1]) for row in rows if int(row[0]) > last_step - 100]
     assert card["last_100_steps"]["map_accuracy"] == pytest.approx(sum(tail) / len(tail), abs=1e-4)
+    assert f"map accuracy {card['last_100_steps']['map_accuracy']}" in capsys.readouterr().out
     # a model without the head records its config as every checkpoint before the head did
     from con_bench.models import statelinformer
 

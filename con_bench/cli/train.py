@@ -259,10 +259,12 @@ def _card(args: argparse.Namespace) -> int:
     except ModuleNotFoundError as error:
         return missing_models("card", error)
     card = write_card(args.run_dir, args.name, args.agents_dir, args.title, args.notes)
+    last = card["last_100_steps"]
+    map_figure = f", map accuracy {last['map_accuracy']}" if "map_accuracy" in last else ""
     print(
         f"{card['agent_file']}: {card['kind']} ({card['memory_mode']}) on {card['env_id']}, {card['parameters']:,} "
         f"parameters, {card['frames']:,} frames in {card['optimizer_steps']:,} steps, last 100 steps: loss "
-        f"{card['last_100_steps']['loss']}, label accuracy {card['last_100_steps']['label_accuracy']}; card "
+        f"{last['loss']}, label accuracy {last['label_accuracy']}{map_figure}; card "
         f"{args.agents_dir}/checkpoints/{args.name}.json"
     )
     return 0
