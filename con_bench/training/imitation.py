@@ -1120,6 +1120,9 @@ def train(config: TrainConfig, resume: bool = False, show_progress: bool = True)
     summary = {"steps": run.step, "frames": run.frames, "out": str(run.out)}
     if run.world > 1:
         summary["in_sync"] = _check_in_sync(run.core, run.out, run.rank, run.world)
+        # Every rank leaves its last collective before any tears the group down: a gloo process whose
+        # peer has already closed the connection can abort at exit ("terminate called ...").
+        torch.distributed.barrier()
         torch.distributed.destroy_process_group()
     if run.rank == 0:
         plot_training_curve(log.path, run.out / "training_curve.png", f"{config.model} ({config.memory_mode})")
