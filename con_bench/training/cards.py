@@ -80,13 +80,17 @@ def last_rows(metrics_csv: Path, steps: int = 100) -> dict:
         raise CardError(f"{metrics_csv} holds no rows: the run logged no step")
     last = int(rows[-1]["step"])
     tail = [r for r in rows if int(r["step"]) > last - steps]
+
+    def mean(column: str) -> float:
+        return round(sum(float(r[column]) for r in tail) / len(tail), 4)
+
     figures = {
-        "loss": round(sum(float(r["loss"]) for r in tail) / len(tail), 4),
-        "label_accuracy": round(sum(float(r["accuracy"]) for r in tail) / len(tail), 4),
+        "loss": mean("loss"),
+        "label_accuracy": mean("accuracy"),
         "wall_seconds": round(float(rows[-1]["elapsed_seconds"]), 1),
     }
     if "map_accuracy" in rows[0]:
-        figures["map_accuracy"] = round(sum(float(r["map_accuracy"]) for r in tail) / len(tail), 4)
+        figures["map_accuracy"] = mean("map_accuracy")
     return figures
 
 
